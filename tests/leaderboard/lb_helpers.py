@@ -43,3 +43,22 @@ def reported_dict(split: str = "seen", sr: float = 10.0) -> dict[str, Any]:
             }
         },
     }
+
+
+def committed(name: str, splits: tuple[str, ...] = ("seen",)) -> dict[str, Any]:
+    """A committed row as a dict, cut down to ``splits`` (the seen split halves re-execution time)."""
+    data = json.loads((LEADERBOARD / "submissions" / f"{name}.json").read_text())
+    data["splits"] = {s: data["splits"][s] for s in splits}
+    for s in [k for k in data.get("provenance", {}).get("data", {}) if k.startswith("episodes_sha256.")]:
+        if s.split(".", 1)[1] not in splits:
+            del data["provenance"]["data"][s]
+    return data
+
+
+def provenance(splits: tuple[str, ...] = ("seen",), **changes: Any) -> dict[str, Any]:
+    """A complete provenance (the committed random row's) for a reproduced row of ``splits``."""
+    prov = committed("votabench-random", ("seen", "unseen"))["provenance"]
+    for split in ("seen", "unseen"):
+        if split not in splits:
+            del prov["data"][f"episodes_sha256.{split}"]
+    return {**prov, **changes}

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from lb_helpers import PAPER, SUBMISSIONS, reported_dict
+from lb_helpers import PAPER, SUBMISSIONS, provenance, reported_dict
 from typer.testing import CliRunner
 
 from votabench.cli.main import app
@@ -118,14 +118,7 @@ def _reproduced(split: str = "seen") -> dict[str, Any]:
     data = reported_dict(split, 0.0)
     data.pop("citation")
     data["source"] = "reproduced"
-    data["provenance"] = {
-        "votabench_version": "0.1.0",
-        "data": {},
-        "backend": "symbolic",
-        "rules": "reference",
-        "seed": 0,
-        "policy": "scripted",
-    }
+    data["provenance"] = provenance((split,), policy="scripted", policy_args={})
     r = data["splits"][split]
     for sc in [*r["by_type"].values(), r["overall"]]:
         sc["n_success"] = 0

@@ -6,6 +6,7 @@ from typing import Any
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from lb_helpers import provenance
 
 from votabench.data.models import LABEL_ORDER
 from votabench.leaderboard.checks import SPLIT_TYPE_COUNTS, validate
@@ -36,14 +37,7 @@ def consistent_rows(draw: st.DrawFn) -> dict[str, Any]:
         "model": "m",
         "method": "x",
         "source": "reproduced",
-        "provenance": {
-            "votabench_version": "0",
-            "data": {},
-            "backend": "symbolic",
-            "rules": "reference",
-            "seed": 0,
-            "policy": "p",
-        },
+        "provenance": provenance(("unseen",), policy="p"),
         "splits": {
             "unseen": {
                 "by_type": by_type,

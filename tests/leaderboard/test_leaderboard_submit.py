@@ -14,7 +14,7 @@ from votabench.leaderboard.checks import validate
 from votabench.leaderboard.verify import verify
 from votabench.records import EpisodeRecord
 from votabench.runner import RunConfig, Runner
-from votabench.submission import SubmissionError, load_submission
+from votabench.submission import Submission, SubmissionError, load_submission
 
 
 @pytest.fixture(scope="module")
@@ -108,3 +108,173 @@ def test_inconsistent_or_broken_run_dirs(replay_run: Path, tmp_path: Path) -> No
         fh.write('{"episode_id": "x"}\n')
     with pytest.raises(SubmissionError, match=r"episodes.jsonl:550: not a valid episode record"):
         build_submission([edited], name="x")
+
+
+# ------------------------------------------------------------- 16.12 what submit publishes of the options
+SECRET_ARGS: dict[str, object] = {
+    "model": "gpt-test",
+    "temperature": 0.0,
+    "max_tokens": 64,
+    "prompt_mode": "icl",
+    "concurrency": 4,
+    "base_url": "http://user:SECRET1@llm.internal:8000/v1?key=SECRET2",
+    "system_prompt": "You are a planner. Key: SECRET3",
+    "extra_body": {"api_token": "SECRET4", "top_k": 20},
+    "api_key_env": "MY_PROVIDER_KEY",
+    "headers": {"X-Auth": "SECRET5"},
+}
+
+
+def test_submit_publishes_an_allow_list_of_options(replay_run: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(replay_run, run)
+    manifest = json.loads((run / "manifest.json").read_text())
+    manifest["policy_args"] = SECRET_ARGS
+    (run / "manifest.json").write_text(json.dumps(manifest))
+    out = tmp_path / "sub.json"
+    res = CliRunner().invoke(app, ["submit", str(run), "--name", "secretive", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    text = out.read_text()
+    assert "SECRET" not in text and "llm.internal" not in text and "MY_PROVIDER_KEY" not in text
+    sub = load_submission(out)
+    assert sub.provenance is not None
+    public = {
+        "model": "gpt-test",
+        "temperature": 0.0,
+        "max_tokens": 64,
+        "prompt_mode": "icl",
+        "concurrency": 4,
+    }
+    assert sub.provenance.policy_args == public
+    assert sub.provenance.withheld_options == [
+        "api_key_env",
+        "base_url",
+        "extra_body",
+        "headers",
+        "system_prompt",
+    ]
+    assert {k: v for k, v in sub.settings.items() if k not in ("observation", "rules")} == public
+    assert sub.model == "gpt-test" and sub.method == "icl"
+
+
+def test_urls_in_published_options_are_redacted() -> None:
+    from votabench.leaderboard.submit import public_policy_args, redact_url
+
+    assert redact_url("http://u:pw@host:8/v1?key=abc&x=1#frag") == "http://host:8/v1?key=REDACTED&x=REDACTED"
+    assert redact_url("see https://tok@h/p?a=b now") == "see https://h/p?a=REDACTED now"
+    assert redact_url("plain-model-name") == "plain-model-name"
+    public, withheld = public_policy_args(
+        {"model": "https://me:SECRET@hub.example/m?token=SECRET", "seed": 3}
+    )
+    assert public == {"model": "https://hub.example/m?token=REDACTED", "seed": 3} and withheld == []
+    public, withheld = public_policy_args({"model": "sk-abcdefSECRET", "temperature": "0.7"})
+    assert public == {"temperature": "0.7"} and withheld == ["model"]
+
+
+# ---------------------------------------------------------------------- 11.7 a partial run is not final
+@pytest.fixture(scope="module")
+def interrupted_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A seen-split replay run stopped (as Ctrl-C does) after about 100 episodes."""
+    out = tmp_path_factory.mktemp("runs") / "interrupted"
+
+    def stop_soon(_: EpisodeRecord) -> None:
+        if len(runner.records) >= 100:
+            runner.stop()
+
+    runner = Runner(RunConfig(policy="replay", split="seen"), out, progress=False, on_record=stop_soon)
+    result = runner.run()
+    assert result.interrupted and 100 <= result.summary["n_episodes"] < 549
+    return out
+
+
+def _n_recorded(run: Path) -> int:
+    return len((run / "episodes.jsonl").read_text().splitlines())
+
+
+def test_submit_refuses_an_interrupted_run_in_one_line(interrupted_run: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    n = _n_recorded(interrupted_run)
+    out = tmp_path / "sub.json"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "votabench",
+            "submit",
+            str(interrupted_run),
+            "--name",
+            "part",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert res.returncode == 2 and not out.exists(), res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    assert lines[0] == (
+        f"error: {interrupted_run}: a partial run (interrupted; {n} of the 549 seen episodes recorded): "
+        "finish it with `votabench eval --resume`, or pass --allow-partial to submit it marked partial"
+    )
+
+
+def test_summary_marked_interrupted_is_refused_even_when_complete(replay_run: Path, tmp_path: Path) -> None:
+    from votabench.leaderboard.submit import build_submission
+
+    run = tmp_path / "run"
+    shutil.copytree(replay_run, run)
+    summary = json.loads((run / "summary.json").read_text())
+    summary["interrupted"] = True
+    (run / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(SubmissionError, match=r"a partial run \(interrupted; 549 of the 549 seen episodes"):
+        build_submission([run], name="x")
+
+
+def test_allow_partial_marks_the_row(interrupted_run: Path, tmp_path: Path) -> None:
+    n = _n_recorded(interrupted_run)
+    site = tmp_path / "leaderboard"
+    (site / "submissions").mkdir(parents=True)
+    shutil.copy(
+        Path(__file__).parents[2] / "leaderboard" / "submissions" / "paper-gpt-4o.json", site / "submissions"
+    )
+    out = site / "submissions" / "part.json"
+    res = CliRunner().invoke(
+        app,
+        ["submit", str(interrupted_run), "--name", "part", "--out", str(out), "--allow-partial", "--verify"],
+    )
+    assert res.exit_code == 0, res.output
+    assert f"marked partial: seen covers {n} of 549 episodes (shown so on the leaderboard)" in res.output
+    sub = load_submission(out)
+    assert sub.partial and sub.splits["seen"].overall.n == n
+    report = validate(sub)
+    assert report.ok, report.errors
+    assert report.flags == [f"partial: seen covers {n} of 549 episodes"]
+    assert verify(sub).ok
+    res = CliRunner().invoke(app, ["leaderboard", "validate", str(out)])
+    assert res.exit_code == 0 and f"ok   {out} (partial: seen covers {n} of 549 episodes)" in res.output
+    res = CliRunner().invoke(app, ["leaderboard", "build", "--dir", str(site)])
+    assert res.exit_code == 0, res.output
+    md = (site / "README.md").read_text()
+    assert f"| replay † (partial: {n}/549) |" in md
+    rows = [line for line in md.splitlines() if line.startswith("| ") and "SR" not in line]
+    assert rows[-1].startswith("| replay † (partial")  # ranked after the complete rows
+    assert '<span class="badge partial"' in (site / "index.html").read_text()
+
+
+def test_partial_rows_are_checked_against_their_sequences() -> None:
+    from lb_helpers import committed
+
+    data = committed("votabench-replay")
+    data["splits"]["seen"]["episodes"] = data["splits"]["seen"]["episodes"][:10]
+    errors = validate(Submission.model_validate(data)).errors
+    assert any("seen: 539 of 549 episodes have no sequence" in e for e in errors), errors  # not partial
+    data["partial"] = True
+    errors = validate(Submission.model_validate(data)).errors
+    held = [e for e in errors if "but the episode sequences hold" in e]
+    assert len(held) == 6 and held[0].startswith("seen Examine & Light: n = 72, but"), errors
+    assert not any("have no sequence" in e for e in errors)

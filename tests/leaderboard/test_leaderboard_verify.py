@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from lb_helpers import SUBMISSIONS, reproduced_files
+from lb_helpers import SUBMISSIONS, committed, reproduced_files
 from typer.testing import CliRunner
 
 from votabench.cli.main import app
@@ -21,9 +21,7 @@ BASELINES = ("votabench-expert", "votabench-replay", "votabench-random")
 
 def _seen_only(name: str) -> dict[str, Any]:
     """A committed reproduced row cut down to its seen split (halves the re-execution time)."""
-    data = json.loads(next(p for p in SUBMISSIONS if p.stem == name).read_text())
-    data["splits"] = {"seen": data["splits"]["seen"]}
-    return data
+    return committed(name)
 
 
 def test_the_reproduced_baselines_are_committed_and_small() -> None:
@@ -155,7 +153,10 @@ def test_verify_cli_fails_loudly_on_a_tampered_file(tmp_path: Path) -> None:
 )
 def test_rows_verify_cannot_re_execute(field: str, value: Any, message: str) -> None:
     data = _seen_only("votabench-random")
-    data["provenance"][field] = value
+    if isinstance(value, dict):
+        data["provenance"][field].update(value)
+    else:
+        data["provenance"][field] = value
     with pytest.raises(VerifyError, match=message):
         verify(Submission.model_validate(data))
 

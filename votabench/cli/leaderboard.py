@@ -47,6 +47,11 @@ def submit(
     baseline: bool = typer.Option(
         False, "--baseline", help="Mark the row as a reference point (oracle, replay, random)."
     ),
+    allow_partial: bool = typer.Option(
+        False,
+        "--allow-partial",
+        help="Submit an interrupted or limited run, marked partial (ranked after the complete rows).",
+    ),
     out: Path | None = typer.Option(None, help="Output file (default: leaderboard/submissions/NAME.json)."),
     force: bool = typer.Option(False, help="Replace an existing file."),
     verify_after: bool = typer.Option(False, "--verify", help="Re-execute the written file at once."),
@@ -65,6 +70,7 @@ def submit(
         base_model=base_model,
         notes=notes,
         baseline=baseline,
+        allow_partial=allow_partial,
     )
     report = validate(sub, name)
     if not report.ok:
@@ -76,6 +82,11 @@ def submit(
         con.print(
             f"{split}: SR {r.overall.sr:.2f}  PL {r.overall.pl:.2f}  ({r.overall.n_success}/{r.overall.n})"
         )
+    for flag in report.flags:
+        con.print(f"marked {flag} (shown so on the leaderboard)", markup=False)
+    if sub.provenance is not None and sub.provenance.withheld_options:
+        withheld = ", ".join(sub.provenance.withheld_options)
+        con.print(f"not published (names only): {withheld}", markup=False)
     con.print(f"wrote {path} ({size / 1024:.0f} KiB)", markup=False)
     if verify_after and not _verify_one(path):
         raise typer.Exit(1)
@@ -105,12 +116,11 @@ def validate_cmd(
             continue
         report = validate(sub, str(path))
         if report.ok:
-            if not quiet:
-                extra = (
-                    f" ({len(report.acknowledged)} published inconsistencies acknowledged)"
-                    if report.acknowledged
-                    else ""
-                )
+            if not quiet or report.flags:
+                notes = [*report.flags]
+                if report.acknowledged:
+                    notes.append(f"{len(report.acknowledged)} published inconsistencies acknowledged")
+                extra = f" ({'; '.join(notes)})" if notes else ""
                 con.print(f"ok   {path}{extra}", markup=False)
             continue
         failed += 1
@@ -189,9 +199,19 @@ def verify_cmd(
     directory: Path = typer.Option(DEFAULT_DIR, "--dir", help="Leaderboard directory."),
 ) -> None:
     """Re-execute the recorded planner outputs on the symbolic backend and recompute SR/PL exactly."""
-    from votabench.submission import load_submission
+    from votabench.submission import SubmissionError, load_submission
 
-    paths = files or [p for p in _files(None, directory) if load_submission(p).source == "reproduced"]
+    if files:
+        paths = files
+    else:
+        paths = []
+        for p in _files(None, directory):
+            try:
+                if load_submission(p).source != "reproduced":
+                    continue
+            except SubmissionError:
+                pass  # _verify_one prints its one FAIL line
+            paths.append(p)
     results = [_verify_one(p) for p in paths]
     if not all(results):
         raise typer.Exit(1)
@@ -200,18 +220,28 @@ def verify_cmd(
 @lb.command("build")
 def build_cmd(directory: Path = typer.Option(DEFAULT_DIR, "--dir", help="Leaderboard directory.")) -> None:
     """Write DIR/README.md (the paper's table layout) and DIR/index.html (static, sortable)."""
-    from votabench.leaderboard.build import build, load_entries
+    from votabench.leaderboard.build import build, scan_entries
     from votabench.leaderboard.checks import validate
-    from votabench.submission import SubmissionError
 
-    bad = []
-    for e in load_entries(directory / "submissions"):
+    con = _console()
+    entries, failed = scan_entries(directory / "submissions")
+    for msg in failed:  # files that do not load: one FAIL each, and the others are still checked
+        con.print(f"FAIL {msg}", markup=False)
+    n_bad = len(failed)
+    for e in entries:
         report = validate(e.sub, str(e.path))
-        bad += [f"{e.path}: {err}" for err in report.errors]
-    if bad:
-        raise SubmissionError("refusing to build from invalid submissions:\n  " + "\n  ".join(bad))
+        if not report.ok:
+            n_bad += 1
+            con.print(f"FAIL {e.path}:", markup=False)
+            for err in report.errors:
+                con.print(f"  - {err}", markup=False)
+    if n_bad:
+        con.print(
+            f"refusing to build: {n_bad} of {len(entries) + len(failed)} files are invalid", markup=False
+        )
+        raise typer.Exit(1)
     md, page, n = build(directory)
-    _console().print(f"wrote {md} and {page} ({n} submissions)", markup=False)
+    con.print(f"wrote {md} and {page} ({n} submissions)", markup=False)
 
 
 @lb.command("schema")

@@ -1,12 +1,17 @@
 """Render the leaderboard: ``README.md`` (the paper's table layout, seen and unseen) and a static,
 sortable ``index.html`` with inline CSS and JS only (no fonts, scripts or images from anywhere).
 
-Every string from a submission is HTML-escaped; the page embeds no submission text as code.
+Every string from a submission is escaped: HTML-escaped on the page (which embeds no submission text as
+code), and on the Markdown page flattened to one line with every character that Markdown or a GitHub table
+could read as syntax backslash-escaped (:func:`md_text`), so a row is one row whatever its strings hold.
+Rows run under rules other than the reference evaluator's are marked (‡); partial rows (fewer episodes than
+the split) are marked and ranked after the complete ones.
 """
 
 from __future__ import annotations
 
 import html
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +20,8 @@ from typing import Any
 from votabench.data.models import LABEL_ORDER
 from votabench.leaderboard.checks import OVERALL, SPLIT_TYPE_COUNTS
 from votabench.submission import Citation, SplitResult, Submission, SubmissionError, load_submission
+
+NON_REFERENCE_MARK = "‡"
 
 SPLIT_TITLES = {"seen": "Seen", "unseen": "Unseen"}
 HEADER = (
@@ -28,17 +35,61 @@ class Entry:
     path: Path
 
 
-def load_entries(submissions_dir: Path) -> list[Entry]:
-    """Every ``*.json`` in ``submissions_dir``; names must be unique and match the file names."""
-    entries = [Entry(load_submission(p), p) for p in sorted(submissions_dir.glob("*.json"))]
+def scan_entries(submissions_dir: Path) -> tuple[list[Entry], list[str]]:
+    """Every ``*.json`` in ``submissions_dir`` that loads, and one message per file that does not (an
+    unreadable or hostile file never stops the others from being checked). Names must be unique and
+    match the file names."""
+    entries: list[Entry] = []
+    errors: list[str] = []
+    for p in sorted(submissions_dir.glob("*.json")):
+        try:
+            entries.append(Entry(load_submission(p), p))
+        except SubmissionError as err:
+            errors.append(str(err))
     seen: dict[str, Path] = {}
+    kept = []
     for e in entries:
         if e.sub.name in seen:
-            raise SubmissionError(f"{e.path}: name {e.sub.name!r} is also used by {seen[e.sub.name]}")
-        seen[e.sub.name] = e.path
-        if e.path.stem != e.sub.name:
-            raise SubmissionError(f"{e.path}: its name is {e.sub.name!r}; name the file {e.sub.name}.json")
+            errors.append(f"{e.path}: name {e.sub.name!r} is also used by {seen[e.sub.name]}")
+        elif e.path.stem != e.sub.name:
+            errors.append(f"{e.path}: its name is {e.sub.name!r}; name the file {e.sub.name}.json")
+        else:
+            seen[e.sub.name] = e.path
+            kept.append(e)
+    return kept, errors
+
+
+def load_entries(submissions_dir: Path) -> list[Entry]:
+    """Every ``*.json`` in ``submissions_dir``; raises ``SubmissionError`` naming every file that fails."""
+    entries, errors = scan_entries(submissions_dir)
+    if errors:
+        raise SubmissionError("\n".join(errors))
     return entries
+
+
+def non_reference_rules(sub: Submission) -> str | None:
+    """The rules of a reproduced row run under rules other than the reference evaluator's, else None.
+
+    Reported rows carry no rules: they are the paper's numbers, produced with the reference evaluator."""
+    from votabench.world.rules import REFERENCE, Rules
+
+    prov = sub.provenance
+    if prov is None:
+        return None
+    try:
+        resolved = Rules.resolve(prov.rules)
+    except ValueError:
+        return prov.rules
+    ref = REFERENCE.to_dict()
+    same_flags = all(ref.get(k, v) == v for k, v in prov.rule_flags.items())
+    return None if resolved == REFERENCE and same_flags else prov.rules
+
+
+def _partial(sub: Submission, split: str) -> tuple[int, int] | None:
+    """(episodes, split size) of a partial row's split; None for a complete one."""
+    size = sum(SPLIT_TYPE_COUNTS[split].values())
+    n = sub.splits[split].overall.n
+    return (n, size) if sub.partial and n < size else None
 
 
 def _summary(result: SplitResult) -> dict[str, Any]:
@@ -51,9 +102,16 @@ def _summary(result: SplitResult) -> dict[str, Any]:
 
 
 def _ranked(entries: Sequence[Entry], split: str) -> list[Entry]:
+    # By overall SR, then PL; partial rows (scores over fewer episodes) after every complete row.
     rows = [e for e in entries if split in e.sub.splits]
     return sorted(
-        rows, key=lambda e: (-e.sub.splits[split].overall.sr, -e.sub.splits[split].overall.pl, e.sub.label)
+        rows,
+        key=lambda e: (
+            _partial(e.sub, split) is not None,
+            -e.sub.splits[split].overall.sr,
+            -e.sub.splits[split].overall.pl,
+            e.sub.label,
+        ),
     )
 
 
@@ -85,10 +143,49 @@ def _grouped_notes(entries: Sequence[Entry]) -> dict[tuple[str, str], list[str]]
 
 
 # ------------------------------------------------------------------------------------------ markdown
+# Everything Markdown (CommonMark + GitHub tables, strikethrough and autolinks) reads as syntax inline:
+# escapes, code, emphasis, links and images, HTML, table cells, email autolinks; then entities ("&amp;"),
+# and the ':' of URL ("https://", "mailto:") and the '.' of "www." autolinks.
+_MD_SYNTAX = re.compile(r"([\\`*_\[\]<>|~!@])")
+_MD_ENTITY = re.compile(r"&(?=#?[A-Za-z0-9]+;)")
+_MD_SCHEME = re.compile(r"(?i)(://|\b(?:mailto|xmpp):)")
+_MD_WWW = re.compile(r"(?i)\b(www)\.")
+_MD_SPACE = re.compile(r"[\s\x00-\x1f\x7f-\x9f\u2028\u2029]+")
+_MD_CODE_SAFE = re.compile(r"[^`|\s\x00-\x1f\x7f-\x9f]+(?: [^`|\s\x00-\x1f\x7f-\x9f]+)*")
+
+
+def md_text(s: str) -> str:
+    """``s`` as literal Markdown text on one line: whitespace runs (newlines, tabs, control and Unicode
+    line separators) become one space, and every syntax character is backslash-escaped, so that no
+    string can end a table cell, start a row or heading, or become a link, image, emphasis or HTML."""
+    text = _MD_SYNTAX.sub(r"\\\1", _MD_SPACE.sub(" ", s).strip())
+    text = _MD_ENTITY.sub(r"\\&", text)
+    text = _MD_SCHEME.sub(lambda m: m.group(1).replace(":", "\\:"), text)
+    return _MD_WWW.sub(r"\1\\.", text)
+
+
+def _md_code(s: str) -> str:
+    # A code span where the text cannot break out of it (no backtick or pipe), escaped text otherwise.
+    return f"`{s}`" if _MD_CODE_SAFE.fullmatch(s) else md_text(s)
+
+
 def render_markdown(entries: Sequence[Entry]) -> str:
     from votabench.metrics import markdown_table
 
     refs = _citations(entries)
+    marked = [e for e in entries if non_reference_rules(e.sub)]
+    partial = [e for e in entries if e.sub.partial]
+    legend = ""
+    if marked:
+        legend += (
+            f" {NON_REFERENCE_MARK} = run under rules other than the reference evaluator's (named in the "
+            "provenance section)."
+        )
+    if partial:
+        legend += (
+            " (partial: n/N) = scored over n of the split's N episodes (an interrupted or limited run), "
+            "ranked after the complete rows."
+        )
     out = [
         HEADER,
         "",
@@ -98,7 +195,7 @@ def render_markdown(entries: Sequence[Entry]) -> str:
         "overall, in the layout of the D²PO paper's Tables 1 and 2. Rows are sorted by overall SR. "
         "† = reproduced by votabench: the file carries every episode's planner outputs and "
         "`votabench leaderboard verify` re-executes them; [n] = reported in reference n (numbers as "
-        "printed). The sortable page is [index.html](index.html); how to submit: "
+        f"printed).{legend} The sortable page is [index.html](index.html); how to submit: "
         "[docs/leaderboard.md](../docs/leaderboard.md).",
         "",
     ]
@@ -111,8 +208,11 @@ def render_markdown(entries: Sequence[Entry]) -> str:
         table_rows = []
         for e in rows:
             mark = " †" if e.sub.source == "reproduced" else f" [{_ref_no(e.sub, refs)}]"
+            mark += f" {NON_REFERENCE_MARK}" if non_reference_rules(e.sub) else ""
             mark += " (baseline)" if e.sub.baseline else ""
-            table_rows.append((e.sub.label + mark, _summary(e.sub.splits[split])))
+            part = _partial(e.sub, split)
+            mark += f" (partial: {part[0]}/{part[1]})" if part else ""
+            table_rows.append((md_text(e.sub.label) + mark, _summary(e.sub.splits[split])))
         out += [markdown_table(table_rows, first_header="Method").rstrip("\n"), ""]
     notes = _grouped_notes(entries)
     if notes:
@@ -123,7 +223,10 @@ def render_markdown(entries: Sequence[Entry]) -> str:
             "rows are kept exactly as printed; the checks they fail are acknowledged in their files:",
             "",
         ]
-        out += [f"- `{key}`: {note} ({', '.join(labels)})" for (key, note), labels in notes.items()]
+        out += [
+            f"- {_md_code(key)}: {md_text(note)} ({', '.join(md_text(lab) for lab in labels)})"
+            for (key, note), labels in notes.items()
+        ]
         out.append("")
     reproduced = [e for e in entries if e.sub.provenance is not None]
     if reproduced:
@@ -131,17 +234,21 @@ def render_markdown(entries: Sequence[Entry]) -> str:
     for e in reproduced:
         p = e.sub.provenance
         assert p is not None
-        commit = f", commit `{p.git_commit[:10]}`" if p.git_commit else ""
+        commit = f", commit {_md_code(p.git_commit[:10])}" if p.git_commit else ""
+        other = f" {NON_REFERENCE_MARK} (not the reference rules)" if non_reference_rules(e.sub) else ""
         out.append(
-            f"- **{e.sub.label}** (`{e.path.name}`): policy `{p.policy}`, backend `{p.backend}`, rules "
-            f"`{p.rules}`, seed {p.seed}, votabench {p.votabench_version}{commit}"
+            f"- **{md_text(e.sub.label)}** ({_md_code(e.path.name)}): policy {_md_code(p.policy)}, backend "
+            f"{_md_code(p.backend)}, rules {_md_code(p.rules)}{other}, seed {p.seed}, votabench "
+            f"{md_text(p.votabench_version)}{commit}"
         )
     if reproduced:
         out.append("")
     if refs:
         out += ["## References", ""]
         for no, c in refs.values():
-            out.append(f"[{no}] {', '.join(c.authors)}. *{c.title}*. {c.year}. <{c.url}>")
+            # The URL matches the schema's RFC 3986 pattern: it cannot leave the <...> autolink.
+            authors = ", ".join(md_text(a) for a in c.authors)
+            out.append(f"[{no}] {authors}. *{md_text(c.title)}*. {c.year}. <{c.url}>")
         out.append("")
     return "\n".join(out)
 
@@ -176,6 +283,7 @@ th[aria-sort=ascending] button.sort::after{content:" \\25B4"}
   border:1px solid var(--line);color:var(--muted)}
 .badge.reproduced{border-color:#9bcba9;color:#0b5a2a;background:#f1f9f3}
 .badge.reported{border-color:#a9bfe3;color:#1f4f99;background:var(--rep)}
+.badge.rules,.badge.partial{border-color:#e0b878;color:#7a4b00;background:#fdf6ea}
 footer,ul.notes{color:var(--muted);font-size:12.5px;max-width:1100px}
 ul.notes code{font-size:11.5px}
 """
@@ -234,7 +342,7 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
     best: dict[str, float] = {}
     for lab in labels:
         for metric in ("sr", "pl"):
-            vals = [_score(e.sub.splits[split], lab, metric) for e in rows if not e.sub.baseline]
+            vals = [_score(e.sub.splits[split], lab, metric) for e in rows if _competes(e.sub, split)]
             best[_col_id(lab, metric)] = max(vals) if vals else 0.0
 
     def sort_th(col: str, text: str, kind: str, cls: str = "") -> str:
@@ -254,7 +362,9 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
     ]
 
     body = []
-    ranks = _ranks([e.sub.splits[split].overall.sr for e in rows])
+    complete = [e for e in rows if _partial(e.sub, split) is None]  # partial rows come last, unranked
+    ranks: list[int | str] = [*_ranks([e.sub.splits[split].overall.sr for e in complete])]
+    ranks += ["–"] * (len(rows) - len(complete))
     for rank, e in zip(ranks, rows, strict=True):
         s = e.sub
         if s.source == "reproduced":
@@ -269,6 +379,18 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
                 f'<span class="badge reported" title="reported in [{no}], {where}">reported [{no}]</span>'
             )
         tag = ' <span class="badge">baseline</span>' if s.baseline else ""
+        rules = non_reference_rules(s)
+        if rules:
+            tag += (
+                f' <span class="badge rules" title="rules: {_esc(rules)} (not the reference evaluator\'s)">'
+                f"rules: {_esc(rules)}</span>"
+            )
+        part = _partial(s, split)
+        if part:
+            tag += (
+                f' <span class="badge partial" title="scored over {part[0]} of the {part[1]} episodes">'
+                f"partial {part[0]}/{part[1]}</span>"
+            )
         cells = [
             f'<td class="rank">{rank}</td>',
             f'<td class="name" data-col="method" data-v="{_esc(s.label)}" title="{_esc(s.name)}">'
@@ -279,7 +401,7 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
             for metric in ("sr", "pl"):
                 col = _col_id(lab, metric)
                 v = _score(s.splits[split], lab, metric)
-                is_best = not s.baseline and v == best[col] and v > 0
+                is_best = _competes(s, split) and v == best[col] and v > 0
                 cls = "num" + (" ov" if lab == OVERALL else "") + (" best" if is_best else "")
                 cells.append(f'<td class="{cls}" data-col="{col}" data-v="{v!r}">{v:.2f}</td>')
         body.append(f'<tr class="{_esc(s.source)}" data-name="{_esc(s.name)}">' + "".join(cells) + "</tr>")
@@ -289,6 +411,11 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
         f'<div class="wrap"><table id="table-{split}">\n<thead><tr class="types">{"".join(head1)}</tr>\n'
         f"<tr>{''.join(head2)}</tr></thead>\n<tbody>\n" + "\n".join(body) + "\n</tbody></table></div>\n"
     )
+
+
+def _competes(sub: Submission, split: str) -> bool:
+    # Shaded as a column's best: planners only, scored over the whole split.
+    return not sub.baseline and _partial(sub, split) is None
 
 
 def _score(result: SplitResult, label: str, metric: str) -> float:
@@ -333,7 +460,10 @@ def render_html(entries: Sequence[Entry]) -> str:
 overall. {len(entries)} submissions; {n_rep} reproduced by votabench (their files carry every episode's
 planner outputs, which <code>votabench leaderboard verify</code> re-executes), the others as reported in the
 cited papers.
-Click a column header to sort; the best value of each column among the non-baseline rows is shaded.</p>
+Rows run under other rules than the reference evaluator's carry a <span class="badge">rules</span> badge;
+partial rows (fewer episodes than the split) come last, unranked.
+Click a column header to sort; the best value of each column among the complete non-baseline rows is
+shaded.</p>
 {"".join(tables)}
 <h2>Notes on published numbers</h2>
 <ul class="notes">{"".join(notes) or "<li>none</li>"}</ul>

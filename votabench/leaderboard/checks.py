@@ -50,6 +50,7 @@ class Report:
     origin: str
     errors: list[str] = field(default_factory=list)
     acknowledged: list[Finding] = field(default_factory=list)
+    flags: list[str] = field(default_factory=list)  # not errors, but a reader must see them (partial rows)
 
     @property
     def ok(self) -> bool:
@@ -77,7 +78,8 @@ def score_findings(sub: Submission) -> list[Finding]:
         rows: list[tuple[str, Score]] = [*result.by_type.items(), (OVERALL, result.overall)]
         for row, sc in rows:
             want_n = sizes[row] if row != OVERALL else sum(sizes.values())
-            if sc.n != want_n:
+            # A partial row may have fewer (episode_findings checks them against its sequences).
+            if sc.n > want_n or (sc.n != want_n and not sub.partial):
                 add(row, "count", f"n = {sc.n}, but the {split} split has {want_n} {row} episodes")
             if sc.n == 0:
                 continue
@@ -105,6 +107,8 @@ def score_findings(sub: Submission) -> list[Finding]:
 
         types = list(result.by_type.values())
         total = sum(s.n for s in types)
+        if sub.partial and result.overall.n != total:
+            add(OVERALL, "count", f"n = {result.overall.n}, but the types hold {total} episodes")
         if result.overall.n == total and total > 0:
             # Aggregates over the types: each published type value may be off by PUBLISHED, and so may
             # the overall value, hence 2·tol.
@@ -166,7 +170,7 @@ def episode_findings(
                 )
             )
         missing = [i for i in index if i not in counts]
-        if missing:
+        if missing and not sub.partial:
             out.append(
                 Finding(
                     f"{split}/episodes/missing",
@@ -175,6 +179,17 @@ def episode_findings(
             )
         if dup or unknown:
             continue
+        if sub.partial:
+            held = Counter(index[ep.id] for ep in result.episodes)
+            for label, sc in result.by_type.items():
+                if sc.n != held[label]:
+                    out.append(
+                        Finding(
+                            f"{split}/{label}/count",
+                            f"{split} {label}: n = {sc.n}, but the episode sequences hold {held[label]} "
+                            f"{label} episodes",
+                        )
+                    )
         claimed = Counter(index[ep.id] for ep in result.episodes if ep.success)
         if all(ep.success is not None for ep in result.episodes):
             for label, sc in result.by_type.items():
@@ -202,6 +217,17 @@ def _data_index(split: str) -> dict[str, str]:
 def validate(sub: Submission, origin: str = "<submission>", *, check_episodes: bool = True) -> Report:
     """Every finding of ``sub`` that is an error, and the published inconsistencies it acknowledges."""
     report = Report(origin)
+    if sub.partial:
+        short = {
+            split: (r.overall.n, sum(SPLIT_TYPE_COUNTS[split].values())) for split, r in sub.splits.items()
+        }
+        report.flags += [
+            f"partial: {split} covers {n} of {size} episodes"
+            for split, (n, size) in short.items()
+            if n < size
+        ]
+        if not report.flags:
+            report.errors.append("partial is set, but every split covers all its episodes")
     findings = score_findings(sub)
     if check_episodes:
         findings += episode_findings(sub)

@@ -1,16 +1,25 @@
-"""Build a submission from run directories (``votabench submit``): one run per split, same settings."""
+"""Build a submission from run directories (``votabench submit``): one run per split, same settings.
+
+What the runs' manifests hold is not all published: only an allow-list of policy options (model,
+temperature, ...; URLs with their user-info and query values redacted) goes into the public provenance,
+and the names of the others are listed as withheld. A run that is partial (interrupted, or fewer recorded
+episodes than selected or than its split) is refused unless ``allow_partial``; then the row is marked.
+"""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
 from votabench import __version__
-from votabench.records import EpisodeRecord, RunManifest
+from votabench.records import EpisodeRecord, RunManifest, episodes_digest, scrub_secrets
 from votabench.submission import (
     LEADERBOARD_SPLITS,
     MAX_SUBMISSION_BYTES,
@@ -20,10 +29,77 @@ from votabench.submission import (
     SplitResult,
     Submission,
     SubmissionError,
+    _format_errors,
 )
 
 # Manifest fields that must agree between the runs of one submission.
 _SHARED = ("policy", "policy_args", "backend", "rules", "observation", "seed")
+
+# Policy options that may be published: what decides the outputs, never where they came from (base_url),
+# credentials (api_key_env), or free text that may hold anything (system_prompt, extra_body, template).
+PUBLIC_OPTIONS = frozenset(
+    {
+        "model",
+        "temperature",
+        "top_p",
+        "top_k",
+        "max_tokens",
+        "prompt_mode",
+        "observation",
+        "concurrency",
+        "batch_size",
+        "parse_retries",
+        "send_image",
+        "image_format",
+        "dtype",
+        "seed",
+        "p_done",
+        "noise",
+        "replan",
+    }
+)
+_OPTION_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]{0,63}")
+_URL = re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://)(?:[^\s/?#]*@)?([^\s?#]*)(\?[^\s#]*)?(?:#\S*)?")
+_NOT_ONE_LINE = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def redact_url(text: str) -> str:
+    """``text`` with every URL's user-info and fragment removed and its query values replaced."""
+
+    def one(m: re.Match[str]) -> str:
+        query = ""
+        if m.group(3):
+            params = [p for p in m.group(3)[1:].split("&") if p]
+            query = "?" + "&".join(
+                (p.split("=", 1)[0] + "=REDACTED") if "=" in p else "REDACTED" for p in params
+            )
+        return m.group(1) + m.group(2) + query
+
+    return _URL.sub(one, text)
+
+
+def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """(the options that may be published, the names of those withheld), both sorted by name."""
+    key_env = args.get("api_key_env")
+    env_names = {"OPENAI_API_KEY", *([key_env] if isinstance(key_env, str) else [])}
+    keys = [v for v in (os.environ.get(n) for n in env_names) if v and len(v) >= 8]
+    public: dict[str, Any] = {}
+    withheld: list[str] = []
+    for k, v in sorted(args.items(), key=lambda kv: str(kv[0])):
+        if isinstance(v, str):
+            v = redact_url(v)
+        ok = (
+            k in PUBLIC_OPTIONS
+            and (v is None or isinstance(v, bool | int | float | str))
+            and scrub_secrets({"value": v}) == {"value": v}  # no token-like value (sk-..., hf_...)
+            and not (isinstance(v, str) and (len(v) > 200 or _NOT_ONE_LINE.search(v)))
+            and not (isinstance(v, str) and any(key in v for key in keys))
+        )
+        if ok:
+            public[k] = v
+        elif isinstance(k, str) and _OPTION_NAME.fullmatch(k):  # names only, and only name-like ones
+            withheld.append(k)
+    return public, withheld
 
 
 def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
@@ -32,13 +108,19 @@ def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
     if not mpath.is_file() or not epath.is_file():
         raise SubmissionError(f"{run_dir}: not a run directory (needs manifest.json and episodes.jsonl)")
     try:
-        manifest = RunManifest.model_validate_json(mpath.read_text())
+        manifest = RunManifest.model_validate_json(mpath.read_bytes())
     except ValidationError as e:
         raise SubmissionError(
             f"{mpath}: not a valid run manifest ({e.error_count()} errors: {e.errors()[0]['msg']})"
         ) from None
+    except OSError as e:
+        raise SubmissionError(f"{mpath}: cannot read ({e.strerror})") from None
     records: dict[str, EpisodeRecord] = {}
-    for lineno, line in enumerate(epath.read_text().splitlines(), 1):
+    try:
+        data = epath.read_bytes()
+    except OSError as e:
+        raise SubmissionError(f"{epath}: cannot read ({e.strerror})") from None
+    for lineno, line in enumerate(data.split(b"\n"), 1):
         if not line.strip():
             continue
         try:
@@ -51,27 +133,61 @@ def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
     return manifest, list(records.values())
 
 
+@dataclass(frozen=True)
+class _Split:
+    result: SplitResult
+    digest: str  # episodes_sha256 of the episodes the row covers, in split order
+    partial: bool
+
+
 def _split_result(
-    split: str, manifest: RunManifest, records: list[EpisodeRecord], run_dir: Path
-) -> SplitResult:
+    split: str, manifest: RunManifest, records: list[EpisodeRecord], run_dir: Path, allow_partial: bool
+) -> _Split:
     from votabench import metrics
     from votabench.data import load_episodes
 
     episodes = load_episodes(split)
+    by_id = {e.id: e for e in episodes}
     have = {r.episode_id: r for r in records}
-    missing = [e.id for e in episodes if e.id not in have]
-    extra = sorted(set(have) - {e.id for e in episodes})
+    extra = sorted(set(have) - set(by_id))
     if extra:
         raise SubmissionError(f"{run_dir}: {len(extra)} records are not {split} episodes (e.g. {extra[0]})")
-    if missing:
+    selected = [by_id[i] for i in manifest.episode_ids if i in by_id]
+    if len(selected) != len(manifest.episode_ids):
+        raise SubmissionError(f"{run_dir}: manifest.json selects episodes that are not in the {split} split")
+    if selected and manifest.episodes_sha256 and episodes_digest(selected) != manifest.episodes_sha256:
+        raise SubmissionError(
+            f"{run_dir}: its episodes hash to {manifest.episodes_sha256[:16]}… in manifest.json, to "
+            f"{episodes_digest(selected)[:16]}… here: the run used other data than this votabench's"
+        )
+    other_seed = [r for r in records if r.seed != manifest.seed]
+    if other_seed:
+        raise SubmissionError(
+            f"{run_dir}: {len(other_seed)} of {len(records)} episodes were run with another seed than the "
+            f"run's seed {manifest.seed} (e.g. {other_seed[0].episode_id} with seed {other_seed[0].seed}); "
+            "a leaderboard row is one seed, every episode run with it"
+        )
+    written = _read_summary(run_dir)
+    n_missing = sum(1 for e in selected if e.id not in have)
+    if (written.get("interrupted") is True or n_missing) and not allow_partial:
+        why = "interrupted" if written.get("interrupted") is True else f"{n_missing} selected not recorded"
+        raise SubmissionError(
+            f"{run_dir}: a partial run ({why}; {len(have)} of the {len(episodes)} {split} episodes "
+            "recorded): finish it with `votabench eval --resume`, or pass --allow-partial to submit it "
+            "marked partial"
+        )
+    if len(have) < len(episodes) and not allow_partial:
         raise SubmissionError(
             f"{run_dir}: the run covers {len(have)} of the {len(episodes)} {split} episodes; a leaderboard "
-            "row needs the whole split (run `votabench eval` without --limit/--types/--episodes, "
-            "or --resume it)"
+            "row needs the whole split (run `votabench eval` without --limit/--types/--episodes), or pass "
+            "--allow-partial to submit it marked partial"
         )
-    ordered = [have[e.id] for e in episodes]
+    if not have:
+        raise SubmissionError(f"{run_dir}: the run has no recorded episodes")
+    covered = [e for e in episodes if e.id in have]
+    ordered = [have[e.id] for e in covered]
     summary = metrics.summarize(ordered)
-    _check_summary_file(run_dir, summary)
+    _check_summary_file(run_dir, written, metrics.summarize(records))
 
     def score(d: dict[str, Any]) -> Score:
         return Score(n=d["n"], n_success=d["n_success"], sr=d["sr"] or 0.0, pl=d["pl"] or 0.0)
@@ -87,7 +203,7 @@ def _split_result(
         )
         for r in ordered
     ]
-    return SplitResult(
+    result = SplitResult(
         by_type={label: score(d) for label, d in summary["by_type"].items()},
         overall=score(
             {
@@ -101,22 +217,30 @@ def _split_result(
         n_crashed=summary["n_crashed"],
         episodes=steps,
     )
+    return _Split(result, episodes_digest(covered), len(covered) < len(episodes))
 
 
-def _check_summary_file(run_dir: Path, summary: dict[str, Any]) -> None:
-    # A summary.json that disagrees with the records means the run directory was edited or is stale.
+def _read_summary(run_dir: Path) -> dict[str, Any]:
     path = run_dir / "summary.json"
     if not path.is_file():
-        return
+        return {}
     try:
-        written = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+        written = json.loads(path.read_bytes())
+    except (ValueError, OSError) as e:
         raise SubmissionError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(written, dict):
+        raise SubmissionError(f"{path}: not a run summary (a JSON object)")
+    return written
+
+
+def _check_summary_file(run_dir: Path, written: dict[str, Any], summary: dict[str, Any]) -> None:
+    # A summary.json that disagrees with the records means the run directory was edited or is stale.
     for key in ("n_episodes", "n_success"):
         if key in written and written[key] != summary[key]:
             raise SubmissionError(
-                f"{path}: {key} = {written[key]}, but episodes.jsonl gives {summary[key]}; "
-                "the run directory is inconsistent (rerun with --resume to rewrite summary.json)"
+                f"{run_dir / 'summary.json'}: {key} = {written[key]}, but episodes.jsonl gives "
+                f"{summary[key]}; the run directory is inconsistent (rerun with --resume to rewrite "
+                "summary.json)"
             )
 
 
@@ -130,13 +254,14 @@ def build_submission(
     base_model: str | None = None,
     notes: str | None = None,
     baseline: bool = False,
+    allow_partial: bool = False,
 ) -> Submission:
     """A ``reproduced`` submission from runs of the seen and/or unseen split with identical settings."""
     if not run_dirs:
         raise SubmissionError("give at least one run directory")
     runs = [(Path(d), *read_run(Path(d))) for d in run_dirs]
     first_dir, first, _ = runs[0]
-    by_split: dict[str, SplitResult] = {}
+    by_split: dict[str, _Split] = {}
     for run_dir, manifest, records in runs:
         if manifest.split not in LEADERBOARD_SPLITS:
             raise SubmissionError(
@@ -150,47 +275,68 @@ def build_submission(
                 raise SubmissionError(
                     f"{run_dir}: {key} = {b!r}, but {first_dir} has {a!r}; one row, one setting"
                 )
-        by_split[manifest.split] = _split_result(manifest.split, manifest, records, run_dir)
+        try:
+            by_split[manifest.split] = _split_result(
+                manifest.split, manifest, records, run_dir, allow_partial
+            )
+        except ValidationError as e:
+            raise _schema_error(e) from None
 
     data: dict[str, str | int] = {
-        k: v for k, v in first.data.items() if isinstance(v, str | int) and not isinstance(v, bool)
+        k: v
+        for k, v in first.data.items()
+        if k in ("format_version", "sources_digest", "upstream_commit")
+        and isinstance(v, str | int)
+        and not isinstance(v, bool)
     }
-    for _, manifest, _ in runs:
-        if manifest.episodes_sha256:
-            data[f"episodes_sha256.{manifest.split}"] = manifest.episodes_sha256
-    args = first.policy_args
-    settings: dict[str, Any] = {"observation": first.observation, "rules": first.rules}
-    settings.update({k: v for k, v in sorted(args.items()) if isinstance(v, str | int | float | bool)})
+    for split, part in by_split.items():
+        data[f"episodes_sha256.{split}"] = part.digest
+    flags = rule_flags(first.rules)
+    if flags is None:
+        raise SubmissionError(f"{first_dir}: rules {first.rules!r} are not known to this votabench")
+    args, withheld = public_policy_args(first.policy_args)
+    settings: dict[str, Any] = {"observation": first.observation, "rules": first.rules, **args}
     sub_model = model or str(args.get("model") or first.policy)
-    return Submission(
-        name=name,
-        label=label or (sub_model if method is None else f"{sub_model} + {method}"),
-        model=sub_model,
-        method=method or str(args.get("prompt_mode") or first.policy),
-        base_model=base_model,
-        settings=settings,
-        source="reproduced",
-        baseline=baseline,
-        provenance=Provenance(
-            votabench_version=first.packages.get("votabench", __version__),
-            git_commit=first.git_commit,
-            data=data,
-            backend=first.backend,
-            rules=first.rules,
-            observation=first.observation,
-            rule_flags=rule_flags(first.rules),
-            seed=first.seed,
-            policy=first.policy,
-            policy_args=args,
-            packages=dict(first.packages),
-            created_at=first.created_at,
-        ),
-        splits=dict(sorted(by_split.items(), key=lambda kv: LEADERBOARD_SPLITS.index(kv[0]))),
-        notes=notes,
-    )
+    try:
+        return Submission(
+            name=name,
+            label=label or (sub_model if method is None else f"{sub_model} + {method}"),
+            model=sub_model,
+            method=method or str(args.get("prompt_mode") or first.policy),
+            base_model=base_model,
+            settings=settings,
+            source="reproduced",
+            baseline=baseline,
+            partial=any(p.partial for p in by_split.values()),
+            provenance=Provenance(
+                votabench_version=first.packages.get("votabench", __version__),
+                git_commit=first.git_commit,
+                data=data,
+                backend=first.backend,
+                rules=first.rules,
+                observation=first.observation,
+                rule_flags=flags,
+                seed=first.seed,
+                policy=first.policy,
+                policy_args=args,
+                withheld_options=withheld,
+                packages=dict(first.packages),
+                created_at=first.created_at,
+            ),
+            splits={s: by_split[s].result for s in sorted(by_split, key=LEADERBOARD_SPLITS.index)},
+            notes=notes,
+        )
+    except ValidationError as e:
+        raise _schema_error(e) from None
 
 
-def rule_flags(rules: str) -> dict[str, bool | int | float | str] | None:
+def _schema_error(e: ValidationError) -> SubmissionError:
+    # Bad --name/--label/... or a run value the schema refuses: one line naming the fields, no traceback.
+    parts = [line.strip().removeprefix("- ") for line in _format_errors(e, limit=3).splitlines()]
+    return SubmissionError("the submission does not match the schema: " + "; ".join(parts))
+
+
+def rule_flags(rules: str) -> dict[str, Any] | None:
     """The flags a rules spec resolves to now (None for a spec this votabench does not know)."""
     from votabench.world.rules import Rules
 
@@ -208,8 +354,11 @@ def write_submission(sub: Submission, path: Path, *, force: bool = False) -> int
         raise SubmissionError(f"{path}: {size:,} bytes is over the {MAX_SUBMISSION_BYTES:,}-byte limit")
     if path.exists() and not force:
         raise SubmissionError(f"{path} exists; pass --force to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(text)
+        tmp.replace(path)
+    except OSError as e:
+        raise SubmissionError(f"{path}: cannot write ({e.strerror})") from None
     return size

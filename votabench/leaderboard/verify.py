@@ -36,12 +36,14 @@ class VerifyError(Exception):
     """The submission cannot be re-executed at all (reported row, other backend, other data)."""
 
 
-def replay_episode(backend: Any, episode: Any, ep: EpisodeSteps, rules: str) -> EpisodeRecord:
-    """Feed ``ep``'s outputs to a fresh session; the record it ends with."""
+def replay_episode(
+    backend: Any, episode: Any, ep: EpisodeSteps, rules: str, seed: int | None = None
+) -> EpisodeRecord:
+    """Feed ``ep``'s outputs to a fresh session (layout ``seed``, default the episode's); the record."""
     from votabench.policies.base import PolicyOutput
     from votabench.session import EpisodeSession
 
-    session = EpisodeSession(backend, episode, seed=ep.seed, rules=rules)
+    session = EpisodeSession(backend, episode, seed=ep.seed if seed is None else seed, rules=rules)
     session.reset()
     flagged = set(ep.policy_errors)
     for i, text in enumerate(ep.steps):
@@ -123,7 +125,8 @@ def verify(
     """Re-execute every recorded episode of ``sub`` and compare. Raises ``VerifyError`` if it cannot."""
     from votabench import metrics
     from votabench.data import load_episodes
-    from votabench.data.sources import sources_digest
+    from votabench.data.sources import UPSTREAM_COMMIT, sources_digest
+    from votabench.records import episodes_digest
 
     if sub.source != "reproduced":
         raise VerifyError(f"{sub.name} is a reported row: it carries no planner outputs to re-execute")
@@ -133,11 +136,19 @@ def verify(
         raise VerifyError(
             f"{sub.name} was produced on the {prov.backend!r} backend; verify re-executes on 'symbolic' only"
         )
+    # Every recorded hash is checked (the schema requires them): the sources and upstream commit here,
+    # then each split's episodes below.
     digest = prov.data.get("sources_digest")
-    if digest is not None and digest != sources_digest():
+    if digest != sources_digest():
         raise VerifyError(
             f"{sub.name} was produced from data with sources digest {digest}, this votabench pins "
             f"{sources_digest()}: the episodes differ, so its scores cannot be re-executed here"
+        )
+    upstream = prov.data.get("upstream_commit")
+    if upstream != UPSTREAM_COMMIT:
+        raise VerifyError(
+            f"{sub.name} was produced from upstream commit {upstream}, this votabench pins "
+            f"{UPSTREAM_COMMIT}: its scores cannot be re-executed here"
         )
     if make_backend is None:
         from votabench.registry import backends
@@ -146,16 +157,15 @@ def verify(
             return backends.create("symbolic", rules=rules, observation="none")
 
     res = VerifyResult(sub.name)
-    if prov.rule_flags is not None:
-        from votabench.leaderboard.submit import rule_flags
+    from votabench.leaderboard.submit import rule_flags
 
-        now = rule_flags(prov.rules) or {}
-        for flag in sorted(set(prov.rule_flags) | set(now)):
-            was, is_ = prov.rule_flags.get(flag, "(absent)"), now.get(flag, "(absent)")
-            if was != is_:
-                res.differences.append(
-                    f"rules {prov.rules!r}: {flag} was {was!r} when the row was produced, is {is_!r} now"
-                )
+    now = rule_flags(prov.rules) or {}
+    for flag in sorted(set(prov.rule_flags) | set(now)):
+        was, is_ = prov.rule_flags.get(flag, "(absent)"), now.get(flag, "(absent)")
+        if was != is_:
+            res.differences.append(
+                f"rules {prov.rules!r}: {flag} was {was!r} when the row was produced, is {is_!r} now"
+            )
     try:
         backend = make_backend(prov.rules)
     except (ValueError, KeyError, TypeError) as e:
@@ -164,6 +174,16 @@ def verify(
         ) from None
     for split, result in sub.splits.items():
         index = {e.id: e for e in load_episodes(split)}
+        submitted = {ep.id for ep in result.episodes or ()}
+        recorded, here = (
+            prov.data.get(f"episodes_sha256.{split}"),
+            episodes_digest([e for e in index.values() if e.id in submitted]),
+        )
+        if recorded != here:
+            res.differences.append(
+                f"{split}: provenance.data episodes_sha256.{split} is {str(recorded)[:16]}…, the {split} "
+                f"episodes here hash to {here[:16]}…"
+            )
         records: list[EpisodeRecord] = []
         mismatched: list[str] = []
         for ep in result.episodes or ():
@@ -172,7 +192,11 @@ def verify(
                 if episode is None:
                     res.differences.append(f"{split}: episode {ep.id!r} is not in the {split} split")
                     continue
-                rec = replay_episode(backend, episode, ep, prov.rules)
+                if ep.seed != prov.seed:  # the schema refuses this; the row's seed is what is replayed
+                    res.differences.append(
+                        f"{split} episode {ep.id}: recorded seed {ep.seed}, the row's seed is {prov.seed}"
+                    )
+                rec = replay_episode(backend, episode, ep, prov.rules, seed=prov.seed)
             except _SequenceError as e:
                 res.differences.append(f"{split} episode {ep.id}: {e}")
                 continue
@@ -195,9 +219,10 @@ def verify(
         if len(mismatched) > max_listed:
             res.differences.append(f"{split}: ... and {len(mismatched) - max_listed} more episodes differ")
         done = {r.episode_id for r in records}
-        missing = [i for i in index if i not in done]
+        missing = [i for i in index if i not in done and (i in submitted or not sub.partial)]
         if missing:
-            res.differences.append(f"{split}: {len(missing)} of {len(index)} episodes were not re-executed")
+            total = len(submitted) if sub.partial else len(index)
+            res.differences.append(f"{split}: {len(missing)} of {total} episodes were not re-executed")
         summary = metrics.summarize(records)
         res.recomputed[split] = summary
         compare_split(split, result, summary, res.differences)
