@@ -278,3 +278,32 @@ def test_partial_rows_are_checked_against_their_sequences() -> None:
     held = [e for e in errors if "but the episode sequences hold" in e]
     assert len(held) == 6 and held[0].startswith("seen Examine & Light: n = 72, but"), errors
     assert not any("have no sequence" in e for e in errors)
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "words"),
+    [
+        ("name", "Bad Name", "name: 'Bad Name': use lower-case letters"),
+        ("label", "L" * 100, "label: String should have at most 80 characters"),
+        ("label", "two\nlines", "label: must be one line of printable text"),
+    ],
+)
+def test_bad_options_are_one_line(replay_run: Path, option: str, value: str, words: str) -> None:
+    from votabench.leaderboard.submit import build_submission
+
+    kwargs = {"name": "ok-name", option: value}
+    with pytest.raises(SubmissionError) as e:
+        build_submission([replay_run], **kwargs)  # type: ignore[arg-type]
+    assert words in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_a_non_utf8_record_is_one_line(replay_run: Path, tmp_path: Path) -> None:
+    from votabench.leaderboard.submit import build_submission
+
+    run = tmp_path / "run"
+    shutil.copytree(replay_run, run)
+    with (run / "episodes.jsonl").open("ab") as fh:
+        fh.write(b'{"episode_id": "\xff"}\n')
+    with pytest.raises(SubmissionError, match=r"episodes.jsonl:550: not a valid episode record") as e:
+        build_submission([run], name="x")
+    assert "\n" not in str(e.value)
