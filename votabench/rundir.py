@@ -1,0 +1,186 @@
+"""Reading a run directory: one read-only loader, one policy for damaged files.
+
+A run directory (written by :mod:`votabench.runner`) holds ``manifest.json``, ``episodes.jsonl`` and
+``summary.json``. :func:`read_run` returns its manifest, its episode records and the problems it met,
+under one policy (docs/metrics.md, "Reading a run directory"):
+
+* **A torn last line** (bytes after the last newline: a run killed mid-write) is skipped and listed as a
+  ``torn_tail`` problem; it is never an error, since a record is only written whole, with its newline.
+* **A damaged complete line** (not JSON, not an object, or not a valid :class:`EpisodeRecord`) is an
+  error naming ``file:line`` when ``strict`` (the default: analysis must not quietly lose an episode
+  from a denominator); with ``strict=False`` it is skipped and listed (``corrupt`` / ``invalid``).
+* **Duplicate episode ids** (a record written again, e.g. by an older resume) keep the *last* record, at
+  the position of the first, exactly as :func:`votabench.metrics.dedupe` (and so ``summary.json``)
+  counts them; each repeat is listed as a ``duplicate`` problem, never an error.
+* **Record versions**: a record of a newer schema than this votabench is an error (it cannot be read
+  faithfully); older versions go through :data:`MIGRATIONS` (none yet: version 1 is the only one).
+* **The manifest** must exist and validate, unless ``require_manifest=False`` (then it may be None and
+  its absence is a ``no_manifest`` problem).
+
+This module only reads: it never repairs or rewrites a file (the runner's resume does that itself).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
+
+from pydantic import ValidationError
+
+from votabench.errors import VotabenchError
+from votabench.records import SCHEMA_VERSION, EpisodeRecord, RunManifest
+
+MANIFEST = "manifest.json"
+EPISODES = "episodes.jsonl"
+SUMMARY = "summary.json"
+
+ProblemKind = Literal["torn_tail", "corrupt", "invalid", "duplicate", "no_manifest"]
+
+# schema version -> a function that turns a record dict of that version into one of the next version.
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+
+
+class RunDirError(VotabenchError):
+    """A run directory that cannot be read (missing, not a run, a damaged line in strict mode)."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Something :func:`read_run` skipped or resolved, with where it was (1-based line, or None)."""
+
+    kind: ProblemKind
+    line: int | None
+    message: str
+
+    def __str__(self) -> str:
+        where = f"{EPISODES}:{self.line}: " if self.line is not None else ""
+        return f"{where}{self.message}"
+
+
+class RunContents(NamedTuple):
+    """What :func:`read_run` returns; unpacks as ``manifest, records, problems``."""
+
+    manifest: RunManifest | None
+    records: list[EpisodeRecord]
+    problems: list[Problem]
+
+    @property
+    def n_duplicates(self) -> int:
+        return sum(p.kind == "duplicate" for p in self.problems)
+
+
+def _lines(data: bytes) -> Iterator[tuple[int, bytes, bool]]:
+    """(1-based line number, line, is the unterminated tail) for the non-blank lines of ``data``."""
+    *complete, tail = data.split(b"\n")
+    for i, line in enumerate(complete, 1):
+        if line.strip():
+            yield i, line, False
+    if tail.strip():
+        yield len(complete) + 1, tail, True
+
+
+def _migrate(obj: dict[str, Any]) -> dict[str, Any]:
+    version = obj.get("schema_version", SCHEMA_VERSION)
+    if not isinstance(version, int) or version > SCHEMA_VERSION:
+        raise ValueError(f"schema version {version!r} is newer than this votabench's ({SCHEMA_VERSION})")
+    while version < SCHEMA_VERSION:
+        step = MIGRATIONS.get(version)
+        if step is None:
+            raise ValueError(f"no migration from record schema version {version}")
+        obj = step(obj)
+        version = obj["schema_version"]
+    return obj
+
+
+def _parse(line: bytes) -> tuple[EpisodeRecord | None, ProblemKind, str]:
+    try:
+        obj = json.loads(line)
+    except (ValueError, UnicodeDecodeError) as e:
+        return None, "corrupt", f"not JSON ({e})"
+    if not isinstance(obj, dict) or "episode_id" not in obj:
+        return None, "invalid", "not an episode record (no episode_id)"
+    try:
+        return EpisodeRecord.model_validate(_migrate(obj)), "invalid", ""
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        return None, "invalid", f"not a valid episode record ({where}: {err['msg']})"
+    except ValueError as e:
+        return None, "invalid", f"not a readable episode record ({e})"
+
+
+def read_manifest(run_dir: Path) -> RunManifest | None:
+    """The run's manifest; None when there is none; an error naming the file when it is not valid."""
+    path = Path(run_dir) / MANIFEST
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as e:
+        raise RunDirError(f"{path} cannot be read ({e})") from None
+    try:
+        return RunManifest.model_validate_json(text)
+    except ValidationError as e:
+        raise RunDirError(f"{path} is not a valid run manifest ({e.errors()[0]['msg']})") from None
+
+
+def read_summary(run_dir: Path) -> dict[str, Any] | None:
+    """The run's ``summary.json`` as written by the runner, or None when there is none."""
+    path = Path(run_dir) / SUMMARY
+    try:
+        summary = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise RunDirError(f"{path} is not valid JSON ({e})") from None
+    if not isinstance(summary, dict):
+        raise RunDirError(f"{path} is not a run summary (a JSON object)")
+    return summary
+
+
+def read_run(run_dir: Path, *, strict: bool = True, require_manifest: bool = True) -> RunContents:
+    """Manifest, episode records (deduplicated, last record of an id wins) and problems of a run
+    directory, under the policy in this module's docstring."""
+    run_dir = Path(run_dir)
+    epath = run_dir / EPISODES
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir} is not a directory (expected a run directory from `votabench eval`)")
+    if not epath.is_file():
+        raise RunDirError(f"{epath} not found: is {run_dir} a run directory from `votabench eval`?")
+    problems: list[Problem] = []
+    manifest = read_manifest(run_dir)
+    if manifest is None:
+        if require_manifest:
+            raise RunDirError(f"{run_dir / MANIFEST} not found: {run_dir} is not a complete run directory")
+        problems.append(Problem("no_manifest", None, f"no {MANIFEST}"))
+    try:
+        data = epath.read_bytes()
+    except OSError as e:
+        raise RunDirError(f"{epath} cannot be read ({e})") from None
+    by_id: dict[str, EpisodeRecord] = {}
+    first_line: dict[str, int] = {}
+    for lineno, line, torn in _lines(data):
+        rec, kind, why = _parse(line)
+        if rec is None:
+            if torn:  # a hard kill mid-write: expected, never fatal
+                problems.append(Problem("torn_tail", lineno, "unterminated last line skipped (killed run?)"))
+                continue
+            if strict:
+                raise RunDirError(f"{epath}:{lineno}: {why}")
+            problems.append(Problem(kind, lineno, why + "; skipped"))
+            continue
+        if rec.episode_id in by_id:
+            problems.append(
+                Problem(
+                    "duplicate",
+                    lineno,
+                    f"{rec.episode_id} again (first on line {first_line[rec.episode_id]}); the last one wins",
+                )
+            )
+        else:
+            first_line[rec.episode_id] = lineno
+        by_id[rec.episode_id] = rec
+    return RunContents(manifest, list(by_id.values()), problems)
