@@ -80,6 +80,13 @@ def intervals_overlap(a: tuple[float, float] | None, b: tuple[float, float] | No
     return a is not None and b is not None and a[0] <= b[1] and b[0] <= a[1]
 
 
+def overlaps_above(scores: Sequence[tuple[float, int, int | None]], level: float = LEVEL) -> list[bool]:
+    """For rows ranked by SR, given as ``(sr, n, n_success)``: whether each row's Wilson interval overlaps
+    the row above's (False for the first row). The leaderboard marks those rows with "≈"."""
+    cis = [wilson(successes(sr, n, k), n, level) for sr, n, k in scores]
+    return [i > 0 and intervals_overlap(cis[i - 1], cis[i]) for i in range(len(cis))]
+
+
 def _num(v: float | None, signed: bool = False) -> str:
     """Two decimals; ``signed`` adds the sign of a difference (none on zero, and never ``-0.00``)."""
     if v is None:
@@ -121,9 +128,8 @@ def wilson_line(summary: Mapping[str, Any], level: float = LEVEL) -> str:
     for label, row in _summary_rows(summary):
         n, k = int(row.get("n") or 0), int(row.get("n_success") or 0)
         if n:
-            parts.append(
-                f"{metrics.paper_label(label)} {100 * k / n:.1f} {_fmt_interval(wilson(k, n, level))}"
-            )
+            lo, hi = wilson(k, n, level) or (0.0, 0.0)
+            parts.append(f"{metrics.paper_label(label)} {100 * k / n:.1f} [{lo:.1f}, {hi:.1f}]")
     return f"SR with {100 * level:g}% Wilson intervals: " + " · ".join(parts)
 
 

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 from votabench import analysis as an
 from votabench import metrics
+from votabench.compare import wilson_markdown
 from votabench.data.models import LABEL_ORDER
 from votabench.errors import VotabenchError
 
@@ -508,12 +509,14 @@ def _markdown(
         "## Results",
         "",
         metrics.markdown_table([(str(m.get("policy", "run")), summary)]),
+        wilson_markdown(summary),
         metrics.counts_line(summary) + ".",
         "",
     ]
     lines += [
         "SR: share of episodes whose final state meets the goal. PL: mean of success·L*/max(L*, L), "
-        "with L the executed non-`done` steps (docs/metrics.md).",
+        "with L the executed non-`done` steps. The interval beside each SR is its 95% Wilson interval; "
+        "compare two runs with `votabench compare` (docs/metrics.md).",
         "",
     ]
     ends = Counter(str(r.get("end_reason", "unknown")) for r in run.records)

@@ -38,6 +38,7 @@ def report_cmd(
     from rich.console import Console
 
     from votabench import metrics
+    from votabench.compare import wilson_line
     from votabench.report import build_comparison, build_report
 
     console = Console()
@@ -57,6 +58,7 @@ def report_cmd(
     title = f"{res.name}: {res.summary['n_episodes']} episodes"
     console.print(metrics.rich_table(res.summary, name=res.name, title=title))
     console.print(metrics.counts_line(res.summary))
+    console.print(wilson_line(res.summary))
     _print_notes(console, res)
     console.print(
         f"[green]wrote[/] {res.markdown} ({len(res.plots)} plots, {len(res.trajectories)} trajectory strips)"

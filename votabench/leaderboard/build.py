@@ -57,6 +57,27 @@ def _ranked(entries: Sequence[Entry], split: str) -> list[Entry]:
     )
 
 
+OVERLAP_LEGEND = (
+    "≈ = the row's overall SR has a 95% interval (Wilson) that overlaps the row above's: the episodes "
+    "alone do not establish their order ([docs/metrics.md](../docs/metrics.md))."
+)
+
+
+def _near_above(rows: Sequence[Entry], split: str) -> list[bool]:
+    from votabench.compare import overlaps_above
+
+    overall = [e.sub.splits[split].overall for e in rows]
+    return overlaps_above([(s.sr, s.n, s.n_success) for s in overall])
+
+
+def _sr_interval(result: SplitResult, label: str) -> str:
+    from votabench.compare import successes, wilson
+
+    score = result.overall if label == OVERALL else result.by_type[label]
+    ci = wilson(successes(score.sr, score.n, score.n_success), score.n)
+    return "" if ci is None else f' title="95% interval (Wilson): {ci[0]:.2f} to {ci[1]:.2f}"'
+
+
 def _citations(entries: Sequence[Entry]) -> dict[tuple[str, str], tuple[int, Citation]]:
     refs: dict[tuple[str, str], tuple[int, Citation]] = {}
     for e in entries:
@@ -99,7 +120,7 @@ def render_markdown(entries: Sequence[Entry]) -> str:
         "† = reproduced by votabench: the file carries every episode's planner outputs and "
         "`votabench leaderboard verify` re-executes them; [n] = reported in reference n (numbers as "
         "printed). The sortable page is [index.html](index.html); how to submit: "
-        "[docs/leaderboard.md](../docs/leaderboard.md).",
+        "[docs/leaderboard.md](../docs/leaderboard.md). " + OVERLAP_LEGEND,
         "",
     ]
     for split in SPLIT_TITLES:
@@ -109,9 +130,10 @@ def render_markdown(entries: Sequence[Entry]) -> str:
         n = sum(SPLIT_TYPE_COUNTS[split].values())
         out += [f"## {SPLIT_TITLES[split]} ({n} episodes)", ""]
         table_rows = []
-        for e in rows:
+        for e, near in zip(rows, _near_above(rows, split), strict=True):
             mark = " †" if e.sub.source == "reproduced" else f" [{_ref_no(e.sub, refs)}]"
             mark += " (baseline)" if e.sub.baseline else ""
+            mark += " ≈" if near else ""
             table_rows.append((e.sub.label + mark, _summary(e.sub.splits[split])))
         out += [markdown_table(table_rows, first_header="Method").rstrip("\n"), ""]
     notes = _grouped_notes(entries)
@@ -255,7 +277,7 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
 
     body = []
     ranks = _ranks([e.sub.splits[split].overall.sr for e in rows])
-    for rank, e in zip(ranks, rows, strict=True):
+    for rank, e, near in zip(ranks, rows, _near_above(rows, split), strict=True):
         s = e.sub
         if s.source == "reproduced":
             source = (
@@ -270,7 +292,7 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
             )
         tag = ' <span class="badge">baseline</span>' if s.baseline else ""
         cells = [
-            f'<td class="rank">{rank}</td>',
+            f'<td class="rank">{rank}{" ≈" if near else ""}</td>',
             f'<td class="name" data-col="method" data-v="{_esc(s.label)}" title="{_esc(s.name)}">'
             f"{_esc(s.label)}{tag}</td>",
             f'<td data-col="source" data-v="{_esc(s.source)}">{source}</td>',
@@ -281,7 +303,8 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
                 v = _score(s.splits[split], lab, metric)
                 is_best = not s.baseline and v == best[col] and v > 0
                 cls = "num" + (" ov" if lab == OVERALL else "") + (" best" if is_best else "")
-                cells.append(f'<td class="{cls}" data-col="{col}" data-v="{v!r}">{v:.2f}</td>')
+                ci = _sr_interval(s.splits[split], lab) if metric == "sr" else ""
+                cells.append(f'<td class="{cls}" data-col="{col}" data-v="{v!r}"{ci}>{v:.2f}</td>')
         body.append(f'<tr class="{_esc(s.source)}" data-name="{_esc(s.name)}">' + "".join(cells) + "</tr>")
     n = sum(SPLIT_TYPE_COUNTS[split].values())
     return (
@@ -333,7 +356,9 @@ def render_html(entries: Sequence[Entry]) -> str:
 overall. {len(entries)} submissions; {n_rep} reproduced by votabench (their files carry every episode's
 planner outputs, which <code>votabench leaderboard verify</code> re-executes), the others as reported in the
 cited papers.
-Click a column header to sort; the best value of each column among the non-baseline rows is shaded.</p>
+Click a column header to sort; the best value of each column among the non-baseline rows is shaded.
+A rank marked ≈: that row's overall SR has a 95% interval (Wilson) overlapping the row above's, so the
+episodes alone do not establish their order; hover over an SR for its interval.</p>
 {"".join(tables)}
 <h2>Notes on published numbers</h2>
 <ul class="notes">{"".join(notes) or "<li>none</li>"}</ul>
