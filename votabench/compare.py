@@ -314,6 +314,12 @@ def compare(
     if not shared:
         raise CompareError("the runs share no episode; nothing to compare")
     ref = all_runs[0]
+    left_out = [
+        f"{d}: {len(r) - len(shared)} of its {len(r)} episodes are not in every run and are left out"
+        for g in groups
+        for d, r in zip(g.dirs, g.records, strict=True)
+        if len(r) > len(shared)
+    ]
     label_of = {eid: metrics.type_label(ref[eid]) for eid in shared}
     rows = []
     for label in (*LABEL_ORDER, metrics.OVERALL):
@@ -375,7 +381,7 @@ def compare(
         "seed": seed,
         "level": level,
         "rows": rows,
-        "warnings": [w for g in groups for w in g.warnings],
+        "warnings": left_out + [w for g in groups for w in g.warnings],
     }
 
 

@@ -12,23 +12,28 @@ import sys
 import numpy as np
 import pytest
 from results_helpers import make_run
+from typer.testing import CliRunner
 
 from votabench import compare as cmp
+from votabench.cli.main import app
 
 LIMIT = 30  # 30 discordant episodes give McNemar p = 2 / 2**30 < 1e-6
 
 
 def votabench(*args, check=True):
-    res = subprocess.run(
+    """The command: in this process where it must succeed (fast), as a subprocess where it must fail
+    (to see exactly what a user sees: exit status, stderr, no traceback)."""
+    if check:
+        res = CliRunner().invoke(app, list(map(str, args)), catch_exceptions=False)
+        assert res.exit_code == 0, res.output
+        return res
+    return subprocess.run(
         [sys.executable, "-m", "votabench", *map(str, args)],
         capture_output=True,
         text=True,
         env={**os.environ, "COLUMNS": "200"},
         check=False,
     )
-    if check:
-        assert res.returncode == 0, res.stderr
-    return res
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +86,7 @@ def test_expert_vs_random_is_100_points_with_a_tiny_p(runs):
 
 def test_replay_vs_expert_on_its_failing_types(runs):
     res = json.loads(votabench("compare", runs["expert-hc"], runs["replay"], "--json").stdout)
-    assert set(rows(res)) == {"Heat & Place", "Cool & Place", "Overall"}
+    assert set(rows(res)) == {"Heat & Place", "Cool & Place", "Overall"} and res["warnings"] == []
     d = rows(res)["Overall"]["differences"][0]
     only_expert, only_replay = d["discordant"]
     assert only_expert > 0 and only_replay == 0
@@ -100,6 +105,17 @@ def test_runs_of_different_settings_are_refused_with_one_line(runs, other, field
     assert len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert res.stderr.startswith(f"error: the runs' {field} differ (") and "--force" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_only_the_shared_episodes_are_compared_and_the_rest_is_named(runs):
+    res = json.loads(votabench("compare", runs["expert"], runs["expert-hc"], "--json").stdout)
+    n_hc = len(json.loads((runs["expert-hc"] / "manifest.json").read_text())["episode_ids"])
+    assert 0 < res["n_shared"] < LIMIT and rows(res)["Overall"]["n"] == res["n_shared"]
+    tail = "episodes are not in every run and are left out"
+    assert res["warnings"] == [
+        f"{runs['expert']}: {LIMIT - res['n_shared']} of its {LIMIT} {tail}",
+        f"{runs['expert-hc']}: {n_hc - res['n_shared']} of its {n_hc} {tail}",
+    ]
 
 
 def test_force_compares_anyway_and_says_so(runs):

@@ -92,3 +92,4 @@ def test_the_check_fails_on_a_summary_that_disagrees(runs, tmp_path):
     (run / "summary.json").write_text(json.dumps(summary))
     with pytest.raises(AssertionError):
         assert_frames_match_summary(run)
+    shutil.rmtree(run)  # edited on purpose: not a run for frames_plugin to check

@@ -21,6 +21,8 @@ def run(tmp_path_factory):
 def copy(run, tmp_path):
     out = tmp_path / "run"
     shutil.copytree(run, out)
+    # These copies get damaged on purpose: without a summary.json, frames_plugin does not check them.
+    (out / "summary.json").unlink()
     return out
 
 
