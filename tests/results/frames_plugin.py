@@ -4,8 +4,8 @@ the tests wrote (in this process or through ``votabench eval`` subprocesses), e.
     PYTHONPATH=tests/results python -m pytest -p frames_plugin tests/runner tests/report
 
 A directory counts as a run when it holds ``manifest.json``, ``episodes.jsonl`` and ``summary.json``.
-Runs that a test damaged on purpose (a line that no longer parses, an edited summary) are listed as
-well; the session fails when any run disagrees, and the list says which and why.
+The session fails when a readable run's frames disagree with its summary (the list says which and
+why); a run the reader refuses (a test damaged a line on purpose) is listed as unreadable, not failed.
 """
 
 from __future__ import annotations
@@ -30,17 +30,22 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     from results_helpers import assert_frames_match_summary
 
     base = session.config._tmp_path_factory.getbasetemp()  # type: ignore[attr-defined]
-    runs, bad = _runs(base), []
+    runs, bad, unreadable = _runs(base), [], []
     for run in runs:
         try:
             assert_frames_match_summary(run)
-        except (AssertionError, RunDirError) as e:
+        except RunDirError as e:
+            unreadable.append(f"{run.relative_to(base)}: {e}")
+        except AssertionError as e:
             where = traceback.extract_tb(e.__traceback__)[-1].line  # the check that failed
             why = (str(e).splitlines() or [""])[0][:160]
-            bad.append(f"{run.relative_to(base)}: {type(e).__name__} at `{where}` {why}".rstrip())
+            bad.append(f"{run.relative_to(base)}: at `{where}` {why}".rstrip())
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
-    lines = [f"frames_plugin: {len(runs)} run directories checked, {len(bad)} disagree with summary.json"]
-    lines += [f"  {b}" for b in bad]
+    lines = [
+        f"frames_plugin: {len(runs)} run directories, {len(bad)} disagree with summary.json, "
+        f"{len(unreadable)} unreadable"
+    ]
+    lines += [f"  disagrees: {b}" for b in bad] + [f"  unreadable: {u}" for u in unreadable]
     if reporter is not None:
         reporter.write_line("\n".join(lines))
     if bad:
