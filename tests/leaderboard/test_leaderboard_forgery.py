@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 from typing import Any
@@ -179,7 +180,7 @@ def test_markdown_keeps_submitted_strings_as_text(tmp_path: Path) -> None:
     cells = {row[0][0]: row[0][1] for row in tables[0][1:]}
     for label in HOSTILE_LABELS:
         text = next(t for t in cells if t.startswith(label))
-        assert text == label + " [2]" and cells[text] == {"text"}, (text, cells[text])
+        assert text.removesuffix(" ≈") == label + " [2]" and cells[text] == {"text"}, (text, cells[text])
 
     tokens = MarkdownIt("commonmark").enable("table").parse(md)
     flat = [c for t in tokens for c in (t.children or [t])]
@@ -187,7 +188,7 @@ def test_markdown_keeps_submitted_strings_as_text(tmp_path: Path) -> None:
     assert html == [HEADER + "\n"]  # the generated-file comment, and nothing from a submission
     links = {t.attrs.get("href") for t in flat if t.type == "link_open"}
     urls = {e.sub.citation.url for e in entries if e.sub.citation}
-    assert links == {"index.html", "../docs/leaderboard.md", *urls}
+    assert links == {"index.html", "../docs/leaderboard.md", "../docs/metrics.md", *urls}
     headings = [tokens[i + 1].content for i, t in enumerate(tokens) if t.type == "heading_open"]
     assert not [h for h in headings if "Injected" in h]
     items = [t.content for t in tokens if t.type == "inline"]
@@ -295,8 +296,9 @@ def test_rows_under_other_rules_are_marked(tmp_path: Path) -> None:
     (site / "submissions" / "strict-random.json").write_text(json.dumps(data))
     build(site)
     md = (site / "README.md").read_text()
-    assert "| Random under strict rules † ‡ (baseline) |" in md
-    assert "| Random skills † (baseline) |" in md  # reference rules: no mark
+    # (a trailing " ≈" marks an SR interval overlapping the row above's)
+    assert re.search(r"\| Random under strict rules † ‡ \(baseline\)( ≈)? \|", md)
+    assert re.search(r"\| Random skills † \(baseline\)( ≈)? \|", md)  # reference rules: no mark
     assert "‡ = run under rules other than the reference evaluator's" in md
     page = (site / "index.html").read_text()
     assert page.count('<span class="badge rules" title="rules: strict') == 2  # one row per split
