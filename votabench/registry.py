@@ -47,10 +47,24 @@ class Registry(Generic[T]):
         self.group = group  # entry-point group, e.g. "votabench.policies"
         self._specs: dict[str, str] = {}
         self._loaded: dict[str, Callable[..., T]] = {}
+        self._requires: dict[str, tuple[tuple[str, ...], str | None]] = {}
         self._scanned = False
 
-    def register(self, name: str, target: str | Callable[..., T]) -> None:
-        """Register ``target``: a ``module:object`` string (lazy) or the object itself."""
+    def register(
+        self,
+        name: str,
+        target: str | Callable[..., T],
+        *,
+        requires: tuple[str, ...] = (),
+        extra: str | None = None,
+    ) -> None:
+        """Register ``target``: a ``module:object`` string (lazy) or the object itself.
+
+        ``requires`` names the third-party modules the target needs beyond its own module (installed by
+        the optional ``extra``), so that ``votabench list`` can tell without importing anything.
+        """
+        if requires:
+            self._requires[name] = (tuple(requires), extra)
         if isinstance(target, str):
             self._specs[name] = target
             self._loaded.pop(name, None)
@@ -72,6 +86,10 @@ class Registry(Generic[T]):
         """The ``module:object`` target of ``name``, not imported (None for objects registered directly)."""
         self._scan()
         return self._specs.get(name)
+
+    def requires(self, name: str) -> tuple[tuple[str, ...], str | None]:
+        """The modules ``name`` needs besides its target's own, and the extra that installs them."""
+        return self._requires.get(name, ((), None))
 
     def get(self, name: str) -> Callable[..., T]:
         """The factory for ``name``; ``module:Class`` works for classes not registered anywhere."""
@@ -128,7 +146,7 @@ collectors: Registry = Registry("collector", "votabench.collectors")
 trainers: Registry = Registry("trainer", "votabench.trainers")
 
 backends.register("symbolic", "votabench.backends.symbolic:SymbolicBackend")
-backends.register("ai2thor", "votabench.backends.ai2thor:AI2ThorBackend")
+backends.register("ai2thor", "votabench.backends.ai2thor:AI2ThorBackend", requires=("ai2thor",), extra="thor")
 policies.register("expert", "votabench.policies.builtin:ExpertPolicy")
 policies.register("replay", "votabench.policies.builtin:ReplayPolicy")
 policies.register("random", "votabench.policies.builtin:RandomPolicy")

@@ -129,6 +129,10 @@ def register(app: typer.Typer) -> None:
             f"batch {defaults.batch_size}."
         )
 
+        # Options of the preference methods stay accepted (to give a clear error) but leave help they
+        # do not apply to: sft shows no DPO options, dpo no D²PO-only ones.
+        not_pref, not_d2po = method == "sft", method != "d2po"
+
         def command(
             model: str = common["model"],
             data: Path = common["data"],
@@ -143,11 +147,19 @@ def register(app: typer.Typer) -> None:
             grad_accum: int | None = typer.Option(None, help="Accumulation steps (default: derived)."),
             max_length: int | None = typer.Option(None, help="Max tokens of prompt + answer."),
             truncation: str | None = typer.Option(None, help="'skip' (default) or 'prompt_left'."),
-            beta: float | None = typer.Option(None, help="DPO β (preference methods)."),
-            lam: float | None = typer.Option(None, "--lambda", help="λ: weight of the state term (d2po)."),
-            loss_mode: str | None = typer.Option(None, help="'balanced' (default) or 'mixed' (d2po)."),
-            state_per_batch: int | None = typer.Option(None, help="State pairs per micro-batch (d2po)."),
-            reference: str | None = typer.Option(None, help="'live' (default) or 'precomputed'."),
+            beta: float | None = typer.Option(None, help="DPO β (preference methods).", hidden=not_pref),
+            lam: float | None = typer.Option(
+                None, "--lambda", help="λ: weight of the state term (d2po).", hidden=not_d2po
+            ),
+            loss_mode: str | None = typer.Option(
+                None, help="'balanced' (default) or 'mixed' (d2po).", hidden=not_d2po
+            ),
+            state_per_batch: int | None = typer.Option(
+                None, help="State pairs per micro-batch (d2po).", hidden=not_d2po
+            ),
+            reference: str | None = typer.Option(
+                None, help="'live' (default) or 'precomputed' reference log-probs.", hidden=not_pref
+            ),
             bf16: bool = typer.Option(False, help="bf16 autocast."),
             gradient_checkpointing: bool = typer.Option(False, help="Recompute activations in backward."),
             lora: bool = typer.Option(False, help="Train LoRA adapters (merged into the final model)."),
@@ -161,7 +173,7 @@ def register(app: typer.Typer) -> None:
             ),
             strict_data: bool = typer.Option(False, help="Stop at the first bad row instead of skipping it."),
             report_to: str | None = typer.Option(None, help="'none', 'tensorboard', 'wandb', ..."),
-            no_progress: bool = typer.Option(False, help="No progress bar."),
+            no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
         ) -> None:
             opts = _options(
                 model, data, out, max_steps, epochs, lr, batch_size, micro_batch_size, grad_accum, max_length,

@@ -12,6 +12,8 @@ from typing import Annotated, Any
 
 import typer
 
+from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
+
 
 def register(app: typer.Typer) -> None:
     app.command(
@@ -48,10 +50,11 @@ def collect_cmd(
         "collect-out"
     ),
     limit: Annotated[int | None, typer.Option(min=1, help="Only the first N episodes of the split.")] = None,
-    types: Annotated[
-        list[str] | None, typer.Option(help="Task types (label or ALFRED name); repeatable.")
+    types: Annotated[list[str] | None, typer.Option("--types", help=TYPES_HELP)] = None,
+    episodes: Annotated[list[str] | None, typer.Option("--episodes", help=EPISODES_HELP)] = None,
+    episode_alias: Annotated[
+        list[str] | None, typer.Option("--episode", hidden=True, help="Old spelling of --episodes.")
     ] = None,
-    episodes: Annotated[list[str] | None, typer.Option("--episode", help="Episode ids; repeatable.")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes (episodes in parallel).")] = 1,
     resume: Annotated[
         bool, typer.Option(help="Continue a collection in --out, skipping recorded episodes.")
@@ -130,7 +133,9 @@ def collect_cmd(
     if judge_base_url is not None:
         judge_args["base_url"] = judge_base_url
 
-    eps = load_episodes(split, types=types, ids=episodes)
+    eps = load_episodes(
+        split, types=selected_types(types), ids=episode_ids([*(episodes or []), *(episode_alias or [])])
+    )
     if limit is not None:
         eps = eps[:limit]
     collector = TreeSearchCollector(

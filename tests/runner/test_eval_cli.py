@@ -189,7 +189,8 @@ def test_list_shows_splits_types_policies_backends():
 def test_option_parsing(tmp_path):
     import typer
 
-    from votabench.cli.eval import _episode_ids, parse_policy_args, resolve_types
+    from votabench.cli.eval import parse_policy_args
+    from votabench.cli.selection import episode_ids, resolve_types
 
     assert resolve_types(["heat", "Cool & Place", "Stack&Place", "pick_clean_then_place_in_recep"]) == [
         "Heat & Place",
@@ -210,4 +211,6 @@ def test_option_parsing(tmp_path):
         parse_policy_args(["novalue"])
     f = tmp_path / "ids.txt"
     f.write_text("a#0\n\nb#1\n")
-    assert _episode_ids(["x#0,y#2", f"@{f}"]) == ["x#0", "y#2", "a#0", "b#1"]
+    assert episode_ids(["x#0,y#2", f"@{f}"]) == ["x#0", "y#2", "a#0", "b#1"]
+    with pytest.raises(typer.BadParameter, match="cannot read the id file"):
+        episode_ids([f"@{tmp_path / 'missing.txt'}"])

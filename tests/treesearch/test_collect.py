@@ -167,12 +167,32 @@ def test_episode_and_type_selection(tmp_path: Path) -> None:
 
     from votabench.data import load_episodes
 
-    heat = load_episodes("seen", types=["Heat & Place"])[:2]
+    heat = load_episodes("seen", types=["Heat & Place"])[:3]
     out = tmp_path / "out"
-    run_collect(out, "--split", "seen", *(a for e in heat for a in ("--episode", e.id)), limit=5)
+    # eval's spelling: --episodes, comma-separated; the old --episode still works (hidden alias).
+    run_collect(out, "--split", "seen", "--episodes", f"{heat[0].id},{heat[1].id}", "--episode", heat[2].id)
     recs = records(out)
     assert [r["episode_id"] for r in recs] == [e.id for e in heat]
     assert json.loads((out / "collect" / "manifest.json").read_text())["split"] == "seen"
     out2 = tmp_path / "out2"
-    run_collect(out2, "--split", "seen", "--types", "Cool & Place", limit=3)
-    assert {r["task_type"] for r in records(out2)} == {"pick_cool_then_place_in_recep"}
+    run_collect(out2, "--split", "seen", "--types", "cool,Heat & Place", limit=6)
+    assert {r["task_type"] for r in records(out2)} <= {
+        "pick_cool_then_place_in_recep",
+        "pick_heat_then_place_in_recep",
+    }
+    first6 = [e for e in load_episodes("seen") if e.type_label in ("Cool & Place", "Heat & Place")][:6]
+    assert [r["episode_id"] for r in records(out2)] == [e.id for e in first6]
+
+
+def test_collect_rejects_an_unknown_type_like_eval(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "votabench", "collect", "--types", "juggle", "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "unknown task type 'juggle'" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists()

@@ -8,52 +8,14 @@ from typing import Annotated, Any
 
 import typer
 
+from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
+
 # Policy options that ``eval`` forwards to the policy constructor, only when the user sets them.
 FORWARDED = ("model", "base_url", "concurrency", "temperature", "max_tokens", "prompt_mode")
 
 
 def register(app: typer.Typer) -> None:
     app.command("eval")(eval_cmd)
-
-
-def _split_list(values: list[str] | None) -> list[str] | None:
-    """Repeated and comma-separated values as one list (``--types heat,cool --types clean``)."""
-    if not values:
-        return None
-    out = [v.strip() for item in values for v in item.split(",") if v.strip()]
-    return out or None
-
-
-def resolve_types(values: list[str] | None) -> list[str] | None:
-    """Type labels from what users type: ``"Heat & Place"``, ``Heat&Place``, ``heat`` or a task type."""
-    from votabench.data import LABEL_ORDER, TYPE_LABELS
-
-    if not values:
-        return None
-    out = []
-    for v in values:
-        key = v.lower().replace(" ", "").replace("_", "")
-        match = [
-            label
-            for task, label in TYPE_LABELS.items()
-            if key in (label.lower().replace(" ", ""), task.replace("_", ""), label.split()[0].lower())
-        ]
-        if not match:
-            short = ", ".join(lab.split()[0].lower() for lab in LABEL_ORDER)
-            raise typer.BadParameter(f"unknown task type {v!r}; use one of: {short} (or the full labels)")
-        out.append(match[0])
-    return out
-
-
-def _episode_ids(values: list[str] | None) -> list[str] | None:
-    """Episode ids, comma-separated or repeated; ``@FILE`` reads one id per line."""
-    ids = []
-    for v in _split_list(values) or []:
-        if v.startswith("@"):
-            ids += [ln.strip() for ln in Path(v[1:]).read_text().splitlines() if ln.strip()]
-        else:
-            ids.append(v)
-    return ids or None
 
 
 def parse_policy_args(pairs: list[str] | None) -> dict[str, Any]:
@@ -76,13 +38,9 @@ def eval_cmd(
         typer.Option("--policy", "-p", help="A registered policy (see `votabench list`) or module:Class."),
     ],
     split: Annotated[str, typer.Option(help="seen | unseen | train")] = "seen",
-    types: Annotated[
-        list[str] | None, typer.Option("--types", help="Task types to keep, e.g. heat,cool.")
-    ] = None,
+    types: Annotated[list[str] | None, typer.Option("--types", help=TYPES_HELP)] = None,
     limit: Annotated[int | None, typer.Option(min=0, help="Run only the first N selected episodes.")] = None,
-    episodes: Annotated[
-        list[str] | None, typer.Option("--episodes", help="Episode ids (comma-separated, or @FILE).")
-    ] = None,
+    episodes: Annotated[list[str] | None, typer.Option("--episodes", help=EPISODES_HELP)] = None,
     lanes: Annotated[
         int, typer.Option(min=1, help="Episodes in flight (one batched policy call per step).")
     ] = 16,
@@ -90,8 +48,8 @@ def eval_cmd(
         int, typer.Option(min=0, help="Worker processes (for heavy backends); 0 = this process.")
     ] = 0,
     seed: Annotated[
-        int | None, typer.Option(help="Layout seed (also given to policies that take one).")
-    ] = None,
+        int, typer.Option(help="Layout seed (also given to policies that take one).", show_default=True)
+    ] = 0,
     out: Annotated[
         Path | None, typer.Option(help="Run directory (default runs/<policy>-<split>-<time>).")
     ] = None,
@@ -138,7 +96,6 @@ def eval_cmd(
     given |= {"max_tokens": max_tokens, "prompt_mode": prompt_mode}
     policy_args = {k: v for k, v in given.items() if v is not None}
     policy_args |= parse_policy_args(policy_arg)
-    seed = 0 if seed is None else seed  # an omitted --seed is seed 0, recorded the same way
     if "seed" not in policy_args and policy_accepts(policy, "seed"):
         policy_args["seed"] = seed
 
@@ -146,9 +103,9 @@ def eval_cmd(
         policy=policy,
         policy_args=policy_args,
         split=split,
-        types=resolve_types(_split_list(types)),
+        types=selected_types(types),
         limit=limit,
-        episodes=_episode_ids(episodes),
+        episodes=episode_ids(episodes),
         lanes=lanes,
         workers=workers,
         seed=seed,

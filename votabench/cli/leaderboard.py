@@ -42,8 +42,12 @@ def submit(
     label: str | None = typer.Option(None, help="Row name in the tables (default: MODEL + METHOD)."),
     model: str | None = typer.Option(None, help="Model (default: the policy's model option or name)."),
     method: str | None = typer.Option(None, help="Method, e.g. zero-shot, ICL, SFT, D²PO."),
-    base_model: str | None = typer.Option(None, "--base-model"),
-    notes: str | None = typer.Option(None),
+    base_model: str | None = typer.Option(
+        None,
+        "--base-model",
+        help="The model a fine-tuned method started from, e.g. Qwen2-VL-7B-Instruct (recorded).",
+    ),
+    notes: str | None = typer.Option(None, help="Free text kept in the submission file (setup, caveats)."),
     baseline: bool = typer.Option(
         False, "--baseline", help="Mark the row as a reference point (oracle, replay, random)."
     ),

@@ -14,6 +14,25 @@ def register(app: typer.Typer) -> None:
     app.command("list")(list_cmd)
 
 
+def _importable(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _plugin_requires(spec: str) -> tuple[tuple[str, ...], str | None]:
+    """A plugin package's declared ``REQUIRES`` and ``EXTRA`` (its light ``__init__`` only is imported)."""
+    package = spec.partition(":")[0].partition(".")[0]
+    if package == "votabench" or not _importable(package):
+        return (), None
+    try:
+        mod = importlib.import_module(package)
+    except Exception:  # a broken plugin is reported by its own module check
+        return (), None
+    return tuple(getattr(mod, "REQUIRES", ())), getattr(mod, "EXTRA", None)
+
+
 def _registry_rows(reg: Any) -> list[tuple[str, str, str]]:
     """(name, target, status) without importing the targets: heavy plugins stay unloaded."""
     rows = []
@@ -22,12 +41,16 @@ def _registry_rows(reg: Any) -> list[tuple[str, str, str]]:
         if spec is None:
             obj = reg.get(name)
             spec = f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', '?')}"
-        module = spec.partition(":")[0]
-        try:
-            found = importlib.util.find_spec(module) is not None
-        except (ImportError, ValueError):
-            found = False
-        rows.append((name, spec, "[green]module found[/]" if found else "[yellow]not installed[/]"))
+        requires, extra = reg.requires(name)
+        if not requires:
+            requires, extra = _plugin_requires(spec)
+        missing = [m for m in (spec.partition(":")[0], *requires) if not _importable(m)]
+        if not missing:
+            status = "[green]available[/]"
+        else:
+            how = f" (pip install 'votabench\\[{extra}]')" if extra else ""  # a bare [ would open rich markup
+            status = f"[yellow]not installed: {', '.join(missing)}{how}[/]"
+        rows.append((name, spec, status))
     return rows
 
 
