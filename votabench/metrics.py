@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from votabench.data.models import LABEL_ORDER, TYPE_LABELS
+from votabench.wording import plural
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -319,11 +320,11 @@ def counts_line(summary: Mapping[str, Any]) -> str:
     """One line with the counts a reader checks first."""
     parts = [
         f"{summary.get('n_success', 0)}/{summary.get('n_episodes', 0)} episodes succeeded",
-        f"{summary.get('n_invalid_outputs', 0)} invalid outputs",
-        f"{summary.get('n_crashed', 0)} crashed episodes",
+        plural(summary.get("n_invalid_outputs", 0), "invalid output"),
+        plural(summary.get("n_crashed", 0), "crashed episode"),
     ]
     if summary.get("n_without_expert_length"):
         parts.append(f"{summary['n_without_expert_length']} without L* (left out of PL)")
     if summary.get("n_duplicate_records"):
-        parts.append(f"{summary['n_duplicate_records']} duplicate records ignored")
+        parts.append(f"{plural(summary['n_duplicate_records'], 'duplicate record')} ignored")
     return ", ".join(parts)

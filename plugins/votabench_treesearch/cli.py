@@ -101,7 +101,7 @@ def collect_cmd(
     from votabench_treesearch.config import SearchConfig
     from votabench_treesearch.search import TreeSearchCollector
 
-    console = Console()
+    console = Console(stderr=True)  # progress, hints and errors; stdout keeps only the summary table
     cfg = SearchConfig(
         k=k,
         temperature=temperature,
@@ -153,7 +153,7 @@ def collect_cmd(
         # Finished episodes are already on disk (the log line is the commit point); nothing else to save.
         console.print(f"[yellow]interrupted[/]: rerun the same command with --resume to continue {out}")
         raise typer.Exit(130) from None
-    print_summary(console, summary, out)
+    print_summary(Console(), summary, out, log=console)
     if llamafactory:
         from votabench_treesearch.llamafactory import export
 
@@ -212,7 +212,8 @@ def _run_with_progress(
         progress.stop()
 
 
-def print_summary(console: Any, s: dict, out: Path) -> None:
+def print_summary(console: Any, s: dict, out: Path, log: Any = None) -> None:
+    """The summary table on ``console``; the error count on ``log`` (default: the same console)."""
     from rich.table import Table
 
     t = Table(title=f"tree-search collection: {out}", show_header=False)
@@ -240,7 +241,7 @@ def print_summary(console: Any, s: dict, out: Path) -> None:
     t.add_row("nodes per search second", f"{rate:.0f}" if rate >= 100 else f"{rate:.3g}")
     console.print(t)
     if s["errors"]:
-        console.print(
+        (log or console).print(
             f"[red]{len(s['errors'])} episode(s) failed with an error[/]; see {out}/collect/episodes.jsonl"
         )
 

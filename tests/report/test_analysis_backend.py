@@ -54,7 +54,7 @@ def test_dependency(episode):
     reasons = [e.reason for e in classify_episode(rec).errors]
     # The backend records its own reasons (it saw the true state); the analysis reports them verbatim.
     assert [s.reason for s in rec.steps if not s.success and s.kind == "executed"] == reasons
-    assert "closed Fridge" in reasons[0] and "microwave is open" in reasons[3]
+    assert "closed fridge" in reasons[0] and "microwave is open" in reasons[3]
 
 
 def test_affordance(episode):

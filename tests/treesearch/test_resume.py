@@ -44,15 +44,15 @@ def test_killed_then_resumed_gives_every_episode_once(collection: Path, tmp_path
     running = proc.poll() is None
     if running:
         os.kill(proc.pid, sig)
-    stdout, _ = proc.communicate(timeout=60)
+    _, stderr = proc.communicate(timeout=60)  # hints go to stderr, stdout keeps the summary table
     assert running, "the collection finished before it could be interrupted; raise LIMIT"
     if sig == signal.SIGINT:
-        assert proc.returncode == 130 and "--resume" in stdout
+        assert proc.returncode == 130 and "--resume" in stderr
     n_before = len(read_jsonl(log))
     assert 0 < n_before < LIMIT
 
     r = run_collect(out, "--resume")
-    assert f"{n_before} episode(s) already recorded" in r.stdout
+    assert f"{n_before} episode(s) already recorded" in r.stderr
     assert_same_data(collection, out)
 
 

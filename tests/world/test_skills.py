@@ -56,7 +56,7 @@ def test_pick_up_inside_closed_container_names_the_container(kitchen):
     be.step("find a mug")
     r = be.step("pick up the mug")
     assert r.message == "Mug is not visible because it is in Cabinet"
-    assert r.info["category"] == "dependency" and "closed Cabinet" in r.info["reason"]
+    assert r.info["category"] == "dependency" and "closed cabinet" in r.info["reason"]
     assert be.step("open the cabinet").success
     assert be.step("pick up the mug").success
 
@@ -308,6 +308,6 @@ def test_degenerate_texts_fail_cleanly(kitchen, text):
 def test_goal_report_names_the_failed_condition(kitchen):
     be, _ = backend_for(list(KITCHEN), episode=make_episode(obj="Apple", parent="Fridge"))
     rep = be.goal_report()
-    assert rep["success"] is False and rep["failed"] == ["a Apple is in a Fridge"]
+    assert rep["success"] is False and rep["failed"] == ["an apple is in a fridge"]
     steps(be, "find an apple", "pick up the apple", "find a fridge", "open the fridge", "put down the apple")
     assert be.goal_report()["success"] and be.goal_satisfied()

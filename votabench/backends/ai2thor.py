@@ -33,7 +33,8 @@ from typing import TYPE_CHECKING, Any
 
 from votabench.backends.base import Observation, StepResult
 from votabench.errors import VotabenchError
-from votabench.world.facts import ithor_name, prompt_object_words
+from votabench.wording import a_an
+from votabench.world.facts import ithor_name, natural_word, prompt_object_words
 
 if TYPE_CHECKING:
     from votabench.data.models import Episode
@@ -545,6 +546,10 @@ def _closest_visible(objs: list[dict[str, Any]], name: str, near: dict[str, floa
     return min(cands, key=lambda o: sum((o["position"][a] - near[a]) ** 2 for a in ("x", "y", "z")))
 
 
+def _a(obj_type: str | None) -> str:
+    return a_an(natural_word(obj_type or ""))
+
+
 def _goal_conditions(
     ep: _Episode, objs: list[dict[str, Any]], inventory: list[dict[str, Any]]
 ) -> list[tuple[str, bool, str]]:
@@ -556,11 +561,11 @@ def _goal_conditions(
     in_r = {p["objectId"] for p in P if any(p["objectId"] in (r.get("receptacleObjectIds") or []) for r in R)}
     out: list[tuple[str, bool, str]] = []
     if g.sliced:
-        out.append(("slice exists", any("Sliced" in p["objectId"] for p in P), f"a {target} exists"))
+        out.append(("slice exists", any("Sliced" in p["objectId"] for p in P), f"{_a(target)} exists"))
     tt = ep.episode.task_type
     if tt == "look_at_obj_in_light":
         held = inventory[0]["objectId"] if inventory else None
-        out.append(("holding object", held in {p["objectId"] for p in P}, f"holding a {target}"))
+        out.append(("holding object", held in {p["objectId"] for p in P}, f"holding {_a(target)}"))
         lamp_on = any(
             g.toggle
             and g.toggle in o["objectId"]
@@ -569,9 +574,9 @@ def _goal_conditions(
             and o.get("visible")
             for o in objs
         )
-        out.append(("lamp on and visible", lamp_on, f"a {g.toggle} is on and visible"))
+        out.append(("lamp on and visible", lamp_on, f"{_a(g.toggle)} is on and visible"))
     elif tt == "pick_and_place_simple":
-        out.append(("object in receptacle", bool(in_r), f"a {target} in a {g.parent}"))
+        out.append(("object in receptacle", bool(in_r), f"{_a(target)} in {_a(g.parent)}"))
     elif tt == "pick_and_place_with_movable_recep":
         M = [o for o in objs if g.mrecep and g.mrecep in o["objectId"] and o.get("pickupable")]
         r_ids = {r["objectId"] for r in R}
@@ -580,20 +585,21 @@ def _goal_conditions(
             return any(p["objectId"] in (m.get("receptacleObjectIds") or []) for p in P)
 
         out.append(
-            ("object in movable receptacle", any(contains_p(m) for m in M), f"a {target} in a {g.mrecep}")
+            ("object in movable receptacle", any(contains_p(m) for m in M), f"{_a(target)} in {_a(g.mrecep)}")
         )
         out.append(
             (
                 "movable receptacle in receptacle",
                 any(m["objectId"] in (r.get("receptacleObjectIds") or []) for m in M for r in R),
-                f"a {g.mrecep} in a {g.parent}",
+                f"{_a(g.mrecep)} in {_a(g.parent)}",
             )
         )
         out.append(
             (
                 "same movable receptacle holds object and stands in receptacle",
                 any(contains_p(m) and r_ids & set(m.get("parentReceptacles") or []) for m in M),
-                f"one {g.mrecep} with the {target}, standing in a {g.parent}",
+                f"one {natural_word(g.mrecep or '')} with the {natural_word(target)}, "
+                f"standing in {_a(g.parent)}",
             )
         )
     else:
@@ -603,7 +609,9 @@ def _goal_conditions(
             "pick_clean_then_place_in_recep": ("cleaned", ep.cleaned),
         }[tt]
         done = {p["objectId"] for p in P if p["objectId"] in state[1]}
-        out.append(("object in receptacle", bool(in_r), f"a {target} in a {g.parent}"))
-        out.append((f"object {state[0]}", bool(done), f"a {target} {state[0]}"))
-        out.append((f"same object {state[0]} and placed", bool(done & in_r), f"one {target} both"))
+        out.append(("object in receptacle", bool(in_r), f"{_a(target)} in {_a(g.parent)}"))
+        out.append((f"object {state[0]}", bool(done), f"{_a(target)} {state[0]}"))
+        out.append(
+            (f"same object {state[0]} and placed", bool(done & in_r), f"one {natural_word(target)} both")
+        )
     return out

@@ -261,13 +261,13 @@ def register(app: typer.Typer) -> None:
             all_train = load_episodes("train")
             train_eps = all_train if train < 0 else all_train[:: max(1, len(all_train) // train)][:train]
         total = len(episodes) * len(seed_list) + len(train_eps or [])
-        console = Console()
+        console, log = Console(), Console(stderr=True)  # results on stdout; progress and hints on stderr
         with Progress(
             TextColumn("[bold]fidelity"),
             BarColumn(),
             MofNCompleteColumn(),
             TimeRemainingColumn(),
-            console=console,
+            console=log,
             transient=True,
         ) as progress:
             task = progress.add_task("episodes", total=total)
@@ -336,4 +336,4 @@ def register(app: typer.Typer) -> None:
         if json_out is not None:
             json_out.parent.mkdir(parents=True, exist_ok=True)
             json_out.write_text(json.dumps(report, indent=1))
-            console.print(f"report written to {json_out}")
+            log.print(f"report written to {json_out}")

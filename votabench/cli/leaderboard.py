@@ -96,6 +96,7 @@ def validate_cmd(
     """Check schema and consistency: counts match the splits, overall = aggregate of the types, ranges."""
     from votabench.leaderboard.checks import validate
     from votabench.submission import SubmissionError, load_submission
+    from votabench.wording import plural
 
     con = _console()
     failed = 0
@@ -110,11 +111,8 @@ def validate_cmd(
         report = validate(sub, str(path))
         if report.ok:
             if not quiet:
-                extra = (
-                    f" ({len(report.acknowledged)} published inconsistencies acknowledged)"
-                    if report.acknowledged
-                    else ""
-                )
+                n_ack = len(report.acknowledged)
+                extra = f" ({plural(n_ack, 'published inconsistency')} acknowledged)" if n_ack else ""
                 con.print(f"ok   {path}{extra}", markup=False)
             continue
         failed += 1

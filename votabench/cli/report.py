@@ -39,27 +39,29 @@ def report_cmd(
 
     from votabench import metrics
     from votabench.report import build_comparison, build_report
+    from votabench.wording import plural
 
-    console = Console()
+    console, log = Console(), Console(stderr=True)  # the table on stdout; status, notes, hints on stderr
     if len(run_dirs) > 1:
         if out is None:
             raise typer.BadParameter("give --out DIR to compare several runs", param_hint="--out")
-        with console.status(f"Reporting on {len(run_dirs)} runs …"):
+        with log.status(f"Reporting on {len(run_dirs)} runs …"):
             path, results = build_comparison(run_dirs, out, n_trajectories=trajectories, plots=plots)
         rows = [(r.name, r.summary) for r in results]
         console.print(metrics.rich_table(rows, title=f"{len(results)} runs"))
         for r in results:
-            _print_notes(console, r)
-        console.print(f"[green]wrote[/] {path} and {len(results)} reports")
+            _print_notes(log, r)
+        log.print(f"[green]wrote[/] {path} and {plural(len(results), 'report')}")
         return
-    with console.status(f"Reporting on {run_dirs[0]} …"):
+    with log.status(f"Reporting on {run_dirs[0]} …"):
         res = build_report(run_dirs[0], out, n_trajectories=trajectories, plots=plots)
     title = f"{res.name}: {res.summary['n_episodes']} episodes"
     console.print(metrics.rich_table(res.summary, name=res.name, title=title))
-    console.print(metrics.counts_line(res.summary))
-    _print_notes(console, res)
-    console.print(
-        f"[green]wrote[/] {res.markdown} ({len(res.plots)} plots, {len(res.trajectories)} trajectory strips)"
+    log.print(metrics.counts_line(res.summary))
+    _print_notes(log, res)
+    log.print(
+        f"[green]wrote[/] {res.markdown} ({plural(len(res.plots), 'plot')}, "
+        f"{plural(len(res.trajectories), 'trajectory strip')})"
     )
 
 

@@ -13,6 +13,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from votabench.wording import a_an
+from votabench.world.facts import natural_word as word
 from votabench.world.state import ABSENT, HELD, ON, PICKUP, RECEPTACLE, TOGGLEABLE, Layout, WorldState
 
 if TYPE_CHECKING:
@@ -65,7 +67,7 @@ class InReceptacle(Condition):
     recs: frozenset[int]
 
     def surface(self) -> str:
-        return f"a {self.what} is in a {self.where}"
+        return f"{a_an(word(self.what))} is in {a_an(word(self.where))}"
 
     def verify(self, state: WorldState) -> bool:
         return any(inside(state, p, self.recs) for p in self.objs)
@@ -77,7 +79,7 @@ class SliceExists(Condition):
     objs: tuple[int, ...]
 
     def surface(self) -> str:
-        return f"a {self.what} exists (it has been sliced)"
+        return f"{a_an(word(self.what))} exists (it has been sliced)"
 
     def verify(self, state: WorldState) -> bool:
         return bool(_exists(state, self.objs))
@@ -92,7 +94,7 @@ class Marked(Condition):
     objs: tuple[int, ...]
 
     def surface(self) -> str:
-        return f"a {self.what} is {self.mark}"
+        return f"{a_an(word(self.what))} is {self.mark}"
 
     def verify(self, state: WorldState) -> bool:
         m = getattr(state, self.mark)
@@ -110,7 +112,7 @@ class MarkedAndIn(Condition):
     recs: frozenset[int]
 
     def surface(self) -> str:
-        return f"the same {self.what} is {self.mark} and in a {self.where}"
+        return f"the same {word(self.what)} is {self.mark} and in {a_an(word(self.where))}"
 
     def verify(self, state: WorldState) -> bool:
         m = getattr(state, self.mark)
@@ -123,7 +125,7 @@ class Held(Condition):
     objs: frozenset[int]
 
     def surface(self) -> str:
-        return f"a {self.what} is held"
+        return f"{a_an(word(self.what))} is held"
 
     def verify(self, state: WorldState) -> bool:
         return state.held in self.objs
@@ -135,7 +137,7 @@ class LampOnVisible(Condition):
     lamps: tuple[int, ...]
 
     def surface(self) -> str:
-        return f"a {self.what} is on and visible"
+        return f"{a_an(word(self.what))} is on and visible"
 
     def verify(self, state: WorldState) -> bool:
         room = state.rules.lamp_visibility == "room"
@@ -154,7 +156,7 @@ class StackedIn(Condition):
     recs: frozenset[int]
 
     def surface(self) -> str:
-        return f"one {self.mrecep} holds a {self.what} and is in a {self.where}"
+        return f"one {word(self.mrecep)} holds {a_an(word(self.what))} and is in {a_an(word(self.where))}"
 
     def verify(self, state: WorldState) -> bool:
         for m in self.movs:

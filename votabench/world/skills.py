@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Protocol
 
+from votabench.wording import a_an
 from votabench.world import facts
 from votabench.world.state import (
     ABSENT,
@@ -35,6 +36,12 @@ from votabench.world.state import (
     WorldState,
     floor_at,
 )
+
+
+def _a(obj_type: str) -> str:
+    """``an apple slice`` for ``AppleSliced``: reasons name objects as a person would."""
+    return a_an(facts.natural_word(obj_type))
+
 
 SKILLS = ("find", "pick up", "put down", "open", "close", "turn on", "turn off", "slice")
 ACTION_LIST = (*SKILLS, "done")
@@ -171,7 +178,7 @@ def select(
 def _not_here(state: WorldState, i: int) -> str:
     cp = state.closed_parent(i)
     if cp >= 0:
-        return f"it is inside the closed {state.layout.types[cp]}"
+        return f"it is inside the closed {facts.natural_word(state.layout.types[cp])}"
     return "it is not at the agent's place (find it first)"
 
 
@@ -260,9 +267,9 @@ def _put_attempt(state: WorldState, r: int) -> str:
     if not state.visible(r):
         return "dependency:" + _not_here(state, r)
     if f & OPENABLE and not state.bits[r] & OPEN:
-        return f"dependency:the {lay.types[r]} is closed"
+        return f"dependency:the {facts.natural_word(lay.types[r])} is closed"
     if state.rules.put_requires_fit and not facts.fits(lay.types[held], lay.types[r]):
-        return f"affordance:a {lay.types[held]} does not fit in a {lay.types[r]}"
+        return f"affordance:{_a(lay.types[held])} does not fit in {_a(lay.types[r])}"
     return ""
 
 
@@ -325,7 +332,7 @@ def _open_close(state: WorldState, step: ParsedStep, opening: bool) -> Outcome:
             verb,
             T,
             "affordance",
-            f"a {lay.types[i]} cannot be {'opened' if opening else 'closed'}",
+            f"{_a(lay.types[i])} cannot be {'opened' if opening else 'closed'}",
         )
     if not state.visible(i):
         return Outcome(False, fail, verb, T, "dependency", _not_here(state, i))
@@ -337,7 +344,7 @@ def _open_close(state: WorldState, step: ParsedStep, opening: bool) -> Outcome:
             verb,
             T,
             "redundant",
-            f"the {lay.types[i]} is already {'open' if is_open else 'closed'}",
+            f"the {facts.natural_word(lay.types[i])} is already {'open' if is_open else 'closed'}",
         )
     if opening:
         state.bits[i] |= OPEN
@@ -385,7 +392,12 @@ def _toggle(state: WorldState, step: ParsedStep, on: bool) -> Outcome:
         return Outcome(False, fail, verb, T, "dependency", _not_here(state, i))
     if bool(state.bits[i] & ON) == on:
         return Outcome(
-            False, fail, verb, T, "redundant", f"the {lay.types[i]} is already {'on' if on else 'off'}"
+            False,
+            fail,
+            verb,
+            T,
+            "redundant",
+            f"the {facts.natural_word(lay.types[i])} is already {'on' if on else 'off'}",
         )
     t = lay.types[i]
     if on and t == "Microwave" and state.rules.microwave_requires_closed and state.bits[i] & OPEN:
@@ -445,7 +457,7 @@ def _slice(state: WorldState, step: ParsedStep) -> Outcome:
     lay = state.layout
     fail = "Slice action failed"
     if not lay.flags[i] & SLICEABLE:
-        return Outcome(False, fail, "slice", T, "affordance", f"a {lay.types[i]} cannot be sliced")
+        return Outcome(False, fail, "slice", T, "affordance", f"{_a(lay.types[i])} cannot be sliced")
     if not state.visible(i):
         return Outcome(False, fail, "slice", T, "dependency", _not_here(state, i))
     if state.loc[i] == HELD:
