@@ -6,6 +6,7 @@ import json
 import re
 import shutil
 import subprocess
+from html import unescape as html_unescape
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -168,15 +169,70 @@ def test_page_renders_rows_and_sorts_in_chromium(tmp_path: Path) -> None:
     assert names == sorted(names)
 
 
+# Measures the page as laid out, then scrolls every table frame to its right end and measures again;
+# the numbers land in <pre id="measure"> for --dump-dom. Injected into a copy of the page only.
+_MEASURE_JS = """<script>
+(function(){
+  var out = {viewport: window.innerWidth, page: document.documentElement.scrollWidth, frames: []};
+  document.querySelectorAll('.wrap').forEach(function(w){
+    var t = w.querySelector('table'), heads = t.tHead.rows[1].cells, last = heads[heads.length - 1];
+    var name = t.tBodies[0].rows[0].querySelector('td.name'), rank = t.tBodies[0].rows[0].cells[0];
+    var f = {overflowX: getComputedStyle(w).overflowX, client: w.clientWidth, scroll: w.scrollWidth,
+             frameLeft: w.getBoundingClientRect().left, frameRight: w.getBoundingClientRect().right,
+             lastRight: last.getBoundingClientRect().right, nameLeft: name.getBoundingClientRect().left,
+             rankLeft: rank.getBoundingClientRect().left};
+    w.scrollLeft = w.scrollWidth;
+    window.scrollTo(0, window.scrollY + name.getBoundingClientRect().top - 200);  // hit tests need the viewport
+    var r = name.getBoundingClientRect(), hit = document.elementFromPoint(r.left + 4, r.top + r.height / 2);
+    f.scrolledBy = w.scrollLeft;
+    f.scrolledLastRight = last.getBoundingClientRect().right;
+    f.scrolledNameLeft = r.left;
+    f.scrolledRankLeft = rank.getBoundingClientRect().left;
+    f.nameOnTop = !!hit && name.contains(hit);
+    out.frames.push(f);
+  });
+  window.scrollTo(0, 0);
+  var pre = document.createElement('pre'); pre.id = 'measure'; pre.textContent = JSON.stringify(out);
+  document.body.appendChild(pre);
+})();
+</script></body>"""
+
+WIDTHS = (800, 1400, 1920)
+
+
 @pytest.mark.browser
 @needs_chromium
-def test_page_screenshot(tmp_path: Path) -> None:
-    """Writes artifacts/leaderboard/index.png (git-ignored) for a person to look at."""
-    shot = REPO / "artifacts" / "leaderboard" / "index.png"
+@pytest.mark.parametrize("width", WIDTHS)
+def test_page_fits_or_scrolls_in_its_frame_with_the_method_column_in_view(tmp_path: Path, width: int) -> None:
+    """Screenshots at three widths (artifacts/leaderboard/index-<width>.png, git-ignored, for a person to
+    look at); nothing is clipped: a table fits its frame or scrolls inside it, and the rank and method
+    columns stay visible and on top after scrolling to the right end."""
+    page = tmp_path / "measure.html"
+    page.write_text((LEADERBOARD / "index.html").read_text().replace("</body>", _MEASURE_JS, 1))
+    res = _chromium(tmp_path, f"--window-size={width},1000", "--dump-dom", page.as_uri())
+    m = json.loads(html_unescape(res.stdout.split('<pre id="measure">', 1)[1].split("</pre>", 1)[0]))
+    assert m["viewport"] == width
+    assert m["page"] <= width, "the page itself scrolls sideways: a table overflows its frame"
+    assert len(m["frames"]) == 2  # seen and unseen
+    for f in m["frames"]:
+        fits = f["scroll"] <= f["client"]
+        if width >= 1400:
+            assert fits, f"at {width} px the table needs {f['scroll']} px but its frame has {f['client']}"
+        if fits:
+            assert f["lastRight"] <= f["frameRight"] + 0.5 and f["scrolledBy"] == 0
+            continue
+        assert f["overflowX"] in ("auto", "scroll")
+        assert f["lastRight"] > f["frameRight"]  # before scrolling, Overall PL is out of view ...
+        assert f["scrolledBy"] > 0 and f["scrolledLastRight"] <= f["frameRight"] + 0.5  # ... and reachable
+        # The rank and method columns did not move with the scroll and nothing is drawn over them.
+        assert abs(f["scrolledRankLeft"] - f["rankLeft"]) < 0.5 and f["rankLeft"] >= f["frameLeft"] - 0.5
+        assert abs(f["scrolledNameLeft"] - f["nameLeft"]) < 0.5 and f["nameOnTop"]
+
+    shot = REPO / "artifacts" / "leaderboard" / f"index-{width}.png"
     shot.parent.mkdir(parents=True, exist_ok=True)
     shot.unlink(missing_ok=True)
-    _chromium(
-        tmp_path, "--window-size=1500,1800", f"--screenshot={shot}", (LEADERBOARD / "index.html").as_uri()
-    )
+    # The screenshot shows the scrolled state (the injected script scrolls), so at 800 px the sticky
+    # columns can be seen beside the Overall column.
+    _chromium(tmp_path, f"--window-size={width},1000", f"--screenshot={shot}", page.as_uri())
     data = shot.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 50_000
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 30_000

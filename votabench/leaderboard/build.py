@@ -155,9 +155,14 @@ body{margin:0;padding:28px 32px;color:var(--fg);
 h1{font-size:22px;margin:0 0 6px}
 h2{font-size:17px;margin:28px 0 8px}
 p.lead{margin:0 0 14px;color:var(--muted);max-width:1100px}
-.wrap{overflow-x:auto}
-table{border-collapse:collapse;font-variant-numeric:tabular-nums;white-space:nowrap}
-th,td{padding:5px 8px;border-bottom:1px solid var(--line)}
+.wrap{overflow-x:auto;max-width:100%}
+table{border-collapse:separate;border-spacing:0;font-variant-numeric:tabular-nums;white-space:nowrap}
+th,td{padding:5px 6px;border-bottom:1px solid var(--line)}
+.stick{position:sticky;z-index:1;background:#fff}
+thead .stick{background:var(--head);z-index:2}
+.rank{left:0;width:2.6em;min-width:2.6em;max-width:2.6em}
+.stick.name{left:2.6em;box-shadow:inset -1px 0 0 var(--line)}
+@media (max-width:900px){body{padding:16px 12px}}
 thead th{background:var(--head);font-weight:600;text-align:center;border-bottom:1px solid var(--line)}
 thead tr.types th{border-bottom:none}
 th.grp{border-left:2px solid #fff}
@@ -244,7 +249,12 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
             f'id="{split}-{col}" title="sort by {_esc(text)}">{_esc(text)}</button></th>'
         )
 
-    head1 = ['<th rowspan="2">#</th>', sort_th("method", "Method", "str"), sort_th("source", "Source", "str")]
+    # The rank and method columns stay in view when a narrow window scrolls the table sideways.
+    head1 = [
+        '<th rowspan="2" class="stick rank">#</th>',
+        sort_th("method", "Method", "str", "stick name"),
+        sort_th("source", "Source", "str"),
+    ]
     head1 = [h.replace("<th ", '<th rowspan="2" ', 1) if i else h for i, h in enumerate(head1)]
     head1 += [f'<th colspan="2" class="grp">{_esc(lab.replace(" & ", "&"))}</th>' for lab in labels]
     head2 = [
@@ -270,8 +280,8 @@ def _html_table(split: str, rows: list[Entry], refs: dict[tuple[str, str], tuple
             )
         tag = ' <span class="badge">baseline</span>' if s.baseline else ""
         cells = [
-            f'<td class="rank">{rank}</td>',
-            f'<td class="name" data-col="method" data-v="{_esc(s.label)}" title="{_esc(s.name)}">'
+            f'<td class="rank stick">{rank}</td>',
+            f'<td class="name stick" data-col="method" data-v="{_esc(s.label)}" title="{_esc(s.name)}">'
             f"{_esc(s.label)}{tag}</td>",
             f'<td data-col="source" data-v="{_esc(s.source)}">{source}</td>',
         ]
