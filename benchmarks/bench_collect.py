@@ -6,7 +6,7 @@ processes, rendered image observations of the expanded nodes in one process, and
 candidate rendered (``--render all``, what a judge that looks at images needs). Prints one Markdown
 table and, with ``--json``, writes the numbers.
 
-    .venv/bin/python benchmarks/bench_collect.py --limit 200 --workers 2
+    python benchmarks/bench_collect.py --limit 200 --workers 2
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ request after a fixed latency (standing in for a model server), at several ``con
 Part 2, ``hf``: one ``act`` over N lanes with the tiny VLM and images, batched (one ``generate``) versus
 one lane per call. Part 3: ``parse_response`` throughput. Ratios are measured side by side in one run.
 
-    .venv/bin/python benchmarks/bench_models.py --lanes 32 --latency 0.05 --repeat 3
+    python benchmarks/bench_models.py --lanes 32 --latency 0.05 --repeat 3
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ HTTP VLM policy sends). Part 2 replays the upstream expert plans on the symbolic
 ``observation="none" | "text" | "image"``: what images cost per step end to end.
 Prints tables; docs/performance.md (## Rendering) records them.
 
-    .venv/bin/python benchmarks/bench_render.py [--episodes 60] [--repeat 5]
+    python benchmarks/bench_render.py [--episodes 60] [--repeat 5]
 """
 
 from __future__ import annotations

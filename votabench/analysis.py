@@ -56,9 +56,9 @@ _BACKEND_CATEGORY = {
     "dependency": DEPENDENCY,
     "redundant": INEFFICIENT,
 }
-MAX_OUTPUTS = 25  # the reference evaluator's limit of planner outputs (SEMANTICS.md §B.3)
+MAX_OUTPUTS = 25  # the reference evaluator's limit of planner outputs (``alfred_evaluator_former.py``)
 
-# Skill prefixes in the evaluator's dispatch order (SEMANTICS.md §C.3).
+# Skill prefixes in the evaluator's dispatch order (docs/semantics.md §2).
 SKILLS: tuple[str, ...] = ("find", "pick up", "put down", "open", "close", "turn on", "turn off", "slice")
 _STATE_CHANGING = frozenset({"pick up", "put down", "open", "close", "turn on", "turn off", "slice", "drop"})
 _LAMPS = frozenset({"DeskLamp", "FloorLamp"})

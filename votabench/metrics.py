@@ -8,7 +8,7 @@ Definitions (docs/metrics.md has the long version):
   length without ``done`` (the episode's ``expert_length``) and ``L`` is the number of executed
   non-``done`` planner outputs (invalid outputs count: the evaluator executes them and they fail).
   This is the per-episode form of the paper's ``PL = SR · L*/max(L*, L̂)``; the reference code does not
-  compute PL at all (SEMANTICS.md §B.5). Episodes without an ``L*`` (train split) are left out of PL
+  compute PL at all (docs/metrics.md). Episodes without an ``L*`` (train split) are left out of PL
   only, and counted in ``n_without_expert_length``.
 
 Records may be dicts (lines of ``episodes.jsonl``) or objects (pydantic ``EpisodeRecord``): fields are

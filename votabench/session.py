@@ -1,6 +1,6 @@
 """The reference evaluator's loop rules, in one place: the env and the runner both drive episodes with it.
 
-Rules (SEMANTICS.md §B.3-B.5), per planner output:
+Rules (the reference's ``alfred_evaluator_former.py``; docs/metrics.md), per planner output:
 
 1. Every output counts toward the limit of ``MAX_OUTPUTS`` (25), ``done`` and invalid ones included.
 2. An output whose step text contains the substring ``done`` ends the episode and is not executed.

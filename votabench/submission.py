@@ -33,7 +33,7 @@ LEADERBOARD_SPLITS: tuple[str, ...] = ("seen", "unseen")
 # Refuse bigger files before parsing them (a full two-split submission with random-length sequences is
 # well under 1 MB; 4 MiB leaves room for verbose model outputs without inviting memory abuse).
 MAX_SUBMISSION_BYTES = 4 * 1024 * 1024
-# The evaluator stops after 25 planner outputs (SEMANTICS.md B.3), so a longer sequence cannot be real.
+# The evaluator stops after 25 planner outputs (its loop), so a longer sequence cannot be real.
 MAX_OUTPUTS_PER_EPISODE = 25
 MAX_STEP_CHARS = 500
 

@@ -22,7 +22,7 @@ from votabench_treesearch.config import SearchConfig
 
 
 def is_done(step: str) -> bool:
-    """The evaluator stops on the substring ``done`` anywhere in the step (SEMANTICS §B.3)."""
+    """The evaluator stops on the substring ``done`` anywhere in the step (``alfred_evaluator_former.py``)."""
     return "done" in step
 
 

@@ -1,4 +1,4 @@
-"""The built episode set matches the paper and the reference evaluator's data (SEMANTICS.md §A)."""
+"""The built episode set matches the paper and the reference evaluator's data (docs/data.md)."""
 
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ def test_anomalies_are_recorded_exactly():
         split, eid = a["where"].split(":")
         e = get_episode(eid, split)
         assert e.expert_length > 25 and a["detail"] == f"{e.expert_length} steps > 25 ({e.type_label})"
-        assert e.type_label in ("Heat & Place", "Cool & Place")  # SEMANTICS §A: heat <= 28, cool <= 26
+        assert e.type_label in ("Heat & Place", "Cool & Place")  # upstream plans: heat <= 28, cool <= 26
     at_limit = [a for a in an if a["kind"] == "plan-at-step-limit"]
     assert len(at_limit) == 3 and all(a["where"].startswith("unseen:") for a in at_limit)
 

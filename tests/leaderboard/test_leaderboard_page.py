@@ -182,7 +182,7 @@ _MEASURE_JS = """<script>
              lastRight: last.getBoundingClientRect().right, nameLeft: name.getBoundingClientRect().left,
              rankLeft: rank.getBoundingClientRect().left};
     w.scrollLeft = w.scrollWidth;
-    window.scrollTo(0, window.scrollY + name.getBoundingClientRect().top - 200);  // hit tests need the viewport
+    window.scrollTo(0, window.scrollY + name.getBoundingClientRect().top - 200);  // hit tests: in view
     var r = name.getBoundingClientRect(), hit = document.elementFromPoint(r.left + 4, r.top + r.height / 2);
     f.scrolledBy = w.scrollLeft;
     f.scrolledLastRight = last.getBoundingClientRect().right;

@@ -1,4 +1,4 @@
-"""Response parsing as the reference planner does it (SEMANTICS.md §C.2), and the retry flow."""
+"""Response parsing as the reference planner does it (docs/models.md), and the retry flow."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The loop rules of the reference evaluator, on the real symbolic backend (SEMANTICS.md §B.3)."""
+"""The loop rules of the reference evaluator, on the real symbolic backend (its episode loop)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The skills' reference behaviour (SEMANTICS §C.3, §D): messages, instance choice, effects, rule flags."""
+"""The skills' reference behaviour (docs/semantics.md §2): messages, instance choice, effects, rule flags."""
 
 from __future__ import annotations
 

@@ -3,8 +3,9 @@
 .. warning::
    **Untested against a live simulator.** votabench's CI and development machines have no display,
    no GPU and no AI2-THOR build, so this module has only been exercised up to the point where it
-   needs ``ai2thor`` (the clear errors below are tested). It follows SEMANTICS.md §B and §D rule by
-   rule; please report any divergence you observe with a live ``ai2thor==2.1.0``.
+   needs ``ai2thor`` (the clear errors below are tested). It follows the reference's
+   ``alfred_evaluator_former.py`` and ``thor_connector.py`` rule by rule; please report any divergence
+   you observe with a live ``ai2thor==2.1.0``.
 
 Requirements, beyond votabench itself:
 
@@ -12,13 +13,13 @@ Requirements, beyond votabench itself:
   display (or ``x_display=``) and the Unity build that ai2thor downloads on first start;
 * ALFRED's per-trial ``traj_data.json`` files (``json_2.1.0/<split>/<task>/traj_data.json``, from the
   ALFRED release), given as ``alfred_data=DIR`` or ``$VOTABENCH_ALFRED_DATA``. They hold the initial
-  object poses, toggles and agent pose that the pinned VoTa-Bench files lack (SEMANTICS.md §A).
+  object poses, toggles and agent pose that the pinned VoTa-Bench files lack (docs/data.md).
 
-Per episode (§B.1): reset to ``FloorPlan<n>``, take the Object List from that reset event, restore the
-trial's scene (object poses, toggles, dirty-and-empty flag), run its ``init_action``, precompute the
-reachable positions. Steps are dispatched by prefix like the reference (§C.3) and return its exact
-messages (§D.8); goal conditions are ALFRED's (§E.3) over THOR metadata with the sticky
-heated/cooled/cleaned sets (§E.2).
+Per episode (as the reference's loop does): reset to ``FloorPlan<n>``, take the Object List from that
+reset event, restore the trial's scene (object poses, toggles, dirty-and-empty flag), run its
+``init_action``, precompute the reachable positions. Steps are dispatched by prefix like the reference
+(``thor_connector.py``) and return its exact messages; goal conditions are ALFRED's (``env/tasks.py``)
+over THOR metadata with the sticky heated/cooled/cleaned sets (``env/thor_env.py``).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ SCREEN_SIZE = 300
 
 _SKILL_LIST = "find, pick up, put down, open, close, turn on, turn off, slice"
 _PREFIXES = ("find ", "pick up ", "put down ", "open ", "close ", "turn on ", "turn off ", "slice ", "drop")
-# The agent moves the reference makes before each PutObject retry (§D.3, j = 1..6); j = 0 moves nothing.
+# The agent moves the reference makes before each PutObject retry (j = 1..6); j = 0 moves nothing.
 _PUT_PERTURBATIONS: tuple[tuple[str, ...], ...] = (
     (),
     ("LookUp", "LookUp"),
@@ -60,7 +61,7 @@ _PUT_PERTURBATIONS: tuple[tuple[str, ...], ...] = (
     ("MoveLeft",) * 8,
     ("MoveRight",) * 4,
 )
-# Moves between the up-to-4 OpenObject tries (§D.4): back, then right, then left twice.
+# Moves between the up-to-4 OpenObject tries (thor_connector.py): back, then right, then left twice.
 _OPEN_RETRY_MOVES: tuple[tuple[str, ...], ...] = ((), ("MoveBack",), ("MoveRight",), ("MoveLeft", "MoveLeft"))
 
 
@@ -113,7 +114,7 @@ class _Episode:
     object_words: tuple[str, ...]
     reachable: list[dict[str, float]] = field(default_factory=list)
     cur_receptacle: str | None = None
-    sliced: bool = False  # the reference never resets it across episodes (§B.1); we keep it per run
+    sliced: bool = False  # the reference never resets it across episodes; we keep it per run
     heated: set[str] = field(default_factory=set)
     cooled: set[str] = field(default_factory=set)
     cleaned: set[str] = field(default_factory=set)
@@ -174,7 +175,7 @@ class AI2ThorBackend:
         traj = load_traj_data(episode, self.alfred_data)  # fail before starting Unity when data is missing
         c = self.controller
         event = c.reset(f"FloorPlan{episode.scene}")
-        words = self._object_words(event)  # from the reset event, before restore_scene (§B.2)
+        words = self._object_words(event)  # from the reset event, before restore_scene (as the reference)
         scene = traj["scene"]
         self._do(
             action="Initialize",
@@ -207,9 +208,9 @@ class AI2ThorBackend:
         self._history.append(text)
         ep.steps += 1
         if not text.startswith(("put down ", "open ")):
-            ep.cur_receptacle = None  # before the dispatch, invalid steps included (§D.0)
+            ep.cur_receptacle = None  # before the dispatch, invalid steps included (thor_connector.py)
         if not text.startswith(_PREFIXES):
-            # The reference asserts here (§C.3); the session treats "invalid" like that exception.
+            # The reference asserts here; the session treats "invalid" like that exception.
             message = f"Unsupported step {text!r}: expected a skill ({_SKILL_LIST}) followed by an object"
             return self._result(
                 message, info={"invalid": True, "reason": "not a skill the evaluator can dispatch"}
@@ -218,7 +219,7 @@ class AI2ThorBackend:
         try:
             message = self._dispatch(text, info)
         except _ReferenceRaised as e:
-            # The reference's executor raised (§B.3): the session repeats the previous feedback.
+            # The reference's executor raised: the session repeats the previous feedback.
             return self._result(str(e), info={"raised": True, "reason": str(e)}, ok=False)
         return self._result(message, info=info)
 
@@ -226,7 +227,7 @@ class AI2ThorBackend:
         return bool(self.goal_report()["success"])
 
     def goal_report(self) -> dict[str, Any]:
-        """ALFRED's goal conditions for the task type (§E.3), in the symbolic backend's shape:
+        """ALFRED's goal conditions for the task type (``env/tasks.py``), in the symbolic backend's shape:
         ``{"success", "conditions": [{"condition", "ok", "needs"}], "failed": [condition, ...]}``."""
         ep = self._require_episode()
         conds = [
@@ -281,7 +282,7 @@ class AI2ThorBackend:
         return inv[0] if inv else None
 
     def _object_words(self, event: Any) -> tuple[str, ...]:
-        # Object names ("Apple_3c8e...") rather than types, as the reference does (§B.2); sorted.
+        # Object names ("Apple_3c8e...") rather than types, as the reference's loop does; sorted.
         return prompt_object_words([o["name"].split("_")[0] for o in event.metadata["objects"]])
 
     def _reachable_positions(self) -> list[dict[str, float]]:
@@ -313,13 +314,13 @@ class AI2ThorBackend:
         feedback = "success " if success else f"failed because {message}"
         return StepResult(success, message, feedback, self._observation(feedback), info)
 
-    # ---------------------------------------------------------------------------------- skills (§D)
+    # ---------------------------------------------------------------------- skills (thor_connector.py)
 
     def _dispatch(self, text: str, info: dict[str, Any]) -> str:
         ep = self._require_episode()
         if text.startswith("find "):
             word = text.replace("find a ", "").replace("find an ", "").replace("find ", "")
-            ep.cur_receptacle = word  # set even if the find fails (§D.0)
+            ep.cur_receptacle = word  # set even if the find fails (thor_connector.py)
             return self._find(ithor_name(word))
         if text.startswith("pick up "):
             return self._pick(ithor_name(_strip_verb(text, "pick up")))
@@ -327,7 +328,7 @@ class AI2ThorBackend:
             if ep.cur_receptacle is None:
                 return self._drop()
             message = self._put(ithor_name(ep.cur_receptacle))
-            if len(message) > 16:  # the reference's fallback: a long failure message means drop (§D.3)
+            if len(message) > 16:  # the reference's fallback: a long failure message means drop
                 info["put_fallback"] = message
                 return self._drop()
             return message
@@ -340,7 +341,7 @@ class AI2ThorBackend:
         if text.startswith("turn off "):
             return self._toggle(ithor_name(_strip_verb(text, "turn off")), on=False)
         if text.startswith("slice "):
-            ep.sliced = self._sliced_run = True  # set whether or not the slice succeeds (§D.6)
+            ep.sliced = self._sliced_run = True  # set whether or not the slice succeeds (thor_connector.py)
             return self._slice(ithor_name(_strip_verb(text, "slice")))
         return self._drop()  # "drop": implemented by the reference, not in the Action List
 
@@ -355,7 +356,7 @@ class AI2ThorBackend:
         prefer_visible: bool = False,
         prefer_sliced: bool = False,
     ) -> list[dict[str, Any]]:
-        """Instances whose id prefix is ``name`` (any case), best reference score (§D.0) first."""
+        """Instances whose id prefix is ``name`` (any case), best reference score first."""
         objs = self._objects()
         by_id = {o["objectId"]: o for o in objs}
         scored = []
@@ -481,7 +482,7 @@ class AI2ThorBackend:
         oid = cands[0]["objectId"]
         if not self._ok(self._do(action="CloseObject", objectId=oid)):
             return "Close action failed"
-        if "Fridge" in oid:  # §E.2: contents of the first Fridge count as cooled
+        if "Fridge" in oid:  # thor_env.py: contents of the first Fridge count as cooled
             self._require_episode().cooled |= set(_first_contents(self._objects(), "Fridge"))
         return ""
 
@@ -498,7 +499,7 @@ class AI2ThorBackend:
             self._require_episode().heated |= set(_first_contents(self._objects(), "Microwave"))
         if on and "Faucet" in oid:
             basin = _closest_visible(self._objects(), "SinkBasin", cands[0]["position"])
-            if basin is None:  # ALFRED raises "No closest SinkBasin found!" here (§E.2)
+            if basin is None:  # ALFRED raises "No closest SinkBasin found!" here (``thor_env.py``)
                 raise _ReferenceRaised("No closest SinkBasin found!")
             self._require_episode().cleaned |= set(basin.get("receptacleObjectIds") or [])
         return ""
@@ -553,7 +554,7 @@ def _a(obj_type: str | None) -> str:
 def _goal_conditions(
     ep: _Episode, objs: list[dict[str, Any]], inventory: list[dict[str, Any]]
 ) -> list[tuple[str, bool, str]]:
-    """ALFRED's goal conditions (§E.3) with its substring matching (§E.1)."""
+    """ALFRED's goal conditions (``env/tasks.py``) with its substring matching."""
     g = ep.episode.goal
     target = g.object_target
     P = [o for o in objs if target in o["objectId"] and o.get("pickupable")]

@@ -1,4 +1,4 @@
-"""Planner response parsing, as the reference planner does it (SEMANTICS.md §C.2), plus its retries.
+"""Planner response parsing, as the reference planner does it (docs/models.md), plus its retries.
 
 ``parse_response`` is pure and never raises: any text gives a :class:`ParsedStep` whose ``step`` is the
 skill text to execute (``"pick up apple"``, ``"done"``) or ``""`` with an ``error`` saying why, and whose
@@ -157,7 +157,7 @@ _INT = re.compile(r"\d+")
 
 
 def extract_score(text: str | None) -> float | None:
-    """A judge's goal-progress score, as the reference extracts it (SEMANTICS.md §H).
+    """A judge's goal-progress score, as the reference extracts it (docs/collect.md).
 
     The first ``[n]``, else the mean of all integers, else None. One refinement: an ``[n]`` right after
     ``Goal Progress Score`` wins, so an answer that first quotes the scale (``[1] ... [5]``) is read right.

@@ -1,6 +1,6 @@
 """Planner and judge prompts, as plain text: the three modes of the reference planner, in our own words.
 
-The structure and fields follow the reference planner (SEMANTICS.md §C.1): one user message per step
+The structure and fields follow the reference planner (docs/models.md): one user message per step
 holding the latest image and this text. Modes:
 
 * ``zero-shot``: instructions, ``Main Goal``, ``Previous Step Details``, ``Action List``, ``Object List``,

@@ -1,4 +1,4 @@
-"""Goal conditions per task type as a small algebra (ALFRED ``tasks.py`` semantics, SEMANTICS §E).
+"""Goal conditions per task type as a small algebra (ALFRED ``tasks.py`` semantics, docs/semantics.md §3).
 
 Each :class:`Condition` has a text ``surface()`` and a pure ``verify(state) -> bool``; a :class:`Goal` is
 the conjunction the reference counts (success iff every condition holds, on the final state). Object

@@ -2,7 +2,7 @@
 deterministically.
 
 The data give per scene only object *types* and the static receptacle instances with the agent's
-interaction poses; where things start is synthesised here (SEMANTICS §A, §G.1):
+interaction poses; where things start is synthesised here (docs/semantics.md §4, §7):
 
 * Every static receptacle instance is a *place*. A sink basin, its sink and its faucet share one place
   (likewise a bathtub). Static receptacles a scene lists as a type but without an instance (garbage cans,

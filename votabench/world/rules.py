@@ -1,4 +1,4 @@
-"""Rule flags: one named decision for each behaviour the reference evaluator leaves open (SEMANTICS §I).
+"""Rule flags: one named decision for each behaviour the reference evaluator leaves open (semantics.md §6).
 
 ``Rules()`` (the ``"reference"`` preset) reproduces the reference evaluator as closely as a symbolic world
 can; the other presets change single decisions. docs/semantics.md gives the reason for every default.

@@ -1,4 +1,4 @@
-"""The 8 skills with the reference evaluator's behaviour (SEMANTICS §C.3, §D): parsing, instance choice,
+"""The 8 skills with the reference evaluator's behaviour (docs/semantics.md §2): parsing, instance choice,
 reach, effects and the exact messages.
 
 :func:`execute` runs one step text on a :class:`WorldState` and returns an :class:`Outcome`. It never
