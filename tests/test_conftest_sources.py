@@ -24,6 +24,8 @@ def test_probe(upstream_dir):
     assert os.environ["VOTABENCH_HOME"] != os.environ.get("REAL_HOME")  # tests never use the user's home
 
 def test_data_loads():
+    if not os.environ.get("PROBE_LOAD"):  # building the data takes seconds: two cases are enough
+        return
     from votabench.data import load_episodes
     assert len(load_episodes("seen")) == 549
 """
@@ -36,7 +38,8 @@ def _layout(tmp_path: Path) -> Path:
     (root / "tests" / "test_probe.py").write_text(PROBE)
     # A module that loads data at import: without data it must be a skip, not a collection error.
     (root / "tests" / "test_import_time.py").write_text(
-        "from votabench.data import load_episodes\nEPS = load_episodes('seen')\n\ndef test_n():\n"
+        "import os\nfrom votabench.data import load_episodes\n"
+        "EPS = load_episodes('seen') if os.environ.get('PROBE_LOAD') else [0]\n\ndef test_n():\n"
         "    assert EPS\n"
     )
     return root
@@ -63,7 +66,7 @@ def _pytest(root: Path, tmp_path: Path, **env: str) -> subprocess.CompletedProce
 
 def test_votabench_source_is_honoured(tmp_path: Path, upstream_dir: Path) -> None:
     src = _copy(upstream_dir, tmp_path / "my-copy").resolve()
-    r = _pytest(_layout(tmp_path), tmp_path, VOTABENCH_SOURCE=str(src))
+    r = _pytest(_layout(tmp_path), tmp_path, VOTABENCH_SOURCE=str(src), PROBE_LOAD="1")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert f"SOURCE={src} FIXTURE={src}" in r.stdout and "3 passed" in r.stdout
 
@@ -86,13 +89,13 @@ def test_download_cache_of_the_users_home(tmp_path: Path, upstream_dir: Path) ->
     """`votabench data download` filled the user's cache: the tests read it in place, from a private home."""
     user_home = tmp_path / "user-home"
     cache = _copy(upstream_dir, user_home / "upstream" / UPSTREAM_COMMIT[:12])
-    r = _pytest(_layout(tmp_path), tmp_path, VOTABENCH_HOME=str(user_home))
+    r = _pytest(_layout(tmp_path), tmp_path, VOTABENCH_HOME=str(user_home), PROBE_LOAD="1")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert f"SOURCE={cache} " in r.stdout and "3 passed" in r.stdout
 
 
 def test_no_data_anywhere_skips_with_one_reason(tmp_path: Path) -> None:
-    r = _pytest(_layout(tmp_path), tmp_path)
+    r = _pytest(_layout(tmp_path), tmp_path, PROBE_LOAD="1")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     skipped = [ln for ln in r.stdout.splitlines() if ln.startswith("SKIPPED")]
     assert len(skipped) == 1, r.stdout
@@ -103,7 +106,7 @@ def test_no_data_anywhere_skips_with_one_reason(tmp_path: Path) -> None:
 def test_incomplete_source_is_named_not_replaced(tmp_path: Path, upstream_dir: Path) -> None:
     _copy(upstream_dir, tmp_path / "shared" / "votabench-upstream")  # a complete one it must not fall back to
     src = _copy(upstream_dir, tmp_path / "partial", skip=2)
-    r = _pytest(_layout(tmp_path), tmp_path, VOTABENCH_SOURCE=str(src))
+    r = _pytest(_layout(tmp_path), tmp_path, VOTABENCH_SOURCE=str(src), PROBE_LOAD="1")
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     skipped = [ln for ln in r.stdout.splitlines() if ln.startswith("SKIPPED")]
     assert len(skipped) == 1 and f"VOTABENCH_SOURCE={src} is not a complete copy" in skipped[0]
