@@ -8,7 +8,7 @@ Definitions (docs/metrics.md has the long version):
   length without ``done`` (the episode's ``expert_length``) and ``L`` is the number of executed
   non-``done`` planner outputs (invalid outputs count: the evaluator executes them and they fail).
   This is the per-episode form of the paper's ``PL = SR · L*/max(L*, L̂)``; the reference code does not
-  compute PL at all (SEMANTICS.md §B.5). Episodes without an ``L*`` (train split) are left out of PL
+  compute PL at all (docs/metrics.md). Episodes without an ``L*`` (train split) are left out of PL
   only, and counted in ``n_without_expert_length``.
 
 Records may be dicts (lines of ``episodes.jsonl``) or objects (pydantic ``EpisodeRecord``): fields are
@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from votabench.data.models import LABEL_ORDER, TYPE_LABELS
+from votabench.wording import plural
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -319,11 +320,11 @@ def counts_line(summary: Mapping[str, Any]) -> str:
     """One line with the counts a reader checks first."""
     parts = [
         f"{summary.get('n_success', 0)}/{summary.get('n_episodes', 0)} episodes succeeded",
-        f"{summary.get('n_invalid_outputs', 0)} invalid outputs",
-        f"{summary.get('n_crashed', 0)} crashed episodes",
+        plural(summary.get("n_invalid_outputs", 0), "invalid output"),
+        plural(summary.get("n_crashed", 0), "crashed episode"),
     ]
     if summary.get("n_without_expert_length"):
         parts.append(f"{summary['n_without_expert_length']} without L* (left out of PL)")
     if summary.get("n_duplicate_records"):
-        parts.append(f"{summary['n_duplicate_records']} duplicate records ignored")
+        parts.append(f"{plural(summary['n_duplicate_records'], 'duplicate record')} ignored")
     return ", ".join(parts)

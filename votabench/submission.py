@@ -50,7 +50,7 @@ MAX_SUBMISSION_BYTES = 4 * 1024 * 1024
 # before any value is built, so that hostile files fail with one line instead of RecursionError.
 MAX_DEPTH = 32
 MAX_NUMBER_CHARS = 40
-# The evaluator stops after 25 planner outputs (SEMANTICS.md B.3), so a longer sequence cannot be real.
+# The evaluator stops after 25 planner outputs (its loop), so a longer sequence cannot be real.
 MAX_OUTPUTS_PER_EPISODE = 25
 MAX_STEP_CHARS = 500
 MAX_EPISODES_PER_SPLIT = 5000

@@ -12,6 +12,8 @@ from typing import Annotated, Any
 
 import typer
 
+from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
+
 
 def register(app: typer.Typer) -> None:
     app.command(
@@ -48,10 +50,11 @@ def collect_cmd(
         "collect-out"
     ),
     limit: Annotated[int | None, typer.Option(min=1, help="Only the first N episodes of the split.")] = None,
-    types: Annotated[
-        list[str] | None, typer.Option(help="Task types (label or ALFRED name); repeatable.")
+    types: Annotated[list[str] | None, typer.Option("--types", help=TYPES_HELP)] = None,
+    episodes: Annotated[list[str] | None, typer.Option("--episodes", help=EPISODES_HELP)] = None,
+    episode_alias: Annotated[
+        list[str] | None, typer.Option("--episode", hidden=True, help="Old spelling of --episodes.")
     ] = None,
-    episodes: Annotated[list[str] | None, typer.Option("--episode", help="Episode ids; repeatable.")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes (episodes in parallel).")] = 1,
     resume: Annotated[
         bool, typer.Option(help="Continue a collection in --out, skipping recorded episodes.")
@@ -98,7 +101,7 @@ def collect_cmd(
     from votabench_treesearch.config import SearchConfig
     from votabench_treesearch.search import TreeSearchCollector
 
-    console = Console()
+    console = Console(stderr=True)  # progress, hints and errors; stdout keeps only the summary table
     cfg = SearchConfig(
         k=k,
         temperature=temperature,
@@ -130,7 +133,9 @@ def collect_cmd(
     if judge_base_url is not None:
         judge_args["base_url"] = judge_base_url
 
-    eps = load_episodes(split, types=types, ids=episodes)
+    eps = load_episodes(
+        split, types=selected_types(types), ids=episode_ids([*(episodes or []), *(episode_alias or [])])
+    )
     if limit is not None:
         eps = eps[:limit]
     collector = TreeSearchCollector(
@@ -148,7 +153,7 @@ def collect_cmd(
         # Finished episodes are already on disk (the log line is the commit point); nothing else to save.
         console.print(f"[yellow]interrupted[/]: rerun the same command with --resume to continue {out}")
         raise typer.Exit(130) from None
-    print_summary(console, summary, out)
+    print_summary(Console(), summary, out, log=console)
     if llamafactory:
         from votabench_treesearch.llamafactory import export
 
@@ -207,7 +212,8 @@ def _run_with_progress(
         progress.stop()
 
 
-def print_summary(console: Any, s: dict, out: Path) -> None:
+def print_summary(console: Any, s: dict, out: Path, log: Any = None) -> None:
+    """The summary table on ``console``; the error count on ``log`` (default: the same console)."""
     from rich.table import Table
 
     t = Table(title=f"tree-search collection: {out}", show_header=False)
@@ -235,7 +241,7 @@ def print_summary(console: Any, s: dict, out: Path) -> None:
     t.add_row("nodes per search second", f"{rate:.0f}" if rate >= 100 else f"{rate:.3g}")
     console.print(t)
     if s["errors"]:
-        console.print(
+        (log or console).print(
             f"[red]{len(s['errors'])} episode(s) failed with an error[/]; see {out}/collect/episodes.jsonl"
         )
 

@@ -42,8 +42,12 @@ def submit(
     label: str | None = typer.Option(None, help="Row name in the tables (default: MODEL + METHOD)."),
     model: str | None = typer.Option(None, help="Model (default: the policy's model option or name)."),
     method: str | None = typer.Option(None, help="Method, e.g. zero-shot, ICL, SFT, D²PO."),
-    base_model: str | None = typer.Option(None, "--base-model"),
-    notes: str | None = typer.Option(None),
+    base_model: str | None = typer.Option(
+        None,
+        "--base-model",
+        help="The model a fine-tuned method started from, e.g. Qwen2-VL-7B-Instruct (recorded).",
+    ),
+    notes: str | None = typer.Option(None, help="Free text kept in the submission file (setup, caveats)."),
     baseline: bool = typer.Option(
         False, "--baseline", help="Mark the row as a reference point (oracle, replay, random)."
     ),
@@ -103,6 +107,7 @@ def validate_cmd(
     """Check schema and consistency: counts match the splits, overall = aggregate of the types, ranges."""
     from votabench.leaderboard.checks import validate
     from votabench.submission import SubmissionError, load_submission
+    from votabench.wording import plural
 
     con = _console()
     failed = 0
@@ -119,7 +124,8 @@ def validate_cmd(
             if not quiet or report.flags:
                 notes = [*report.flags]
                 if report.acknowledged:
-                    notes.append(f"{len(report.acknowledged)} published inconsistencies acknowledged")
+                    n_ack = len(report.acknowledged)
+                    notes.append(f"{plural(n_ack, 'published inconsistency')} acknowledged")
                 extra = f" ({'; '.join(notes)})" if notes else ""
                 con.print(f"ok   {path}{extra}", markup=False)
             continue
