@@ -99,7 +99,18 @@ class SymbolicBackend:
         return world
 
     def step(self, skill_text: str) -> StepResult:
+        """Execute one skill text. All or nothing: if anything raises (a bug, the renderer running out of
+        memory), the world and its step count are restored, so they stay in step with the session's."""
         state = self._require()
+        snap, last_step = state.snapshot(), self._last_step
+        try:
+            return self._step(state, skill_text)
+        except BaseException:
+            state.restore(snap)
+            self._last_step = last_step
+            raise
+
+    def _step(self, state: WorldState, skill_text: str) -> StepResult:
         state.n_steps += 1
         out = execute(state, skill_text)
         if out.exception:

@@ -12,6 +12,7 @@ randomness: the same state and step give the same pixels (for a given Pillow bui
 
 from __future__ import annotations
 
+import math
 import zlib
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -84,13 +85,27 @@ def _text_w(draw: ImageDraw.ImageDraw, text: str, font: Any) -> float:
 
 
 def fit_text(draw: ImageDraw.ImageDraw, text: str, font: Any, width: float) -> str:
-    """``text`` cut with an ellipsis to fit ``width`` pixels."""
+    """``text`` cut with an ellipsis to fit ``width`` pixels: the longest prefix that fits with ``…``.
+
+    Found by bisection over the prefix length (a step text can be 4,096 characters: measuring one
+    prefix per character was quadratic, a minute per frame). The text is capped at ``2·width + 2``
+    characters before anything is measured: printable characters are at least half a pixel wide at the
+    smallest size drawn, so no more than that could be shown.
+    """
     text = " ".join(text.split())  # one line: a raw step text may hold newlines, which textlength rejects
-    if _text_w(draw, text, font) <= width:
+    cap = 2 * max(0, math.ceil(width)) + 2
+    if len(text) > cap:
+        text = text[:cap]
+    elif _text_w(draw, text, font) <= width:
         return text
-    while text and _text_w(draw, text + "…", font) > width:
-        text = text[:-1]
-    return text + "…"
+    lo, hi = 0, len(text)  # the longest k with text[:k] + "…" fitting; 0 if none does
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if _text_w(draw, text[:mid] + "…", font) <= width:
+            lo = mid
+        else:
+            hi = mid - 1
+    return text[:lo] + "…"
 
 
 @lru_cache(maxsize=512)
