@@ -4,6 +4,8 @@ Definitions (docs/metrics.md has the long version):
 
 * **SR** = 100 · successes / episodes. Every recorded episode is in the denominator, crashed ones
   included (the reference evaluator silently dropped episodes whose first step raised; we do not).
+  **sr_reference_compatible** is the SR the reference would print: the episodes it drops (records with
+  ``dropped_by_reference``) are left out of numerator and denominator (``n_dropped_by_reference``).
 * **PL** = 100 · mean over episodes of ``success · L* / max(L*, L)``, where ``L*`` is the expert plan
   length without ``done`` (the episode's ``expert_length``) and ``L`` is the number of executed
   non-``done`` planner outputs (invalid outputs count: the evaluator executes them and they fail).
@@ -138,6 +140,12 @@ def n_invalid_outputs(record: Any) -> int:
     return sum(1 for s in _steps(record) if is_invalid_step(s))
 
 
+def is_dropped_by_reference(record: Any) -> bool:
+    """An episode the reference evaluator would leave out of its results (its first step or its parser
+    raised); the session marks it ``dropped_by_reference``."""
+    return field_of(record, "dropped_by_reference", default=False) is True
+
+
 def is_crashed(record: Any) -> bool:
     """An episode that ended on an exception (policy, backend or timeout) recorded in ``error``."""
     return bool(field_of(record, "error"))
@@ -153,10 +161,17 @@ class _Acc:
     n_invalid: int = 0
     n_crashed: int = 0
     steps: int = 0
+    n_dropped: int = 0  # by the reference evaluator
+    n_success_kept: int = 0  # successes among the episodes the reference keeps
 
     def add(self, record: Any) -> None:
         self.n += 1
-        self.n_success += bool(field_of(record, "success", default=False))
+        success = bool(field_of(record, "success", default=False))
+        self.n_success += success
+        if is_dropped_by_reference(record):
+            self.n_dropped += 1
+        else:
+            self.n_success_kept += success
         pl = episode_pl(record, self.pl_length)
         if pl is not None:
             self.pl_sum += pl
@@ -166,6 +181,7 @@ class _Acc:
         self.steps += path_length(record, self.pl_length)
 
     def as_dict(self) -> dict[str, Any]:
+        kept = self.n - self.n_dropped
         return {
             "n": self.n,
             "n_success": self.n_success,
@@ -174,6 +190,8 @@ class _Acc:
             "n_invalid_outputs": self.n_invalid,
             "n_crashed": self.n_crashed,
             "mean_steps": self.steps / self.n if self.n else None,
+            "sr_reference_compatible": 100.0 * self.n_success_kept / kept if kept else None,
+            "n_dropped_by_reference": self.n_dropped,
         }
 
 
@@ -208,6 +226,8 @@ def summarize(records: Iterable[Any], pl_length: str = "executed") -> dict[str, 
         "n_invalid_outputs": o["n_invalid_outputs"],
         "n_crashed": o["n_crashed"],
         "mean_steps": o["mean_steps"],
+        "sr_reference_compatible": o["sr_reference_compatible"],
+        "n_dropped_by_reference": o["n_dropped_by_reference"],
         "n_without_expert_length": overall.n - overall.n_pl,
         "n_duplicate_records": n_dup,
         "pl_length": pl_length,
@@ -324,6 +344,13 @@ def counts_line(summary: Mapping[str, Any]) -> str:
     ]
     if summary.get("n_without_expert_length"):
         parts.append(f"{summary['n_without_expert_length']} without L* (left out of PL)")
+    if summary.get("n_dropped_by_reference"):
+        n_drop = summary["n_dropped_by_reference"]
+        kept = summary.get("n_episodes", 0) - n_drop
+        parts.append(
+            f"{n_drop} that the reference evaluator would drop "
+            f"(reference-compatible SR {_fmt(summary.get('sr_reference_compatible'))} over the other {kept})"
+        )
     if summary.get("n_duplicate_records"):
         parts.append(f"{summary['n_duplicate_records']} duplicate records ignored")
     return ", ".join(parts)

@@ -24,8 +24,11 @@ SCHEMA_VERSION = 1
 # Why an episode ended. "done": the planner said done; "step_limit": 25 planner outputs;
 # "first_step_invalid": the first output was invalid (the reference drops such episodes, we count them
 # as failures); "error": the policy or the backend raised; "timeout": a policy call or the episode ran
-# past its time limit.
-EndReason = Literal["done", "step_limit", "first_step_invalid", "error", "timeout", "interrupted"]
+# past its time limit; "parser_crash": the reference's parser raised on an answer (`Action: []`) and,
+# under rules empty_brackets="drop", the episode ended there as the reference ends it.
+EndReason = Literal[
+    "done", "step_limit", "first_step_invalid", "error", "timeout", "interrupted", "parser_crash"
+]
 StepKind = Literal["executed", "done", "invalid"]
 
 

@@ -516,6 +516,14 @@ def _markdown(
         "with L the executed non-`done` steps (docs/metrics.md).",
         "",
     ]
+    if "sr_reference_compatible" in summary:
+        ref_sr = summary["sr_reference_compatible"]
+        lines += [
+            f"Reference-compatible SR: {'–' if ref_sr is None else f'{ref_sr:.2f}'} (the "
+            f"{summary.get('n_dropped_by_reference', 0)} episodes that the reference evaluator drops from "
+            "its results left out; the SR above counts them as failures).",
+            "",
+        ]
     ends = Counter(str(r.get("end_reason", "unknown")) for r in run.records)
     if ends:
         lines += [

@@ -4,16 +4,22 @@ Rules (SEMANTICS.md §B.3-B.5), per planner output:
 
 1. Every output counts toward the limit of ``MAX_OUTPUTS`` (25), ``done`` and invalid ones included.
 2. An output whose step text contains the substring ``done`` ends the episode and is not executed.
-3. Any other output is executed by the backend. Its feedback is ``"success "`` or
+3. Any other output is executed by the backend, its text as it is (not stripped: the reference's
+   prefix dispatch sees ``" find apple"`` as no skill). Its feedback is ``"success "`` or
    ``"failed because <message>"``. An invalid output (empty or unsupported text, an unparsable
    response, a policy error) is one the reference evaluator's executor raised on: the prompt then shows
-   the previous step's feedback again (``rules.exception_feedback="stale"``).
+   the previous step's feedback again (``rules.exception_feedback="stale"``), while the observation is
+   the current state (whatever the step changed before it raised).
    On the very first output the reference's exception escapes and the episode is dropped from the SR
    denominator. votabench ends the episode there too, but keeps it as a failure
    (``end_reason="first_step_invalid"``); under ``rules.first_step_exception="drop"`` the record also
-   says ``dropped_by_reference`` so the reference's denominator can be recomputed.
-4. L is the number of executed or attempted non-``done`` outputs (invalid ones included).
-5. Success is the goal check on the final state, once, after ``done`` or the limit.
+   says ``dropped_by_reference`` so the reference's denominator can be recomputed
+   (``sr_reference_compatible`` in the summary).
+4. An answer the reference's parser raises on (``Action: []``, a null answer) drops the episode there
+   too: the record says ``dropped_by_reference``; under ``rules.empty_brackets="drop"`` the episode ends
+   at once (``end_reason="parser_crash"``), else the value counts as missing and the episode goes on.
+5. L is the number of executed or attempted non-``done`` outputs (invalid ones included).
+6. Success is the goal check on the final state, once, after ``done`` or the limit.
 """
 
 from __future__ import annotations
@@ -34,12 +40,13 @@ if TYPE_CHECKING:
 MAX_OUTPUTS = 25
 
 
-def _parse_raw(text: str, object_words: tuple[str, ...]) -> tuple[str, str | None]:
-    """The step text of a raw model response, with the parser's error (None when it parsed)."""
+def _parse_raw(text: str, object_words: tuple[str, ...]) -> tuple[str, str | None, bool]:
+    """The step text of a raw model response, the parser's error (None when it parsed), and whether the
+    reference's parser would have raised on it."""
     from votabench.policies.parsing import parse_response
 
     parsed = parse_response(text, object_words)
-    return parsed.step, parsed.error
+    return parsed.step, parsed.error, parsed.reference_crash
 
 
 def looks_like_response(text: str) -> bool:
@@ -71,6 +78,7 @@ class EpisodeSession:
     observation: Observation | None = field(init=False, default=None)
     end_reason: EndReason | None = field(init=False, default=None)
     error: str | None = field(init=False, default=None)
+    reference_parser_crash: bool = field(init=False, default=False)
     env_s: float = field(init=False, default=0.0)
     _success: bool | None = field(init=False, default=None)
     _goal_failures: list[str] = field(init=False, default_factory=list)
@@ -109,6 +117,7 @@ class EpisodeSession:
         self.env_s += time.perf_counter() - t0
         self.steps, self.history = [], []
         self.end_reason, self.error, self._success, self._goal_failures = None, None, None, []
+        self.reference_parser_crash = False
         return self.observation
 
     def step(self, action: str | PolicyOutput | None, policy_s: float | None = None) -> SessionStep:
@@ -123,18 +132,33 @@ class EpisodeSession:
         prev_feedback = self.history[-1].feedback if self.history else prev.feedback
 
         # A policy error makes the output unusable whatever text came with it: nothing is executed but
-        # the empty step, which fails as the reference's executor does.
-        step, parse_error = ("" if out.error else out.step.strip()), out.error
-        if not step and out.raw and out.error is None:
-            step, parse_error = _parse_raw(out.raw, self.object_words)
+        # the empty step, which fails as the reference's executor does. A step text is executed as it is,
+        # unstripped, as the reference dispatches it (" find apple" is no skill; "find " finds nothing).
+        step, parse_error = ("" if out.error else out.step), out.error
+        crash = bool(out.meta.get("reference_parser_crash"))  # flagged by a policy's own parse
+        if not step.strip() and out.raw and out.error is None:
+            step, parse_error, crashed = _parse_raw(out.raw, self.object_words)
+            crash = crash or crashed
         elif looks_like_response(step):
             out.raw = out.raw or step
-            step, parse_error = _parse_raw(step, self.object_words)
+            step, parse_error, crashed = _parse_raw(step, self.object_words)
+            crash = crash or crashed
+        if crash:
+            self.reference_parser_crash = True  # the reference evaluator would drop this episode
+        parser_drop = crash and self.rule_set.empty_brackets == "drop"
 
         kind: StepKind
         raised = False  # the reference's executor would have raised on this output
         info: dict[str, Any] = {}
-        if "done" in step:  # the reference's substring rule: "done apple" and "undone" stop too
+        if parser_drop:
+            # The reference's parser raised before anything was executed: the episode ends here.
+            kind, success, feedback, obs = "invalid", False, "", prev
+            message = (
+                "the reference evaluator's parser raises on this answer (an empty bracketed Action or "
+                "Object, or no text) and drops the episode"
+            )
+            parse_error = parse_error or message
+        elif "done" in step:  # the reference's substring rule: "done apple" and "undone" stop too
             kind, success, message, feedback, obs = "done", True, "", "", prev
         else:
             t0 = time.perf_counter()
@@ -153,8 +177,9 @@ class EpisodeSession:
             feedback = result.feedback
             raised = invalid or bool(info.get("raised") or info.get("exception"))
             if raised and self.rule_set.exception_feedback == "stale":
-                feedback = prev_feedback  # the executor raised; the evaluator kept the previous result
-                obs = prev
+                # The executor raised: the evaluator kept the previous result (the feedback), but its next
+                # frame is of the current state (a faucet turned on before the error stays on).
+                feedback = prev_feedback
             elif raised:
                 feedback = f"failed because {message}"
         obs = dataclasses.replace(obs, feedback=feedback, step_index=index + 1)
@@ -167,7 +192,7 @@ class EpisodeSession:
             success=bool(success) and kind != "invalid",
             message=message,
             feedback=feedback,
-            counted=kind != "done",
+            counted=kind != "done" and not parser_drop,  # L: what the backend executed
             category=info.get("category"),
             reason=info.get("reason") or None,
             policy_meta=dict(out.meta),
@@ -180,6 +205,8 @@ class EpisodeSession:
 
         if kind == "done":
             self._end("done")
+        elif parser_drop:
+            self._end("parser_crash")
         elif raised and index == 0:
             self._end("first_step_invalid")
         elif self.n_outputs >= self.max_outputs:
@@ -196,7 +223,7 @@ class EpisodeSession:
 
     def _end(self, reason: EndReason) -> None:
         self.end_reason = reason
-        if reason == "first_step_invalid":
+        if reason in ("first_step_invalid", "parser_crash"):
             self._success = False
             return
         t0 = time.perf_counter()
@@ -204,6 +231,13 @@ class EpisodeSession:
         if not self._success:
             self._goal_failures = _goal_failures(self.backend)
         self.env_s += time.perf_counter() - t0
+
+    @property
+    def dropped_by_reference(self) -> bool:
+        """The reference evaluator would leave this episode out of its results (and its SR denominator):
+        its first step raised (under ``first_step_exception="drop"``), or its parser raised on an answer."""
+        first = self.end_reason == "first_step_invalid" and self.rule_set.first_step_exception == "drop"
+        return first or self.reference_parser_crash
 
     @property
     def success(self) -> bool:
@@ -228,8 +262,7 @@ class EpisodeSession:
             n_invalid=self.n_invalid,
             end_reason=self.end_reason or "interrupted",
             first_step_invalid=self.end_reason == "first_step_invalid",
-            dropped_by_reference=self.end_reason == "first_step_invalid"
-            and self.rule_set.first_step_exception == "drop",
+            dropped_by_reference=self.dropped_by_reference,
             error=self.error,
             goal_failures=list(self._goal_failures),
             timings={"env_s": round(self.env_s, 6), **(timings or {})},
@@ -238,9 +271,15 @@ class EpisodeSession:
     @staticmethod
     def _as_output(action: str | PolicyOutput | None) -> PolicyOutput:
         if isinstance(action, PolicyOutput):
+            # Coerced here, before anything is executed: a record that fails to build after the backend
+            # stepped would leave the backend one step ahead of the session.
             step = action.step if isinstance(action.step, str) else ""
             meta = action.meta if isinstance(action.meta, dict) else {}
-            return PolicyOutput(step=step, raw=action.raw, meta=meta, error=action.error)
+            raw = action.raw if action.raw is None or isinstance(action.raw, str) else repr(action.raw)
+            error = (
+                action.error if action.error is None or isinstance(action.error, str) else repr(action.error)
+            )
+            return PolicyOutput(step=step, raw=raw, meta=meta, error=error)
         if isinstance(action, str):
             return PolicyOutput(step=action)
         return PolicyOutput(step="", error=f"policy returned {type(action).__name__}, not a step text")

@@ -8,6 +8,7 @@ import pytest
 
 from votabench.data.models import LABEL_ORDER
 from votabench.metrics import (
+    counts_line,
     episode_pl,
     markdown_table,
     path_length,
@@ -70,6 +71,8 @@ def test_summary_hand_computed():
         "n_invalid_outputs": 0,
         "n_crashed": 0,
         "mean_steps": None,
+        "sr_reference_compatible": None,
+        "n_dropped_by_reference": 0,
     }
 
 
@@ -166,3 +169,25 @@ def test_pl_length_outputs_counts_done_too():
     assert summarize([r], pl_length="outputs")["pl"] == pytest.approx(100 * 2 / 3)
     with pytest.raises(ValueError, match="pl_length"):
         summarize([], pl_length="steps")
+
+
+def test_reference_compatible_sr_leaves_out_what_the_reference_drops():
+    recs = [
+        *RECORDS,
+        # first step invalid / parser crash: failures for us, not in the reference's results at all
+        rec("f", PICK, False, [""], 2, end_reason="first_step_invalid", dropped_by_reference=True),
+        rec("g", HEAT, False, ["find apple"], 4, dropped_by_reference=True),
+        rec("h", HEAT, True, ["find apple", "done"], 4, dropped_by_reference=True),  # regen made it
+    ]
+    s = summarize(recs)
+    assert (s["n_episodes"], s["n_success"]) == (8, 4)
+    assert s["sr"] == pytest.approx(50.0)  # the project's SR: every episode in the denominator
+    assert s["n_dropped_by_reference"] == 3
+    assert s["sr_reference_compatible"] == pytest.approx(60.0)  # 3 of the 5 the reference keeps
+    heat = s["by_type"]["Heat & Place"]
+    assert heat["n_dropped_by_reference"] == 2 and heat["sr_reference_compatible"] == pytest.approx(50.0)
+    assert "3 that the reference evaluator would drop (reference-compatible SR 60.00 over the other 5)" in (
+        counts_line(s)
+    )
+    plain = summarize(RECORDS)  # nothing dropped: the two SRs agree and the counts line says nothing more
+    assert plain["sr_reference_compatible"] == plain["sr"] and "reference" not in counts_line(plain)

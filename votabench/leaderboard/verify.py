@@ -148,10 +148,12 @@ def verify(
     res = VerifyResult(sub.name)
     if prov.rule_flags is not None:
         from votabench.leaderboard.submit import rule_flags
+        from votabench.world.rules import FLAGS_SINCE
 
         now = rule_flags(prov.rules) or {}
         for flag in sorted(set(prov.rule_flags) | set(now)):
-            was, is_ = prov.rule_flags.get(flag, "(absent)"), now.get(flag, "(absent)")
+            was = prov.rule_flags.get(flag, FLAGS_SINCE.get(flag, "(absent)"))  # a later flag: its old value
+            is_ = now.get(flag, "(absent)")
             if was != is_:
                 res.differences.append(
                     f"rules {prov.rules!r}: {flag} was {was!r} when the row was produced, is {is_!r} now"

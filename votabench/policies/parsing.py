@@ -24,7 +24,7 @@ from __future__ import annotations
 import re
 import statistics
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 from votabench.policies.prompts import ACTIONS, regen_prompt, remap_prompt
@@ -48,6 +48,9 @@ class ParsedStep:
     reasoning: str | None = None
     retry: Retry | None = None  # the follow-up the reference sends when the answer is unusable
     error: str | None = None  # why the answer is unusable (None when ``step`` is usable)
+    reference_crash: bool = (
+        False  # the reference's parser raises on this answer (see reference_parser_crashes)
+    )
 
     @property
     def ok(self) -> bool:
@@ -62,8 +65,33 @@ def _field(pattern: re.Pattern[str], text: str) -> str | None:
     return (value or "").strip()
 
 
+def reference_parser_crashes(text: str | None) -> bool:
+    """Whether the reference's parser raises on this answer, which drops the whole episode (SEMANTICS §B.3).
+
+    It reads a field as ``(m.group(1) or m.group(2)).strip()``: an empty bracketed value (``Action: []``
+    or ``Object: []``, the first match of the field) has group 1 ``""`` and group 2 None, so ``.strip()``
+    raises; a null answer (no content at all) fails in ``re.search``. The planner call is outside the
+    evaluator's ``try``, so the episode leaves its results. We treat such a value as missing (a regen
+    follow-up), or end the episode as the reference does under ``Rules.empty_brackets="drop"``.
+    """
+    if not isinstance(text, str):
+        return True
+    for pattern in (_ACTION_RE, _OBJECT_RE):
+        m = pattern.search(text)
+        if m is not None and m.group(1) == "":
+            return True
+    return False
+
+
 def parse_response(text: str | None, object_words: Sequence[str]) -> ParsedStep:
     """Parse ``Reasoning:`` / ``Action:`` / ``Object:`` from a planner answer; validate against the lists."""
+    p = _parse_response(text, object_words)
+    if reference_parser_crashes(text):
+        return replace(p, reference_crash=True)
+    return p
+
+
+def _parse_response(text: str | None, object_words: Sequence[str]) -> ParsedStep:
     if not isinstance(text, str):
         return ParsedStep(step="", retry="regen", error="empty response")
     action, obj = _field(_ACTION_RE, text), _field(_OBJECT_RE, text)
@@ -107,8 +135,11 @@ class RetryFlow:
     exchanges: list[dict[str, Any]] = field(init=False, default_factory=list)
     pending: str | None = field(init=False, default=None)  # the follow-up prompt to send, if any
 
+    reference_crash: bool = field(init=False, default=False)  # the reference's parser raised on an answer
+
     def __post_init__(self) -> None:
         self.parsed = parse_response(self.text, self.object_words)
+        self.reference_crash = self.parsed.reference_crash
         self._plan_next(self.text)
 
     def _plan_next(self, last_text: str | None) -> None:
@@ -125,15 +156,17 @@ class RetryFlow:
         if self.pending is None:
             raise RuntimeError("RetryFlow.feed() with no pending follow-up")
         kind = self.parsed.retry
+        prompt = clip_text(self.pending)  # a regen prompt quotes the whole answer, which is recorded already
         if error is not None:
-            self.exchanges.append({"kind": kind, "prompt": self.pending, "error": error})
+            self.exchanges.append({"kind": kind, "prompt": prompt, "error": error})
             self.pending = None  # a transport failure ends the flow; the first parse's verdict stands
             return
         self.parsed = parse_response(answer, self.object_words)
+        self.reference_crash = self.reference_crash or self.parsed.reference_crash
         self.exchanges.append(
             {
                 "kind": kind,
-                "prompt": self.pending,
+                "prompt": prompt,
                 "raw": answer,
                 "step": self.parsed.step,
                 "error": self.parsed.error,
@@ -147,7 +180,19 @@ class RetryFlow:
         out: dict[str, Any] = {"action": p.action, "object": p.object, "reasoning": p.reasoning}
         if self.exchanges:
             out["retries"] = list(self.exchanges)
+        if self.reference_crash:
+            out["reference_parser_crash"] = True
         return out
+
+
+RECORDED_PROMPT_CHARS = 2000
+
+
+def clip_text(text: str, limit: int = RECORDED_PROMPT_CHARS) -> str:
+    """``text`` as recorded: at most ``limit`` characters, then how many were left out."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... [{len(text) - limit} more characters not recorded]"
 
 
 # ------------------------------------------------------------------------------------------ judge

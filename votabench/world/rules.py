@@ -33,8 +33,12 @@ class Rules:
     # ("drop"); "fail" counts it as a failure. The backend only flags it; the session applies this.
     first_step_exception: Literal["drop", "fail"] = "drop"
     # B.3 after an exception the reference repeats the previous step's feedback ("stale"); "error"
-    # shows `failed because <message>` instead.
+    # shows `failed because <message>` instead. The observation is the current state either way.
     exception_feedback: Literal["stale", "error"] = "stale"
+    # C.2 the reference's parser raises on an empty bracketed value (`Action: []`) or a null answer, and
+    # the episode leaves its results. "regen": treat the value as missing (the regen follow-up) and go on;
+    # "drop": end the episode there, as the reference does. Both mark it `dropped_by_reference`.
+    empty_brackets: Literal["regen", "drop"] = "regen"
     # I.8 Object List order: sorted natural words (the reference's order depends on the hash seed).
     object_list_order: Literal["sorted"] = "sorted"
     # I.9 whether model policies make the reference's remap/regen calls on unparsable answers.
@@ -91,6 +95,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "initial_state": ("plan", "free"),
     "first_step_exception": ("drop", "fail"),
     "exception_feedback": ("stale", "error"),
+    "empty_brackets": ("regen", "drop"),
     "object_list_order": ("sorted",),
 }
 
@@ -117,6 +122,10 @@ def _with(base: Rules, pairs: dict[str, Any]) -> Rules:
 
 
 REFERENCE = Rules()
+
+# Flags added after rows were published, with the value that gives the behaviour from before the flag
+# existed: a row recorded without the flag was produced with that value (``leaderboard verify`` reads it).
+FLAGS_SINCE: dict[str, Any] = {"empty_brackets": "regen"}
 PRESETS: dict[str, Rules] = {
     "reference": REFERENCE,
     # Closer to ALFRED/ALFWorld's physical preconditions: a knife is needed, nested contents count,
