@@ -6,7 +6,13 @@ step's requests there and waits, so all lanes are in flight together, at most ``
 Each request is retried on 429, 5xx, timeouts and connection errors, with exponential backoff and
 jitter (``Retry-After`` is honoured, capped). Failures come back as :class:`ChatResult` with ``error``
 set, never as exceptions, so one bad lane cannot sink a step. The API key is read from the environment
-and only ever placed in the ``Authorization`` header: it is in no repr, log line or result.
+and only ever placed in the ``Authorization`` header: it is in no repr, log line or result, and answers
+or error bodies that echo it have it masked (:mod:`votabench.redact`), as have URLs their user-info.
+
+Bounds: ``timeout`` is a total deadline per HTTP attempt (connecting, sending and reading the whole
+answer: a server trickling a byte every 2 s cannot hold a request longer), and an answer is read up to
+``max_response_bytes`` (1 MiB): a longer one is abandoned unread and the request fails with an error,
+not retried (the same request would get the same answer), so it is never stored nor sent back.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import io
+import json
 import os
 import random
 import threading
@@ -25,14 +32,30 @@ from typing import Any, TypeVar
 import httpx
 
 from votabench.errors import VotabenchError
+from votabench.redact import redact_url, register_secret, scrub, scrub_text
 
 T = TypeVar("T")
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
+DEFAULT_MAX_RESPONSE_BYTES = 1 << 20
 RETRY_STATUS = frozenset({408, 409, 429}) | frozenset(range(500, 600))
 
 
 class OpenAIConfigError(VotabenchError, ValueError):
     """A setting that makes the client unusable (no model, bad URL, ...)."""
+
+
+class ResponseTooLarge(Exception):
+    """An answer longer than ``max_response_bytes``; it is dropped unread."""
+
+
+@dataclass
+class _Answer:
+    status: int
+    headers: httpx.Headers
+    content: bytes
+
+    def json(self) -> Any:
+        return json.loads(self.content)
 
 
 @dataclass
@@ -119,10 +142,12 @@ class ChatClient:
         backoff: float = 0.5,
         max_backoff: float = 20.0,
         api_key_env: str = "OPENAI_API_KEY",
+        max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
     ) -> None:
         self.base_url = (base_url or os.environ.get("OPENAI_BASE_URL") or DEFAULT_BASE_URL).rstrip("/")
+        self.shown_url = redact_url(self.base_url)  # for messages: no user-info, no query values
         if not self.base_url.startswith(("http://", "https://")):
-            raise OpenAIConfigError(f"base_url must start with http:// or https://, got {self.base_url!r}")
+            raise OpenAIConfigError(f"base_url must start with http:// or https://, got {self.shown_url!r}")
         self.model = model
         self.concurrency = _as_int("concurrency", concurrency)
         if self.concurrency < 1:
@@ -131,9 +156,17 @@ class ChatClient:
         self.max_retries = _as_int("max_retries", max_retries)
         self.backoff = _as_float("backoff", backoff)
         self.max_backoff = _as_float("max_backoff", max_backoff)
+        self.max_response_bytes = _as_int("max_response_bytes", max_response_bytes)
+        if self.max_response_bytes < 1:
+            raise OpenAIConfigError("max_response_bytes must be at least 1")
+        if not (self.timeout > 0):  # also refuses nan
+            raise OpenAIConfigError(f"timeout must be a positive number of seconds, got {timeout!r}")
         self.api_key_env = api_key_env
-        # Read once; held only here and in the Authorization header.
+        # Read once; held only here and in the Authorization header, and masked in everything written.
         self.__api_key = os.environ.get(api_key_env) or None
+        # The key, and one in the URL's user-info or query (servers echo URLs in errors), are secrets.
+        for secret in (self.__api_key, *_url_secrets(self.base_url)):
+            register_secret(secret)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._client: httpx.AsyncClient | None = None
@@ -145,7 +178,15 @@ class ChatClient:
         self.max_in_flight = 0
 
     def __repr__(self) -> str:
-        return f"ChatClient(base_url={self.base_url!r}, model={self.model!r}, concurrency={self.concurrency})"
+        return (
+            f"ChatClient(base_url={self.shown_url!r}, model={self.model!r}, concurrency={self.concurrency})"
+        )
+
+    def endpoint(self, path: str) -> str:
+        """``base_url`` with ``/path`` appended to its path (a query string, e.g. an api-version, stays
+        at the end where it belongs)."""
+        base, q, query = self.base_url.partition("?")
+        return f"{base.rstrip('/')}/{path}" + (q + query if q else "")
 
     @property
     def has_api_key(self) -> bool:
@@ -208,12 +249,15 @@ class ChatClient:
         async def check() -> None:
             assert self._client is not None
             try:
-                await self._client.get(f"{self.base_url}/models", timeout=min(self.timeout, 10.0))
-            except httpx.TransportError as e:
+                await self._request("GET", self.endpoint("models"), deadline=min(self.timeout, 10.0))
+            except (httpx.TransportError, asyncio.TimeoutError) as e:
+                why = self._clean(f"{type(e).__name__}: {e or 'no answer'}")
                 raise OpenAIConfigError(
-                    f"cannot reach {self.base_url} ({type(e).__name__}: {e or 'no answer'}); is the server "
+                    f"cannot reach {self.shown_url} ({why}); is the server "
                     "running and is --base-url right (it usually ends in /v1)?"
                 ) from None
+            except ResponseTooLarge:
+                pass  # it answers: enough for a preflight
             if not self.model:
                 await self.resolve_model()
 
@@ -233,13 +277,24 @@ class ChatClient:
     async def _list_model(self) -> str:
         assert self._client is not None
         try:
-            r = await self._client.get(f"{self.base_url}/models")
-            r.raise_for_status()
+            r = await self._request("GET", self.endpoint("models"))
+            if r.status != 200:
+                raise ValueError(f"HTTP {r.status}")
             data = r.json().get("data") or []
             model = str(data[0]["id"])
-        except (httpx.HTTPError, ValueError, KeyError, IndexError, TypeError, AttributeError) as e:
+        except (
+            httpx.HTTPError,
+            asyncio.TimeoutError,
+            ResponseTooLarge,
+            ValueError,
+            KeyError,
+            IndexError,
+            TypeError,
+            AttributeError,
+        ) as e:
+            why = self._clean(f"{type(e).__name__}: {e}")
             raise OpenAIConfigError(
-                f"no --model given and {self.base_url}/models did not name one ({type(e).__name__}: {e})"
+                f"no --model given and {self.shown_url}/models did not name one ({why})"
             ) from None
         self.model = model
         return model
@@ -255,26 +310,33 @@ class ChatClient:
             res.error = str(e)
             return res
         body = {"model": model, "messages": messages, **{k: v for k, v in params.items() if v is not None}}
-        url = f"{self.base_url}/chat/completions"
+        url = self.endpoint("chat/completions")
         for attempt in range(self.max_retries + 1):
             t0 = time.perf_counter()
             info: dict[str, Any] = {"attempt": attempt + 1}
             retry_after: float | None = None
+            too_large = False
             async with self._sem:
                 self.in_flight += 1
                 self.max_in_flight = max(self.max_in_flight, self.in_flight)
                 try:
-                    r = await self._client.post(url, json=body)
-                except httpx.TimeoutException as e:
+                    r = await self._request("POST", url, body)
+                except (httpx.TimeoutException, asyncio.TimeoutError) as e:
                     info["error"] = f"timeout after {self.timeout:g}s ({type(e).__name__})"
                 except httpx.TransportError as e:
-                    info["error"] = f"connection error ({type(e).__name__}: {e})"
+                    info["error"] = self._clean(f"connection error ({type(e).__name__}: {e})")
+                except ResponseTooLarge as e:
+                    info["error"] = f"{e}: abandoned unread (max_response_bytes)"
+                    too_large = True
                 else:
-                    info["status"] = r.status_code
+                    info["status"] = r.status
                 finally:
                     self.in_flight -= 1
             info["latency_s"] = round(time.perf_counter() - t0, 4)
             res.attempts.append(info)
+            if too_large:  # the same request would get the same answer: do not insist
+                res.error = info["error"]
+                break
             if "status" in info:
                 status = info["status"]
                 if status == 200:
@@ -284,10 +346,10 @@ class ChatClient:
                         break
                     info["error"] = res.error
                 elif status in RETRY_STATUS:
-                    info["error"] = res.error = f"HTTP {status}: {_short_text(r)}"
+                    info["error"] = res.error = f"HTTP {status}: {self._short_text(r)}"
                     retry_after = _retry_after(r)
                 else:  # 4xx other than the retryable ones: the request itself is wrong; do not insist
-                    res.error = f"HTTP {status}: {_short_text(r)}"
+                    res.error = f"HTTP {status}: {self._short_text(r)}"
                     if status in (401, 403):
                         res.error += f" (check the API key in ${self.api_key_env})"
                     break
@@ -300,14 +362,47 @@ class ChatClient:
         res.latency_s = time.perf_counter() - t_start
         return res
 
+    async def _request(
+        self, method: str, url: str, body: dict[str, Any] | None = None, deadline: float | None = None
+    ) -> _Answer:
+        """One HTTP exchange, bounded in time (``deadline``, default ``timeout``: the whole exchange,
+        not each read) and in size (``max_response_bytes``, counted after decompression)."""
+        return await asyncio.wait_for(
+            self._read(method, url, body), self.timeout if deadline is None else deadline
+        )
+
+    async def _read(self, method: str, url: str, body: dict[str, Any] | None) -> _Answer:
+        assert self._client is not None
+        cap = self.max_response_bytes
+        async with self._client.stream(method, url, json=body) as r:
+            declared = r.headers.get("content-length", "")
+            if declared.isdigit() and int(declared) > cap:
+                raise ResponseTooLarge(f"the answer has {int(declared)} bytes, more than {cap}")
+            buf = bytearray()
+            async for chunk in r.aiter_bytes():
+                buf += chunk
+                if len(buf) > cap:
+                    raise ResponseTooLarge(f"the answer is longer than {cap} bytes")
+            return _Answer(r.status_code, r.headers, bytes(buf))
+
+    @staticmethod
+    def _clean(text: str) -> str:
+        """A text as recorded: the registered secrets (this client's key among them) and any URL's
+        user-info and query values masked."""
+        return scrub_text(text)
+
+    def _short_text(self, r: _Answer, n: int = 300) -> str:
+        text = r.content[: 4 * n].decode("utf-8", errors="replace")
+        text = " ".join(self._clean(text).split())
+        return text[:n] + ("..." if len(text) > n or len(r.content) > 4 * n else "")
+
     def _delay(self, attempt: int, retry_after: float | None) -> float:
         if retry_after is not None:
             return min(retry_after, self.max_backoff)
         base = min(self.max_backoff, self.backoff * (2**attempt))
         return base * (0.5 + random.random() / 2)  # jitter: lanes that failed together retry apart
 
-    @staticmethod
-    def _read_body(r: httpx.Response, res: ChatResult) -> bool:
+    def _read_body(self, r: _Answer, res: ChatResult) -> bool:
         try:
             body = r.json()
             choices = body["choices"]
@@ -317,27 +412,36 @@ class ChatClient:
                 if isinstance(content, list):  # some servers return content parts
                     content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
                 contents.append(content if isinstance(content, str) or content is None else str(content))
-        except (ValueError, KeyError, TypeError, AttributeError) as e:
-            res.error = f"malformed response body ({type(e).__name__}: {e}): {_short_text(r)}"
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as e:
+            why = self._clean(f"{type(e).__name__}: {e}")
+            res.error = f"malformed response body ({why}): {self._short_text(r)}"
             return False
         if not contents:
             res.error = "the response has no choices"
             return False
-        res.response = body if isinstance(body, dict) else None
-        res.contents = contents
+        # An answer that echoes the key gets it masked before anyone parses or records it.
+        res.contents = [None if c is None else self._clean(c) for c in contents]
+        res.response = scrub(body) if isinstance(body, dict) else None
         return True
 
 
-def _short_text(r: httpx.Response, n: int = 300) -> str:
+def _url_secrets(url: str) -> list[str]:
+    """The user-info password/user and the query values of a URL: secrets that it carries."""
+    from urllib.parse import parse_qsl, unquote, urlsplit
+
     try:
-        text = r.text
-    except Exception:  # undecodable body: say so rather than fail
-        return "(unreadable body)"
-    text = " ".join(text.split())
-    return text[:n] + ("..." if len(text) > n else "")
+        parts = urlsplit(url)
+        user, password = parts.username or "", parts.password or ""
+        found = [user, password, unquote(user), unquote(password)]
+        found += [v for _, v in parse_qsl(parts.query, keep_blank_values=False)]  # decoded values
+    except ValueError:
+        return []
+    if user or password:  # httpx sends user-info as Basic auth: the header carries it base64-encoded
+        found.append(base64.b64encode(f"{unquote(user)}:{unquote(password)}".encode()).decode())
+    return [v for v in found if len(v) >= 8]
 
 
-def _retry_after(r: httpx.Response) -> float | None:
+def _retry_after(r: _Answer) -> float | None:
     value = r.headers.get("retry-after")
     if value is None:
         return None

@@ -16,12 +16,20 @@ from pathlib import Path
 from votabench.policies.base import JudgeRequest
 from votabench.policies.parsing import extract_score
 from votabench.policies.prompts import JUDGE_PLACEHOLDERS, build_judge_prompt, load_template
-from votabench_openai.client import ChatClient, _as_bool, _as_float, _as_int, user_message
+from votabench_openai.client import (
+    DEFAULT_MAX_RESPONSE_BYTES,
+    ChatClient,
+    _as_bool,
+    _as_float,
+    _as_int,
+    user_message,
+)
 
 
 class OpenAIJudge:
     """Options: model, base_url, temperature (0, as the paper's GPT-4o judge), max_tokens (512),
-    concurrency (8), timeout, max_retries, api_key_env, template (a judge template file), send_image.
+    concurrency (8), timeout (a total deadline per HTTP attempt), max_retries, api_key_env, template (a
+    judge template file), send_image, max_response_bytes (1 MiB: a longer answer is an error).
     """
 
     name = "openai"
@@ -39,6 +47,7 @@ class OpenAIJudge:
         template: str | Path | None = None,
         send_image: bool = True,
         backoff: float = 0.5,
+        max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
     ) -> None:
         self.client = ChatClient(
             base_url,
@@ -48,6 +57,7 @@ class OpenAIJudge:
             max_retries=max_retries,
             backoff=backoff,
             api_key_env=api_key_env,
+            max_response_bytes=max_response_bytes,
         )
         self.temperature = _as_float("temperature", temperature)
         self.max_tokens = _as_int("max_tokens", max_tokens)

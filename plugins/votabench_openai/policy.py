@@ -20,6 +20,7 @@ from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
 from votabench_openai.client import (
+    DEFAULT_MAX_RESPONSE_BYTES,
     ChatClient,
     ChatResult,
     OpenAIConfigError,
@@ -46,7 +47,9 @@ class OpenAIPolicy:
 
     model, base_url (default ``$OPENAI_BASE_URL`` or OpenAI's), temperature (0), max_tokens (1024),
     prompt_mode (``icl`` | ``zero-shot`` | ``sft``), template (a template file), concurrency (8),
-    timeout (60 s per request), max_retries (4 HTTP retries), parse_retries (2 = the reference's
+    timeout (60 s: a total deadline per HTTP attempt, the whole answer included), max_retries (4 HTTP
+    retries), max_response_bytes (1 MiB: a longer answer is abandoned and the request fails, never
+    stored or sent back in a follow-up), parse_retries (2 = the reference's
     remap/regen flow; 0 = none), api_key_env (``OPENAI_API_KEY``), system_prompt (none, as the reference
     does for open models), send_image (true), image_format (``PNG`` | ``JPEG``), seed, preflight (true:
     check once at start that the server answers, so a wrong URL is one clear error, not a run of failures),
@@ -74,6 +77,7 @@ class OpenAIPolicy:
         seed: int | None = None,
         backoff: float = 0.5,
         preflight: bool = True,
+        max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
         extra_body: dict[str, Any] | None = None,
     ) -> None:
         self.client = ChatClient(
@@ -84,6 +88,7 @@ class OpenAIPolicy:
             max_retries=max_retries,
             backoff=backoff,
             api_key_env=api_key_env,
+            max_response_bytes=max_response_bytes,
         )
         self.temperature = _as_float("temperature", temperature)
         self.max_tokens = _as_int("max_tokens", max_tokens)

@@ -47,6 +47,9 @@ class Reply:
     malformed: bool = False  # a 200 whose body is not JSON
     retry_after: float | None = None
     n: int | None = None  # choices to return (default: the request's n, or 1)
+    trickle: float = 0.0  # seconds between the bytes of the body (a server that trickles its answer)
+    chunked: bool = False  # no Content-Length: the body comes in chunks (the client learns its size late)
+    echo_auth: bool = False  # the answer (or the error body) quotes the request's Authorization header
 
 
 @dataclass
@@ -56,6 +59,7 @@ class ChatServer:
     responder: Callable[[dict[str, Any], int], Reply]
     requests: list[dict[str, Any]] = field(default_factory=list)
     headers: list[dict[str, str]] = field(default_factory=list)
+    paths: list[str] = field(default_factory=list)  # each request's path, query included
     in_flight: int = 0
     max_in_flight: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -68,6 +72,7 @@ class ChatServer:
             index = len(self.requests)
             self.requests.append(body)
             self.headers.append(dict(handler.headers))
+            self.paths.append(handler.path)
             self.in_flight += 1
             self.max_in_flight = max(self.max_in_flight, self.in_flight)
         try:
@@ -78,13 +83,20 @@ class ChatServer:
                 handler.close_connection = True
                 handler.connection.shutdown(2)  # the client sees the connection vanish mid-request
                 return
+            auth = handler.headers.get("Authorization", "")
             if reply.malformed:
                 payload = b"<html>not json</html>"
             elif reply.status != 200:
-                payload = json.dumps({"error": {"message": f"scripted {reply.status}"}}).encode()
+                why = f"scripted {reply.status}" + (
+                    f"; you sent Authorization: {auth}" if reply.echo_auth else ""
+                )
+                payload = json.dumps({"error": {"message": why}}).encode()
             else:
                 n = reply.n or int(body.get("n") or 1)
-                message = {"role": "assistant", "content": reply.content}
+                content = reply.content
+                if reply.echo_auth:
+                    content = f"{content or ''}\nI was called with Authorization: {auth}"
+                message = {"role": "assistant", "content": content}
                 choices = [{"index": i, "message": message, "finish_reason": "stop"} for i in range(n)]
                 payload = json.dumps(
                     {"id": f"cmpl-{index}", "object": "chat.completion", "model": body.get("model"),
@@ -92,11 +104,25 @@ class ChatServer:
                 ).encode()  # fmt: skip
             handler.send_response(reply.status)
             handler.send_header("Content-Type", "application/json")
-            handler.send_header("Content-Length", str(len(payload)))
+            if reply.chunked:
+                handler.send_header("Transfer-Encoding", "chunked")
+            else:
+                handler.send_header("Content-Length", str(len(payload)))
             if reply.retry_after is not None:
                 handler.send_header("Retry-After", str(reply.retry_after))
             handler.end_headers()
-            handler.wfile.write(payload)
+            if reply.chunked:
+                for i in range(0, len(payload), 1 << 16):
+                    part = payload[i : i + (1 << 16)]
+                    handler.wfile.write(b"%x\r\n%s\r\n" % (len(part), part))
+                handler.wfile.write(b"0\r\n\r\n")
+            elif reply.trickle:
+                for i in range(len(payload)):
+                    handler.wfile.write(payload[i : i + 1])
+                    handler.wfile.flush()
+                    time.sleep(reply.trickle)
+            else:
+                handler.wfile.write(payload)
         finally:
             with self.lock:
                 self.in_flight -= 1
@@ -107,13 +133,13 @@ def _serve(server: ChatServer) -> Iterator[ChatServer]:
         protocol_version = "HTTP/1.1"
 
         def do_POST(self) -> None:
-            if self.path.rstrip("/").endswith("/chat/completions"):
+            if self.path.split("?")[0].rstrip("/").endswith("/chat/completions"):
                 server.handle(self)
             else:
                 self.send_error(404)
 
         def do_GET(self) -> None:
-            if self.path.rstrip("/").endswith("/models"):
+            if self.path.split("?")[0].rstrip("/").endswith("/models"):
                 payload = json.dumps({"data": [{"id": "served-model", "object": "model"}]}).encode()
                 self.send_response(200)
                 self.send_header("Content-Type", "application/json")
