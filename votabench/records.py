@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 import subprocess
 from datetime import datetime, timezone
 from importlib import metadata
@@ -121,22 +120,13 @@ class RunManifest(BaseModel):
 # -------------------------------------------------------------------------------------------------
 # Provenance helpers
 
-_SECRET_KEY = re.compile(r"(api[_-]?key|token|secret|password|passwd|auth|credential|bearer)", re.I)
-_SECRET_VALUE = re.compile(r"^(sk-|hf_|ghp_|gho_|xox[bap]-|Bearer\s)", re.I)
-
 
 def scrub_secrets(args: dict[str, Any]) -> dict[str, Any]:
-    """``args`` without keys that look like credentials, or values that look like tokens."""
-    out: dict[str, Any] = {}
-    for k, v in args.items():
-        if _SECRET_KEY.search(str(k)):
-            continue
-        if isinstance(v, str) and _SECRET_VALUE.match(v):
-            continue
-        if isinstance(v, dict):
-            v = scrub_secrets(v)
-        out[k] = v
-    return out
+    """``args`` as a manifest records them: no credential-named keys or token-like values, URLs redacted,
+    known secret values masked (:mod:`votabench.redact`)."""
+    from votabench.redact import scrub_options
+
+    return scrub_options(args)
 
 
 _PACKAGES = ("votabench", "gymnasium", "pydantic", "numpy", "pillow", "typer", "rich")

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from votabench.policies.base import HistoryItem, PolicyOutput
 from votabench.records import EndReason, EpisodeRecord, StepKind, StepRecord
+from votabench.redact import scrub
 from votabench.world.rules import Rules
 
 if TYPE_CHECKING:
@@ -246,8 +247,10 @@ class EpisodeSession:
 
     # ---------------------------------------------------------------------------------------- record
     def record(self, timings: dict[str, float] | None = None) -> EpisodeRecord:
+        """The episode's record, with secrets masked (a server may echo an API key in an answer or an
+        error; a URL may carry one): records are written as they are (:mod:`votabench.redact`)."""
         e = self.episode
-        return EpisodeRecord(
+        rec = EpisodeRecord(
             episode_id=e.id,
             split=e.split,
             task_type=e.task_type,
@@ -267,6 +270,9 @@ class EpisodeSession:
             goal_failures=list(self._goal_failures),
             timings={"env_s": round(self.env_s, 6), **(timings or {})},
         )
+        data = rec.model_dump()
+        clean = scrub(data)
+        return rec if clean is data else EpisodeRecord.model_validate(clean)
 
     @staticmethod
     def _as_output(action: str | PolicyOutput | None) -> PolicyOutput:

@@ -318,9 +318,10 @@ def _crash_record(ep: Episode, e: BaseException) -> dict[str, Any]:
 
 
 def _public_args(args: dict[str, Any]) -> dict[str, Any]:
-    """Options as recorded: anything that looks like a secret is left out."""
-    secret = ("key", "token", "secret", "password")
-    return {k: v for k, v in args.items() if not any(s in k.lower() for s in secret)}
+    """Options as recorded: credentials left out, URLs redacted, known secret values masked."""
+    from votabench.redact import scrub_options
+
+    return scrub_options(args)
 
 
 def summarize(records: list[dict[str, Any]], wall_s: float | None = None) -> dict[str, Any]:

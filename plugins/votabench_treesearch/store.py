@@ -24,6 +24,7 @@ from votabench_d2po.format import PAIR_FILES, SFT_FILE, DataWriter
 
 from votabench.errors import VotabenchError
 from votabench.io import atomic_write_bytes, atomic_write_text
+from votabench.redact import scrub
 from votabench_treesearch.extract import EpisodeRows, episode_key
 
 DATA_FILES = (SFT_FILE, PAIR_FILES["action"], PAIR_FILES["state"])
@@ -137,6 +138,7 @@ class CollectStore:
                 f: (self.dir / f).stat().st_size if (self.dir / f).exists() else 0 for f in DATA_FILES
             },
         }
+        record = scrub(record)  # an error line may quote a server that echoed an API key
         self._log.write(json.dumps(record, ensure_ascii=False) + "\n")
         self._log.flush()
         self.records.append(record)

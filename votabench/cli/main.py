@@ -64,7 +64,9 @@ def main() -> None:
     try:
         app()
     except VotabenchError as e:
-        typer.echo(f"error: {e}", err=True)
+        from votabench.redact import scrub_text
+
+        typer.echo(f"error: {scrub_text(str(e))}", err=True)  # a URL or an echoed key may be in it
         raise SystemExit(2) from None
 
 

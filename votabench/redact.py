@@ -1,0 +1,150 @@
+"""Keeping credentials out of everything votabench writes: manifests, episode records, logs, error lines.
+
+Secrets come only from the environment (``OPENAI_API_KEY``, or the variable an ``api_key_env`` option
+names). Three rules, applied to every string written:
+
+* **Known secret values are replaced** by ``***`` wherever they occur (a server may echo the key back in
+  its answer or its error body): the values registered with :func:`register_secret` (the OpenAI client
+  registers the key it read), the variables named by ``*_env`` options, and every environment variable
+  whose name ends in ``API_KEY``, ``TOKEN``, ``SECRET``, ``PASSWORD``, ``ACCESS_KEY`` or
+  ``CREDENTIALS``. Values shorter than :data:`MIN_SECRET_CHARS` characters are not secrets but
+  placeholders (vLLM's ``EMPTY``, ``none``): replacing them would rewrite ordinary words.
+* **URLs lose their user-info and their query and fragment values**: ``http://user:KEY@host/v1?key=K``
+  is written ``http://***@host/v1?key=***``.
+* **Options whose name looks like a credential** (``api_key``, ``token``, ``password``, ``auth``, ...)
+  are left out of recorded options altogether, and so are values that look like tokens (``sk-...``,
+  ``hf_...``, ``ghp_...``, ``Bearer ...``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterable, Mapping
+from typing import Any
+from urllib.parse import quote
+
+MASK = "***"
+MIN_SECRET_CHARS = 8
+
+_REGISTERED: set[str] = set()
+_SECRET_ENV = re.compile(r"(API_?KEY|TOKEN|SECRET|SECRET_KEY|PASSWORD|PASSWD|ACCESS_KEY|CREDENTIALS?)$", re.I)
+# Option names that hold credentials. Matched on name parts (split at _ - .), so max_tokens is kept.
+_SECRET_PARTS = frozenset(
+    {"token", "secret", "password", "passwd", "auth", "authorization", "credential", "credentials", "bearer"}
+)
+_SECRET_NAME = re.compile(r"(api[_-]?key|access[_-]?key|secret[_-]?key|private[_-]?key)", re.I)
+_SECRET_VALUE = re.compile(r"^\s*(sk-|hf_|ghp_|gho_|ghs_|github_pat_|xox[bap]-|bearer\s|basic\s)", re.I)
+_URL = re.compile(r"\b[A-Za-z][A-Za-z0-9+.-]*://[^\s\"'<>`]+")
+_USERINFO = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*://)[^/?#]*@")
+
+
+def register_secret(value: str | None) -> None:
+    """Treat ``value`` (an API key read from the environment) as a secret in everything written."""
+    if isinstance(value, str) and len(value.strip()) >= MIN_SECRET_CHARS:
+        _REGISTERED.add(value.strip())
+
+
+def register_env_options(options: Mapping[str, Any]) -> None:
+    """Register the values of the environment variables that ``*_env`` options name (``api_key_env``)."""
+    for key, name in options.items():
+        if str(key).lower().endswith("_env") and isinstance(name, str) and name:
+            register_secret(os.environ.get(name))
+
+
+def secret_values(extra: Iterable[str | None] = ()) -> list[str]:
+    """Every value to mask, longest first (so a key containing another is masked whole)."""
+    found = set(_REGISTERED)
+    for name, value in os.environ.items():
+        if _SECRET_ENV.search(name) and len(value.strip()) >= MIN_SECRET_CHARS:
+            found.add(value.strip())
+    for value in extra:
+        if isinstance(value, str) and len(value.strip()) >= MIN_SECRET_CHARS:
+            found.add(value.strip())
+    out: set[str] = set()
+    for v in found:
+        out.add(v)
+        out.add(quote(v, safe=""))  # as it would appear inside a URL
+    return sorted(out, key=len, reverse=True)
+
+
+def redact_url(url: str) -> str:
+    """``url`` without user-info and with every query and fragment value masked."""
+    if not isinstance(url, str) or "://" not in url:
+        return url
+    out = _USERINFO.sub(lambda m: m.group(1) + MASK + "@", url, count=1)
+    cut = min((i for i in (out.find("?"), out.find("#")) if i >= 0), default=-1)
+    if cut < 0:
+        return out
+    head, tail = out[:cut], out[cut:]
+
+    def item(m: re.Match[str]) -> str:
+        key, eq, value = m.group(2).partition("=")
+        if not eq:
+            return m.group(1) + (MASK if key else "")
+        return f"{m.group(1)}{key}={MASK if value else ''}"
+
+    return head + re.sub(r"([?#&;])([^?#&;]*)", item, tail)
+
+
+def scrub_text(text: str, secrets: list[str] | None = None) -> str:
+    """``text`` with known secret values masked and every URL in it redacted."""
+    if not isinstance(text, str) or not text:
+        return text
+    for s in secret_values() if secrets is None else secrets:
+        if s in text:
+            text = text.replace(s, MASK)
+    if "://" in text:
+        text = _URL.sub(lambda m: redact_url(m.group(0)), text)
+    return text
+
+
+def scrub(obj: Any, secrets: list[str] | None = None) -> Any:
+    """``obj`` (JSON-like: dicts, lists, strings) with :func:`scrub_text` applied to every string value;
+    the very same object when nothing needed masking (so callers can skip re-validation)."""
+    if secrets is None:
+        secrets = secret_values()
+    if isinstance(obj, str):
+        return scrub_text(obj, secrets)
+    if isinstance(obj, Mapping):
+        items = {k: scrub(v, secrets) for k, v in obj.items()}
+        return obj if all(items[k] is v for k, v in obj.items()) else items
+    if isinstance(obj, (list, tuple)):
+        seq = [scrub(v, secrets) for v in obj]
+        if all(a is b for a, b in zip(seq, obj, strict=True)):
+            return obj
+        return seq if isinstance(obj, list) else tuple(seq)
+    return obj
+
+
+def is_secret_name(name: str) -> bool:
+    """Whether an option named ``name`` holds a credential (``api_key``, ``hf_token``; not ``max_tokens``)."""
+    n = str(name)
+    if n.lower().endswith("_env"):  # names an environment variable: not the secret itself
+        return False
+    parts = set(re.split(r"[_\-.\s]+", n.lower()))
+    return bool(parts & _SECRET_PARTS) or bool(_SECRET_NAME.search(n))
+
+
+def looks_like_token(value: Any) -> bool:
+    return isinstance(value, str) and bool(_SECRET_VALUE.match(value))
+
+
+def scrub_options(args: Mapping[str, Any]) -> dict[str, Any]:
+    """Options as recorded: credential-named keys and token-like values left out, nested dicts too; every
+    other string scrubbed (URLs redacted, known secret values masked)."""
+    register_env_options(args)
+    secrets = secret_values()
+
+    def clean(value: Any) -> Any:
+        if isinstance(value, Mapping):
+            return {
+                k: clean(v)
+                for k, v in value.items()
+                if not is_secret_name(str(k)) and not looks_like_token(v)
+            }
+        if isinstance(value, (list, tuple)):
+            return [clean(v) for v in value if not looks_like_token(v)]
+        return scrub(value, secrets)
+
+    return clean(args)
