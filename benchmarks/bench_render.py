@@ -4,10 +4,12 @@ Part 1 renders the busiest place of many episodes' layouts and times: reading th
 drawing it at 448x448 and 224x224, the whole ``render_observation`` (object cards are cached; also
 timed with the cache cleared before every frame), and, for scale, encoding the frame as PNG (what an
 HTTP VLM policy sends). Part 2 replays the upstream expert plans on the symbolic backend with
-``observation="none" | "text" | "image"``: what images cost per step end to end.
+``observation="none" | "text" | "image"``: what images cost per step end to end. Part 3 fits long step
+texts into the banner (``fit_text``): the bisection against the former one-character-at-a-time loop
+(kept here for the comparison), and a whole frame whose step text has 4,000 characters.
 Prints tables; docs/performance.md (## Rendering) records them.
 
-    .venv/bin/python benchmarks/bench_render.py [--episodes 60] [--repeat 5]
+    .venv/bin/python benchmarks/bench_render.py [--episodes 60] [--repeat 5] [--skip-old]
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time
 
 from votabench.data import load_episodes, load_scene
 from votabench.world.layout import build_world
-from votabench.world.render import _card, draw_view, render_observation, view_of
+from votabench.world.render import _card, default_font, draw_view, fit_text, render_observation, view_of
 from votabench.world.rules import Rules
 
 
@@ -50,6 +52,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=60)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--skip-old", action="store_true", help="do not time the former fit_text (slow)")
     args = ap.parse_args()
     states = _states(args.episodes)
     views = [view_of(s, "find counter top", 1) for s in states]
@@ -82,6 +85,38 @@ def main() -> None:
     for name, sec in rows:
         print(f"{name:<34} {sec * 1e3:>11.3f} {1 / sec:>10.0f} {sec / ref:>9.2f}x")
     replay_table(args.episodes)
+    long_text_table(states[0], args.repeat, not args.skip_old)
+
+
+def _old_fit(draw, text: str, font, width: float) -> str:
+    """fit_text before the bisection: one character off per measurement (quadratic in the length)."""
+    text = " ".join(text.split())
+    if draw.textlength(text, font=font) <= width:
+        return text
+    while text and draw.textlength(text + "…", font=font) > width:
+        text = text[:-1]
+    return text + "…"
+
+
+def long_text_table(state, repeat: int, old: bool) -> None:
+    from PIL import Image, ImageDraw
+
+    draw = ImageDraw.Draw(Image.new("RGB", (8, 8)))
+    font, width = default_font(19), 428  # the banner of a 448x448 frame
+    print("\nfitting a step text into the 448x448 banner (one call)")
+    print(f"{'text length':>12} {'fit_text ms':>12} {'former loop ms':>15}")
+    for n in (100, 500, 1000, 2000, 4000):
+        text = ("find " + "counter top " * 400)[:n]
+        new = _time(lambda t: fit_text(draw, t, font, width), [text], repeat)
+        before = _time(lambda t: _old_fit(draw, t, font, width), [text], 1) if old and n <= 2000 else None
+        shown = f"{before * 1e3:>15.1f}" if before is not None else f"{'(not timed)':>15}"
+        print(f"{n:>12} {new * 1e3:>12.3f} {shown}")
+    step = "find " + "counter top " * 333  # 4,000 characters
+    frame = _time(lambda s: render_observation(s, step), [state], repeat)
+    short = _time(lambda s: render_observation(s, "find counter top"), [state], repeat)
+    print(
+        f"render_observation, 4,000-character step: {frame * 1e3:.2f} ms (short step: {short * 1e3:.2f} ms)"
+    )
 
 
 def _replay(observation: str, episodes) -> tuple[int, float]:

@@ -154,6 +154,18 @@ def test_a_step_that_breaks_mid_way_leaves_backend_and_session_in_step(monkeypat
     assert s.step("pick up the apple").record.success and s.backend.state.n_steps == s.n_outputs == 2
 
 
+def test_a_bug_in_a_skill_does_not_count_a_step(monkeypatch) -> None:
+    import votabench.backends.symbolic as symbolic
+
+    s = session_for(KITCHEN)  # text observations: the counters are restored, no snapshot taken
+    s.step("find an apple")
+    feedback = s.backend.state.last_feedback
+    monkeypatch.setattr(symbolic, "execute", lambda state, text: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        s.step("pick up the apple")
+    assert s.backend.state.n_steps == s.n_outputs == 1 and s.backend.state.last_feedback == feedback
+
+
 def test_a_non_text_raw_answer_is_recorded_not_a_crash_after_the_step() -> None:
     s = session_for(KITCHEN)
     r = s.step(PolicyOutput(step="find apple", raw=123, error=None))  # type: ignore[arg-type]

@@ -99,15 +99,18 @@ class SymbolicBackend:
         return world
 
     def step(self, skill_text: str) -> StepResult:
-        """Execute one skill text. All or nothing: if anything raises (a bug, the renderer running out of
-        memory), the world and its step count are restored, so they stay in step with the session's."""
+        """Execute one skill text. If anything raises (the renderer out of memory, a bug), the step did not
+        happen: its count and feedback are restored, so the backend stays in step with the session, and
+        with rendered observations (where a frame costs ~1000x a snapshot) the whole world too."""
         state = self._require()
-        snap, last_step = state.snapshot(), self._last_step
+        last_step, n_steps, feedback = self._last_step, state.n_steps, state.last_feedback
+        snap = state.snapshot() if self.observation in ("image", "both") else None
         try:
             return self._step(state, skill_text)
         except BaseException:
-            state.restore(snap)
-            self._last_step = last_step
+            if snap is not None:
+                state.restore(snap)
+            state.n_steps, state.last_feedback, self._last_step = n_steps, feedback, last_step
             raise
 
     def _step(self, state: WorldState, skill_text: str) -> StepResult:
