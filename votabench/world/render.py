@@ -87,10 +87,10 @@ def _text_w(draw: ImageDraw.ImageDraw, text: str, font: Any) -> float:
 def fit_text(draw: ImageDraw.ImageDraw, text: str, font: Any, width: float) -> str:
     """``text`` cut with an ellipsis to fit ``width`` pixels: the longest prefix that fits with ``…``.
 
-    Found by bisection over the prefix length (a step text can be 4,096 characters: measuring one
-    prefix per character was quadratic, a minute per frame). The text is capped at ``2·width + 2``
-    characters before anything is measured: printable characters are at least half a pixel wide at the
-    smallest size drawn, so no more than that could be shown.
+    Found by galloping, then bisection, over the prefix length (a step text can be 4,096 characters:
+    measuring one prefix per character was quadratic, a minute per frame). The text is capped at
+    ``2·width + 2`` characters before anything is measured: printable characters are at least half a
+    pixel wide at the smallest size drawn, so no more than that could be shown.
     """
     text = " ".join(text.split())  # one line: a raw step text may hold newlines, which textlength rejects
     cap = 2 * max(0, math.ceil(width)) + 2
@@ -98,7 +98,13 @@ def fit_text(draw: ImageDraw.ImageDraw, text: str, font: Any, width: float) -> s
         text = text[:cap]
     elif _text_w(draw, text, font) <= width:
         return text
-    lo, hi = 0, len(text)  # the longest k with text[:k] + "…" fitting; 0 if none does
+    lo, hi = 0, len(text)  # the longest k with text[:k] + "…" fitting (0 if none does) is in [lo, hi]
+    probe = 16  # gallop first: only prefixes up to twice the answer's length are ever measured
+    while probe < hi:
+        if _text_w(draw, text[:probe] + "…", font) > width:
+            hi = probe - 1
+            break
+        lo, probe = probe, 2 * probe
     while lo < hi:
         mid = (lo + hi + 1) // 2
         if _text_w(draw, text[:mid] + "…", font) <= width:
