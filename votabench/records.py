@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 import subprocess
 from datetime import datetime, timezone
 from importlib import metadata
@@ -24,8 +23,11 @@ SCHEMA_VERSION = 1
 # Why an episode ended. "done": the planner said done; "step_limit": 25 planner outputs;
 # "first_step_invalid": the first output was invalid (the reference drops such episodes, we count them
 # as failures); "error": the policy or the backend raised; "timeout": a policy call or the episode ran
-# past its time limit.
-EndReason = Literal["done", "step_limit", "first_step_invalid", "error", "timeout", "interrupted"]
+# past its time limit; "parser_crash": the reference's parser raised on an answer (`Action: []`) and,
+# under rules empty_brackets="drop", the episode ended there as the reference ends it.
+EndReason = Literal[
+    "done", "step_limit", "first_step_invalid", "error", "timeout", "interrupted", "parser_crash"
+]
 StepKind = Literal["executed", "done", "invalid"]
 
 
@@ -118,22 +120,13 @@ class RunManifest(BaseModel):
 # -------------------------------------------------------------------------------------------------
 # Provenance helpers
 
-_SECRET_KEY = re.compile(r"(api[_-]?key|token|secret|password|passwd|auth|credential|bearer)", re.I)
-_SECRET_VALUE = re.compile(r"^(sk-|hf_|ghp_|gho_|xox[bap]-|Bearer\s)", re.I)
-
 
 def scrub_secrets(args: dict[str, Any]) -> dict[str, Any]:
-    """``args`` without keys that look like credentials, or values that look like tokens."""
-    out: dict[str, Any] = {}
-    for k, v in args.items():
-        if _SECRET_KEY.search(str(k)):
-            continue
-        if isinstance(v, str) and _SECRET_VALUE.match(v):
-            continue
-        if isinstance(v, dict):
-            v = scrub_secrets(v)
-        out[k] = v
-    return out
+    """``args`` as a manifest records them: no credential-named keys or token-like values, URLs redacted,
+    known secret values masked (:mod:`votabench.redact`)."""
+    from votabench.redact import scrub_options
+
+    return scrub_options(args)
 
 
 _PACKAGES = ("votabench", "gymnasium", "pydantic", "numpy", "pillow", "typer", "rich")

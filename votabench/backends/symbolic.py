@@ -99,7 +99,21 @@ class SymbolicBackend:
         return world
 
     def step(self, skill_text: str) -> StepResult:
+        """Execute one skill text. If anything raises (the renderer out of memory, a bug), the step did not
+        happen: its count and feedback are restored, so the backend stays in step with the session, and
+        with rendered observations (where a frame costs ~1000x a snapshot) the whole world too."""
         state = self._require()
+        last_step, n_steps, feedback = self._last_step, state.n_steps, state.last_feedback
+        snap = state.snapshot() if self.observation in ("image", "both") else None
+        try:
+            return self._step(state, skill_text)
+        except BaseException:
+            if snap is not None:
+                state.restore(snap)
+            state.n_steps, state.last_feedback, self._last_step = n_steps, feedback, last_step
+            raise
+
+    def _step(self, state: WorldState, skill_text: str) -> StepResult:
         state.n_steps += 1
         out = execute(state, skill_text)
         if out.exception:
