@@ -66,7 +66,7 @@ def _field(pattern: re.Pattern[str], text: str) -> str | None:
 
 
 def reference_parser_crashes(text: str | None) -> bool:
-    """Whether the reference's parser raises on this answer, which drops the whole episode (docs/semantics.md, `first_step_exception`).
+    """Whether the reference's parser raises on this answer, dropping the whole episode (docs/semantics.md).
 
     It reads a field as ``(m.group(1) or m.group(2)).strip()``: an empty bracketed value (``Action: []``
     or ``Object: []``, the first match of the field) has group 1 ``""`` and group 2 None, so ``.strip()``
