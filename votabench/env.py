@@ -10,6 +10,8 @@ Only :func:`register_envs` runs at ``import votabench``; it imports nothing but 
 from __future__ import annotations
 
 import string
+from collections.abc import Mapping
+from numbers import Integral
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -121,7 +123,15 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
         super().reset(seed=seed)
         from votabench.session import EpisodeSession
 
-        options = options or {}
+        if options is None:
+            options = {}
+        if not isinstance(options, Mapping):
+            raise TypeError(
+                f"reset(options=...) takes a dict such as {{'episode': id}}, not {type(options).__name__}"
+            )
+        unknown = sorted(set(options) - {"episode", "layout_seed"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; the options are: episode, layout_seed")
         eid = options.get("episode")
         if eid is not None:
             if eid not in self._index:
@@ -132,6 +142,8 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
         layout_seed = options.get("layout_seed", seed)
         if layout_seed is None:
             layout_seed = int(self.np_random.integers(2**31 - 1))
+        elif isinstance(layout_seed, bool) or not isinstance(layout_seed, Integral) or layout_seed < 0:
+            raise ValueError(f"layout_seed must be an integer >= 0, not {layout_seed!r}")
         self.session = EpisodeSession(self.backend, episode, seed=int(layout_seed), rules=self.rules)
         obs = self.session.reset()
         self._last_step = ""

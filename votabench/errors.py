@@ -20,3 +20,8 @@ class UnknownEpisodeError(VotabenchError, KeyError):
 
     def __str__(self) -> str:  # KeyError would repr() the message
         return str(self.args[0]) if self.args else ""
+
+
+class OptionError(VotabenchError, ValueError):
+    """A bad option or argument value (an unknown split, a negative timeout); the message names the
+    accepted values."""

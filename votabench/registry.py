@@ -12,7 +12,7 @@ from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Generic, TypeVar
 
-from votabench.errors import VotabenchError
+from votabench.errors import OptionError, VotabenchError
 
 T = TypeVar("T")
 
@@ -118,7 +118,12 @@ class Registry(Generic[T]):
 
     def create(self, name: str, **kwargs: object) -> T:
         self.check_options(name, kwargs)
-        return self.get(name)(**kwargs)
+        try:
+            return self.get(name)(**kwargs)
+        except VotabenchError:
+            raise
+        except (TypeError, ValueError) as e:  # a bad option value (noise="abc"): the user's to fix
+            raise OptionError(f"cannot create {self.kind} {name!r}: {e}") from e
 
 
 policies: Registry = Registry("policy", "votabench.policies")

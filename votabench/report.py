@@ -42,7 +42,20 @@ class Run:
     path: Path
     manifest: dict[str, Any]
     records: list[dict[str, Any]]
-    bad_lines: list[int] = field(default_factory=list)  # 1-based line numbers that did not parse
+    bad_lines: list[int] = field(default_factory=list)  # 1-based numbers of lines that are not records
+    outside: list[str] = field(default_factory=list)  # recorded ids that are not in the run's selection
+
+    @property
+    def n_selected(self) -> int | None:
+        """How many episodes the run set out to do (None when the manifest does not say)."""
+        ids = self.manifest.get("episode_ids")
+        return len(ids) if isinstance(ids, list) else None
+
+    @property
+    def partial(self) -> bool:
+        """The run recorded fewer episodes than it selected (interrupted, or still running)."""
+        n = self.n_selected
+        return n is not None and len(self.records) < n
 
 
 def load_run(run_dir: Path) -> Run:
@@ -60,21 +73,28 @@ def load_run(run_dir: Path) -> Run:
             manifest = json.loads(mpath.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise ReportError(f"{mpath} is not valid JSON ({e})") from None
-    records, bad = [], []
+    from pydantic import ValidationError
+
+    from votabench.records import EpisodeRecord
+
+    by_id: dict[str, dict[str, Any]] = {}
+    bad: list[int] = []
     with episodes.open("rb") as f:
         for n, raw in enumerate(f, 1):
             if not raw.strip():
                 continue
             try:
                 rec = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError):
+                EpisodeRecord.model_validate(rec)  # a line like {"episode_id": "x"} is not an episode
+            except (json.JSONDecodeError, UnicodeDecodeError, ValidationError):
                 bad.append(n)
                 continue
-            if isinstance(rec, dict) and "episode_id" in rec:
-                records.append(rec)
-            else:
-                bad.append(n)
-    return Run(run_dir, manifest, records, bad)
+            by_id[rec["episode_id"]] = rec  # a repeated id counts once (the last record)
+    selected = manifest.get("episode_ids")
+    keep = set(selected) if isinstance(selected, list) else None
+    records = [r for eid, r in by_id.items() if keep is None or eid in keep]
+    outside = [eid for eid in by_id if keep is not None and eid not in keep]
+    return Run(run_dir, manifest, records, bad, outside)
 
 
 # ------------------------------------------------------------------------------------------- plots
@@ -393,13 +413,23 @@ def build_report(
     out = Path(out_dir) if out_dir is not None else run.path / "report"
     out.mkdir(parents=True, exist_ok=True)
     warnings: list[str] = []
+    if run.partial:
+        warnings.append(f"partial run: {partial_note(run)}")
     if run.bad_lines:
         warnings.append(
-            f"skipped {len(run.bad_lines)} unreadable line(s) of episodes.jsonl: {run.bad_lines[:10]}"
+            f"skipped {len(run.bad_lines)} unreadable line(s) of episodes.jsonl (not episode records): "
+            f"{run.bad_lines[:10]}"
+        )
+    if run.outside:
+        warnings.append(
+            f"skipped {len(run.outside)} record(s) of episodes the run did not select "
+            f"(e.g. {run.outside[0]!r})"
         )
     if not run.records:
         warnings.append("the run has no finished episodes yet")
     summary = metrics.summarize(run.records)
+    if run.n_selected is not None:
+        summary |= {"n_selected": run.n_selected, "n_recorded": len(run.records), "complete": not run.partial}
     result = an.analyze(run.records)
     by_id = {r["episode_id"]: r for r in run.records}
     ea_by_id = {a["episode_id"]: a for a in result["episodes"]}
@@ -456,6 +486,13 @@ def build_report(
     )
 
 
+def partial_note(run: Run) -> str:
+    return (
+        f"{len(run.records)} of {run.n_selected} selected episodes are recorded, and the "
+        f"scores cover only those (finish it with `votabench eval ... --resume --out {run.path}`)"
+    )
+
+
 def _instruction(record: dict[str, Any]) -> str:
     """The episode's instruction: from the record if it has one, else from the episode data."""
     if record.get("instruction"):
@@ -493,6 +530,8 @@ def _markdown(
 ) -> str:
     m = run.manifest
     lines = [f"# votabench report: `{run.path.name}`", ""]
+    if run.partial:
+        lines += [f"> **Partial run**: {_md_escape(partial_note(run))}.", ""]
     meta = [
         ("policy", m.get("policy")),
         ("split", m.get("split")),

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import inspect
 import json
+import math
 import os
 import queue
 import signal
@@ -85,6 +86,14 @@ class RunConfig:
             raise RunError("limit must be >= 0")
         if self.observation not in ("text", "image", "both", "none"):
             raise RunError("observation must be one of text, image, both, none")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise RunError(f"seed must be an integer >= 0 (as submissions require), not {self.seed!r}")
+        for name in ("step_timeout", "episode_timeout"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and 0 < value < math.inf):
+                raise RunError(f"{name} must be a number of seconds > 0 (or None: no limit), not {value!r}")
+        if self.episodes is not None:  # an id given twice would run twice and the run never be complete
+            self.episodes = list(dict.fromkeys(self.episodes))
         from votabench.world.rules import Rules
 
         try:
@@ -141,6 +150,10 @@ def make_policy(name: str, args: dict[str, Any] | None = None) -> Policy:
         policy = factory(**(args or {}))
     except (TypeError, ValueError) as e:
         raise RunError(f"cannot create policy {name!r}: {e}") from e
+    except VotabenchError:
+        raise
+    except Exception as e:  # a policy that cannot start (a bad URL, a missing file) is a setup problem too
+        raise RunError(f"cannot create policy {name!r}: {_one_line(e)}") from e
     if not callable(getattr(policy, "act", None)):
         raise RunError(f"{name!r} built a {type(policy).__name__}, which has no act(inputs) method")
     return policy  # type: ignore[return-value]
@@ -248,7 +261,27 @@ class RunDir:
             self._fh = None
 
     def write_summary(self, summary: dict[str, Any]) -> None:
-        atomic_write_text(self.summary_path, json.dumps(summary, indent=2) + "\n")
+        text = json.dumps(summary, indent=2) + "\n"
+        with contextlib.suppress(OSError):
+            if self.summary_path.read_text(encoding="utf-8") == text:
+                return  # unchanged (a finished run resumed): nothing to write, even in a read-only folder
+        atomic_write_text(self.summary_path, text)
+
+
+def _check_new_run_dir(rd: RunDir) -> None:
+    """Refuse to start a new run in a file, below a file, or in a folder of other files."""
+    path = rd.path
+    existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
+    if existing.exists() and not existing.is_dir():
+        what = "is a file" if existing == path else f"is below {existing}, which is a file"
+        raise RunError(f"{path} {what}, not a run directory; choose another --out")
+    if existing == path and rd.read_manifest() is None:
+        others = sorted(p.name for p in path.iterdir() if not p.name.startswith("."))
+        if others:
+            raise RunError(
+                f"{path} is not empty ({len(others)} entries, e.g. {others[0]!r}) and holds no "
+                "votabench run; choose a new or empty --out"
+            )
 
 
 def default_out_dir(policy: str, split: str) -> Path:
@@ -392,26 +425,49 @@ class Runner:
         self.records: list[EpisodeRecord] = []
         self._resumed: list[EpisodeRecord] = []
         self._stop = False
+        self._new_manifest: RunManifest | None = None  # a new run's manifest, written once the run starts
+        self._created: list[Path] = []  # folders this run created (removed again if it fails at once)
+        self._wrote_manifest = False
 
     # ------------------------------------------------------------------------------------- public
     def run(self) -> RunResult:
         t0 = time.perf_counter()
         episodes = select_episodes(self.cfg)
-        done_ids = self._prepare_dir(episodes)
+        done_ids = self._prepare_dir(episodes)  # checks the run folder; a new run's is written below
         todo = [e for e in episodes if e.id not in done_ids]
+        policy, owned = self._policy, False
+        if todo:
+            from votabench.registry import backends
+
+            backends.get(self.cfg.backend)  # an unknown name fails before the run folder exists
+        if todo and policy is None:  # so does a policy that cannot start
+            if self.cfg.workers > 1:
+                policy_factory(self.cfg.policy, self.cfg.policy_args)
+            else:
+                policy, owned = make_policy(self.cfg.policy, self.cfg.policy_args), True
         interrupted = False
-        with self._sigint_guard():
-            try:
-                if todo:
-                    if self.cfg.workers > 1:
-                        self._run_processes(todo, len(episodes), len(done_ids))
-                    else:
-                        self._run_local(todo, len(episodes), len(done_ids))
-            except KeyboardInterrupt:
-                interrupted = True
-            finally:
-                if self.run_dir is not None:
-                    self.run_dir.close()
+        try:
+            self._open_dir()
+            with self._sigint_guard():
+                try:
+                    if todo:
+                        if self.cfg.workers > 1:
+                            self._run_processes(todo, len(episodes), len(done_ids))
+                        else:
+                            assert policy is not None
+                            self._run_local(todo, len(episodes), len(done_ids), policy)
+                except KeyboardInterrupt:
+                    interrupted = True
+                finally:
+                    if self.run_dir is not None:
+                        self.run_dir.close()
+        except BaseException:
+            self._discard_failed_start()
+            raise
+        finally:
+            close = getattr(policy, "close", None)
+            if owned and callable(close):
+                close()  # the runner built it, the runner closes it (HTTP clients, model memory)
         interrupted = interrupted or self._stop
         summary = self._summarize(len(episodes), interrupted)
         return RunResult(
@@ -457,7 +513,8 @@ class Runner:
         new = self._manifest(episodes)
         has_records = rd.episodes_path.exists() and rd.episodes_path.stat().st_size > 0
         if not has_records:  # a new run, or one that stopped before its first episode: nothing to keep
-            rd.write_manifest(new)
+            _check_new_run_dir(rd)
+            self._new_manifest = new
             return set()
         old = rd.read_manifest()
         if not self.resume:
@@ -474,6 +531,9 @@ class Runner:
             )
         keys = ("policy", "policy_args", "backend", "rules", "observation", "seed", "split", "episode_ids")
         diff = [k for k in keys if getattr(old, k) != getattr(new, k)]
+        for k in ("step_timeout", "episode_timeout"):  # timeouts decide results too (older runs: unchecked)
+            if k in old.config and old.config[k] != new.config.get(k):
+                diff.append(f"{k} (recorded {old.config[k]}, now {new.config.get(k)})")
         if old.episodes_sha256 != new.episodes_sha256 and "episode_ids" not in diff:
             diff.append("episode data")
         if diff:
@@ -494,11 +554,36 @@ class Runner:
         records: list[Any] = [*self._resumed, *self.records]
         summary = summarize(records)
         summary["n_selected"] = n_selected
+        summary["n_recorded"] = summary["n_episodes"]
         summary["complete"] = summary["n_episodes"] == n_selected
         summary["interrupted"] = interrupted
         if self.run_dir is not None:
             self.run_dir.write_summary(summary)
         return summary
+
+    def _open_dir(self) -> None:
+        """Write a new run's manifest, noting the folders and file this creates."""
+        if self.run_dir is None or self._new_manifest is None:
+            return
+        path = self.run_dir.path
+        while not path.exists():
+            self._created.append(path)
+            path = path.parent
+        self._wrote_manifest = not self.run_dir.manifest_path.exists()
+        self.run_dir.write_manifest(self._new_manifest)
+
+    def _discard_failed_start(self) -> None:
+        """A new run that stopped with an error before its first record leaves no folder behind."""
+        rd = self.run_dir
+        if rd is None or self._new_manifest is None or self.records:
+            return
+        with contextlib.suppress(OSError):
+            if rd.episodes_path.exists() and rd.episodes_path.stat().st_size == 0:
+                rd.episodes_path.unlink()
+            if self._wrote_manifest:
+                rd.manifest_path.unlink(missing_ok=True)
+            for d in self._created:  # innermost first; stops at a folder that is not empty
+                d.rmdir()
 
     def _emit(self, rec: EpisodeRecord) -> None:
         if self.run_dir is not None:
@@ -590,20 +675,14 @@ class Runner:
             bar(rec)
         left.clear()
 
-    def _run_local(self, todo: list[Episode], n_total: int, n_done: int) -> None:
-        policy = self._policy or make_policy(self.cfg.policy, self.cfg.policy_args)
-        try:
-            with _progress(self.progress, n_total, n_done) as bar:
+    def _run_local(self, todo: list[Episode], n_total: int, n_done: int, policy: Policy) -> None:
+        with _progress(self.progress, n_total, n_done) as bar:
 
-                def emit(rec: EpisodeRecord) -> None:
-                    self._emit(rec)
-                    bar(rec)
+            def emit(rec: EpisodeRecord) -> None:
+                self._emit(rec)
+                bar(rec)
 
-                run_lanes(self.cfg, policy, todo, emit, should_stop=lambda: self._stop)
-        finally:
-            close = getattr(policy, "close", None)
-            if self._policy is None and callable(close):
-                close()  # the runner built it, the runner closes it (HTTP clients, model memory)
+            run_lanes(self.cfg, policy, todo, emit, should_stop=lambda: self._stop)
 
 
 def _worker_main(cfg_dict: dict[str, Any], ids: list[str], worker: int, results: Any, stop: Any) -> None:

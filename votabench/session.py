@@ -240,6 +240,9 @@ class EpisodeSession:
         if isinstance(action, PolicyOutput):
             step = action.step if isinstance(action.step, str) else ""
             meta = action.meta if isinstance(action.meta, dict) else {}
+            if action.raw is not None and not isinstance(action.raw, str):  # the policy's bug, not the env's
+                wrong = f"policy output's raw is {type(action.raw).__name__}, not str"
+                return PolicyOutput(step="", meta=meta, error=action.error or wrong)
             return PolicyOutput(step=step, raw=action.raw, meta=meta, error=action.error)
         if isinstance(action, str):
             return PolicyOutput(step=action)

@@ -163,6 +163,11 @@ def register(app: typer.Typer) -> None:
             report_to: str | None = typer.Option(None, help="'none', 'tensorboard', 'wandb', ..."),
             no_progress: bool = typer.Option(False, help="No progress bar."),
         ) -> None:
+            from votabench.cli import options as check
+
+            check.model_dir(model)  # bad paths: one line, before torch loads
+            check.out_dir(out)
+            check.resume_checkpoint(resume)
             opts = _options(
                 model, data, out, max_steps, epochs, lr, batch_size, micro_batch_size, grad_accum, max_length,
                 truncation, bf16, gradient_checkpointing, lora, lora_r, lora_alpha, seed, logging_steps,

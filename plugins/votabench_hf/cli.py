@@ -26,6 +26,9 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Build a tiny randomly initialised checkpoint from configs (no downloads) and save it to --out."""
+        from votabench.cli.options import out_dir
+
+        out_dir(out)
         try:
             from votabench_hf import tiny
         except ImportError as e:  # pragma: no cover - depends on the installed extras

@@ -150,8 +150,9 @@ class NoisyExpertPolicy:
     name = "noisy-expert"
 
     def __init__(self, seed: int = 0, noise: float = 0.4, temperature: float = 0.8) -> None:
-        if not 0.0 <= noise <= 1.0:
-            raise ValueError(f"noisy-expert: noise={noise!r} must be in [0, 1]")
+        number = isinstance(noise, (int, float)) and not isinstance(noise, bool)
+        if not number or not 0.0 <= noise <= 1.0:
+            raise ValueError(f"noisy-expert: noise={noise!r} must be a number in [0, 1]")
         self.seed = int(seed)
         self.noise = float(noise)
         self.temperature = float(temperature)

@@ -94,6 +94,12 @@ def collect_cmd(
     """Search each episode, write its successful path's rows, and print a summary."""
     from rich.console import Console
 
+    from votabench.cli import options as check
+
+    split, seed = check.split(split), check.seed(seed)  # bad values: one line, before any work
+    check.out_dir(out)
+    check.url(base_url, "--base-url")
+    check.url(judge_base_url, "--judge-base-url")
     from votabench.data import load_episodes
     from votabench_treesearch.config import SearchConfig
     from votabench_treesearch.search import TreeSearchCollector

@@ -8,6 +8,8 @@ from typing import Annotated, Any
 
 import typer
 
+from votabench.cli.failures import is_user_os_error, os_message
+
 # Policy options that ``eval`` forwards to the policy constructor, only when the user sets them.
 FORWARDED = ("model", "base_url", "concurrency", "temperature", "max_tokens", "prompt_mode")
 
@@ -46,14 +48,20 @@ def resolve_types(values: list[str] | None) -> list[str] | None:
 
 
 def _episode_ids(values: list[str] | None) -> list[str] | None:
-    """Episode ids, comma-separated or repeated; ``@FILE`` reads one id per line."""
+    """Episode ids, comma-separated or repeated; ``@FILE`` reads one id per line. An id given twice
+    counts once."""
     ids = []
     for v in _split_list(values) or []:
         if v.startswith("@"):
-            ids += [ln.strip() for ln in Path(v[1:]).read_text().splitlines() if ln.strip()]
+            try:
+                text = Path(v[1:]).read_text(encoding="utf-8")
+            except (OSError, UnicodeDecodeError) as e:
+                why = os_message(e) if isinstance(e, OSError) else f"{v[1:]}: not UTF-8 text"
+                raise typer.BadParameter(f"cannot read {v}: {why}", param_hint="--episodes") from None
+            ids += [ln.strip() for ln in text.splitlines() if ln.strip()]
         else:
             ids.append(v)
-    return ids or None
+    return list(dict.fromkeys(ids)) or None
 
 
 def parse_policy_args(pairs: list[str] | None) -> dict[str, Any]:
@@ -127,10 +135,17 @@ def eval_cmd(
     """Evaluate a policy on VoTa-Bench and write a run directory (manifest, episodes.jsonl, summary)."""
     from rich.console import Console
 
+    from votabench.cli import options as check
     from votabench.data import ensure_built
     from votabench.metrics import counts_line, rich_table
-    from votabench.runner import RunConfig, Runner, default_out_dir, policy_accepts
+    from votabench.runner import RunConfig, RunError, Runner, default_out_dir, policy_accepts
 
+    # Bad values fail here, in one line, before the data is built or a run folder exists.
+    split, seed = check.split(split), check.seed(seed)
+    check.seconds(step_timeout, "--step-timeout", zero_means="no limit")
+    check.seconds(episode_timeout, "--episode-timeout")
+    check.out_dir(out)
+    check.url(base_url, "--base-url")
     console = Console(stderr=True)
     ensure_built()  # fetches or builds the data, or raises with the commands to run
 
@@ -161,7 +176,14 @@ def eval_cmd(
     if resume and out is None:
         raise typer.BadParameter("--resume needs --out (the run directory to continue)")
     out_dir = out or default_out_dir(policy, split)
-    res = Runner(cfg, out_dir, resume=resume, progress=progress).run()
+    try:
+        res = Runner(cfg, out_dir, resume=resume, progress=progress).run()
+    except OSError as e:
+        if not (is_user_os_error(e) and (out_dir / "episodes.jsonl").is_file()):
+            raise
+        raise RunError(  # a full disk mid-run: the finished episodes are on disk
+            f"{os_message(e)}; the finished episodes are kept: rerun with --resume --out {out_dir}"
+        ) from e
 
     title = (
         f"{policy} on {split} ({res.summary['n_episodes']}/{res.n_selected} episodes, {res.elapsed_s:.1f} s)"

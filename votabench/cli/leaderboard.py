@@ -12,6 +12,10 @@ if TYPE_CHECKING:
     from rich.console import Console
 
 DEFAULT_DIR = Path("leaderboard")
+# Submission fields set by `votabench submit` options, to name the option in an error.
+SUBMIT_OPTIONS = {
+    f: f"--{f.replace('_', '-')}" for f in ("name", "label", "model", "method", "base_model", "notes")
+}
 SCHEMA_FILE = "submission.schema.json"
 
 lb = typer.Typer(
@@ -52,20 +56,26 @@ def submit(
     verify_after: bool = typer.Option(False, "--verify", help="Re-execute the written file at once."),
 ) -> None:
     """Build a leaderboard submission from finished runs (manifest.json, episodes.jsonl, summary.json)."""
+    from pydantic import ValidationError
+
+    from votabench.cli.failures import validation_message
     from votabench.leaderboard.checks import validate
     from votabench.leaderboard.submit import build_submission, write_submission
     from votabench.submission import SubmissionError
 
-    sub = build_submission(
-        run_dirs,
-        name=name,
-        label=label,
-        model=model,
-        method=method,
-        base_model=base_model,
-        notes=notes,
-        baseline=baseline,
-    )
+    try:
+        sub = build_submission(
+            run_dirs,
+            name=name,
+            label=label,
+            model=model,
+            method=method,
+            base_model=base_model,
+            notes=notes,
+            baseline=baseline,
+        )
+    except ValidationError as e:  # a bad --name or --label: say which, in one line
+        raise SubmissionError(validation_message(e, SUBMIT_OPTIONS)) from None
     report = validate(sub, name)
     if not report.ok:
         raise SubmissionError("the runs give an inconsistent submission:\n  " + "\n  ".join(report.errors))

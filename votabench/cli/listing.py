@@ -39,7 +39,7 @@ def list_cmd(
     from rich.table import Table
 
     if what is not None and what not in SECTIONS:
-        raise typer.BadParameter(f"choose one of {', '.join(SECTIONS)}")
+        raise typer.BadParameter(f"{what!r} is not one of: {', '.join(SECTIONS)}", param_hint="WHAT")
     console = Console()
     show = SECTIONS if what is None else (what,)
 

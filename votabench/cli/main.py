@@ -58,14 +58,11 @@ def _register_missing(name: str, why: str) -> None:
 _register_all()
 
 
-def main() -> None:
-    from votabench.errors import VotabenchError
+def main(argv: list[str] | None = None) -> None:
+    """The console entry point: run a command; a user error ends it with one line on stderr."""
+    from votabench.cli.failures import run_app
 
-    try:
-        app()
-    except VotabenchError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise SystemExit(2) from None
+    raise SystemExit(run_app(app, argv))
 
 
 if __name__ == "__main__":

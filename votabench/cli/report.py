@@ -38,7 +38,8 @@ def report_cmd(
     from rich.console import Console
 
     from votabench import metrics
-    from votabench.report import build_comparison, build_report
+    from votabench.cli.failures import is_user_os_error, os_message
+    from votabench.report import ReportError, build_comparison, build_report
 
     console = Console()
     if len(run_dirs) > 1:
@@ -52,9 +53,17 @@ def report_cmd(
             _print_notes(console, r)
         console.print(f"[green]wrote[/] {path} and {len(results)} reports")
         return
-    with console.status(f"Reporting on {run_dirs[0]} …"):
-        res = build_report(run_dirs[0], out, n_trajectories=trajectories, plots=plots)
-    title = f"{res.name}: {res.summary['n_episodes']} episodes"
+    try:
+        with console.status(f"Reporting on {run_dirs[0]} …"):
+            res = build_report(run_dirs[0], out, n_trajectories=trajectories, plots=plots)
+    except OSError as e:
+        if out is not None or not is_user_os_error(e):
+            raise
+        # e.g. a read-only run folder: the report can go elsewhere
+        raise ReportError(f"cannot write the report: {os_message(e)}; give --out DIR") from e
+    n, n_selected = res.summary["n_episodes"], res.summary.get("n_selected")
+    count = f"{n} of {n_selected} episodes (partial run)" if n_selected not in (None, n) else f"{n} episodes"
+    title = f"{res.name}: {count}"
     console.print(metrics.rich_table(res.summary, name=res.name, title=title))
     console.print(metrics.counts_line(res.summary))
     _print_notes(console, res)
@@ -69,5 +78,8 @@ def _print_notes(console: Any, res: Any) -> None:
 
     errs = ", ".join(f"{CATEGORY_TITLES[c]} {res.analysis['episodes_with'][c]}" for c in CATEGORIES)
     console.print(f"{res.name}: error analysis of {res.analysis['n_failed']} failed episodes: {errs}")
+    from rich.console import Console
+
+    err = Console(stderr=True, soft_wrap=True)  # warnings on stderr, one line each: stdout keeps the tables
     for w in res.warnings:
-        console.print(f"[yellow]warning[/] ({res.name}): {w}")
+        err.print(f"[yellow]warning[/] ({res.name}): {w}")

@@ -13,9 +13,15 @@ from typing import Any
 
 from votabench.data import paths
 from votabench.data.build import FORMAT_VERSION, build, verify_sources
-from votabench.data.models import SPLITS, Episode, Scene
+from votabench.data.models import LABEL_ORDER, SPLITS, TASK_TYPES, Episode, Scene
 from votabench.data.sources import source_files, sources_digest
-from votabench.errors import DataIntegrityError, DataNotFoundError, UnknownEpisodeError, VotabenchError
+from votabench.errors import (
+    DataIntegrityError,
+    DataNotFoundError,
+    OptionError,
+    UnknownEpisodeError,
+    VotabenchError,
+)
 
 _lock = threading.Lock()
 
@@ -148,7 +154,16 @@ def load_episodes(
     order and raises ``UnknownEpisodeError`` for an id not in the split.
     """
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+        raise OptionError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+    wanted = None if types is None else {t.strip().lower() for t in types}
+    if wanted is not None:
+        known = {lab.lower() for lab in LABEL_ORDER} | set(TASK_TYPES)
+        unknown = sorted(t for t in wanted if t not in known)
+        if unknown:
+            raise OptionError(
+                f"unknown task type(s) {', '.join(map(repr, unknown))}; use a label "
+                f"({', '.join(LABEL_ORDER)}) or an ALFRED task type ({', '.join(TASK_TYPES)})"
+            )
     if ids is not None:
         index = _episode_index(split)
         out = []
@@ -158,8 +173,7 @@ def load_episodes(
             out.append(index[i])
     else:
         out = list(_episodes(split))
-    if types is not None:
-        wanted = {t.strip().lower() for t in types}
+    if wanted is not None:
         out = [e for e in out if e.type_label.lower() in wanted or e.task_type in wanted]
     if scenes is not None:
         keep = set(scenes)

@@ -38,7 +38,12 @@ def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
             f"{mpath}: not a valid run manifest ({e.error_count()} errors: {e.errors()[0]['msg']})"
         ) from None
     records: dict[str, EpisodeRecord] = {}
-    for lineno, line in enumerate(epath.read_text().splitlines(), 1):
+    try:
+        text = epath.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        lineno = e.object[: e.start].count(b"\n") + 1
+        raise SubmissionError(f"{epath}:{lineno}: not UTF-8 text (byte {e.object[e.start]:#04x})") from None
+    for lineno, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         try:
