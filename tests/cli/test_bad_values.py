@@ -236,7 +236,7 @@ def test_read_only_folders(tmp_path, capsys, monkeypatch):
 
         # a finished run resumed in a read-only folder: nothing to write, so it just reports
         code = run_app(app, ["eval", "-p", "expert", "--limit", "5", "--out", str(done), "--resume"])
-        out, err = capsys.readouterr()
+        err = capsys.readouterr().err
         assert code == 0, err
         assert "5 episodes were already recorded, 0 run now" in err
 
