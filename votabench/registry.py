@@ -122,7 +122,9 @@ class Registry(Generic[T]):
             return self.get(name)(**kwargs)
         except VotabenchError:
             raise
-        except (TypeError, ValueError) as e:  # a bad option value (noise="abc"): the user's to fix
+        except ValueError as e:  # a bad option value (noise="abc"): the message says which
+            raise OptionError(str(e)) from e
+        except TypeError as e:  # e.g. a wrong type deep in the factory: name the factory
             raise OptionError(f"cannot create {self.kind} {name!r}: {e}") from e
 
 

@@ -30,6 +30,7 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
+from numbers import Integral
 from pathlib import Path
 from typing import Any
 
@@ -86,7 +87,7 @@ class RunConfig:
             raise RunError("limit must be >= 0")
         if self.observation not in ("text", "image", "both", "none"):
             raise RunError("observation must be one of text, image, both, none")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, Integral) or self.seed < 0:
             raise RunError(f"seed must be an integer >= 0 (as submissions require), not {self.seed!r}")
         for name in ("step_timeout", "episode_timeout"):
             value = getattr(self, name)
