@@ -281,11 +281,13 @@ class EpisodeSession:
             # stepped would leave the backend one step ahead of the session.
             step = action.step if isinstance(action.step, str) else ""
             meta = action.meta if isinstance(action.meta, dict) else {}
-            raw = action.raw if action.raw is None or isinstance(action.raw, str) else repr(action.raw)
+            if action.raw is not None and not isinstance(action.raw, str):  # the policy's bug, not the env's
+                wrong = f"policy output's raw is {type(action.raw).__name__}, not str"
+                return PolicyOutput(step="", meta=meta, error=action.error or wrong)
             error = (
                 action.error if action.error is None or isinstance(action.error, str) else repr(action.error)
             )
-            return PolicyOutput(step=step, raw=raw, meta=meta, error=error)
+            return PolicyOutput(step=step, raw=action.raw, meta=meta, error=error)
         if isinstance(action, str):
             return PolicyOutput(step=action)
         return PolicyOutput(step="", error=f"policy returned {type(action).__name__}, not a step text")

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from votabench.cli.failures import is_user_os_error, os_message
 from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
 
 # Policy options that ``eval`` forwards to the policy constructor, only when the user sets them.
@@ -85,10 +86,17 @@ def eval_cmd(
     """Evaluate a policy on VoTa-Bench and write a run directory (manifest, episodes.jsonl, summary)."""
     from rich.console import Console
 
+    from votabench.cli import options as check
     from votabench.data import ensure_built
     from votabench.metrics import counts_line, rich_table
-    from votabench.runner import RunConfig, Runner, default_out_dir, policy_accepts
+    from votabench.runner import RunConfig, RunError, Runner, default_out_dir, policy_accepts
 
+    # Bad values fail here, in one line, before the data is built or a run folder exists.
+    split, seed = check.split(split), check.seed(seed)
+    check.seconds(step_timeout, "--step-timeout", zero_means="no limit")
+    check.seconds(episode_timeout, "--episode-timeout")
+    check.out_dir(out)
+    check.url(base_url, "--base-url")
     console = Console(stderr=True)
     ensure_built()  # fetches or builds the data, or raises with the commands to run
 
@@ -118,7 +126,14 @@ def eval_cmd(
     if resume and out is None:
         raise typer.BadParameter("--resume needs --out (the run directory to continue)")
     out_dir = out or default_out_dir(policy, split)
-    res = Runner(cfg, out_dir, resume=resume, progress=progress).run()
+    try:
+        res = Runner(cfg, out_dir, resume=resume, progress=progress).run()
+    except OSError as e:
+        if not (is_user_os_error(e) and (out_dir / "episodes.jsonl").is_file()):
+            raise
+        raise RunError(  # a full disk mid-run: the finished episodes are on disk
+            f"{os_message(e)}; the finished episodes are kept: rerun with --resume --out {out_dir}"
+        ) from e
 
     title = (
         f"{policy} on {split} ({res.summary['n_episodes']}/{res.n_selected} episodes, {res.elapsed_s:.1f} s)"

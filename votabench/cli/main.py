@@ -59,16 +59,11 @@ def _register_missing(name: str, why: str) -> None:
 _register_all()
 
 
-def main() -> None:
-    from votabench.errors import VotabenchError
+def main(argv: list[str] | None = None) -> None:
+    """The console entry point: run a command; a user error ends it with one line on stderr."""
+    from votabench.cli.failures import run_app
 
-    try:
-        app()
-    except VotabenchError as e:
-        from votabench.redact import scrub_text
-
-        typer.echo(f"error: {scrub_text(str(e))}", err=True)  # a URL or an echoed key may be in it
-        raise SystemExit(2) from None
+    raise SystemExit(run_app(app, argv))
 
 
 if __name__ == "__main__":

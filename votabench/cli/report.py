@@ -38,8 +38,9 @@ def report_cmd(
     from rich.console import Console
 
     from votabench import metrics
+    from votabench.cli.failures import is_user_os_error, os_message
     from votabench.compare import wilson_line
-    from votabench.report import build_comparison, build_report
+    from votabench.report import ReportError, build_comparison, build_report
     from votabench.wording import plural
 
     console, log = Console(), Console(stderr=True)  # the table on stdout; status, notes, hints on stderr
@@ -54,9 +55,17 @@ def report_cmd(
             _print_notes(log, r)
         log.print(f"[green]wrote[/] {path} and {plural(len(results), 'report')}")
         return
-    with log.status(f"Reporting on {run_dirs[0]} …"):
-        res = build_report(run_dirs[0], out, n_trajectories=trajectories, plots=plots)
-    title = f"{res.name}: {res.summary['n_episodes']} episodes"
+    try:
+        with log.status(f"Reporting on {run_dirs[0]} …"):
+            res = build_report(run_dirs[0], out, n_trajectories=trajectories, plots=plots)
+    except OSError as e:
+        if out is not None or not is_user_os_error(e):
+            raise
+        # e.g. a read-only run folder: the report can go elsewhere
+        raise ReportError(f"cannot write the report: {os_message(e)}; give --out DIR") from e
+    n, n_selected = res.summary["n_episodes"], res.summary.get("n_selected")
+    count = f"{n} of {n_selected} episodes (partial run)" if n_selected not in (None, n) else f"{n} episodes"
+    title = f"{res.name}: {count}"
     console.print(metrics.rich_table(res.summary, name=res.name, title=title))
     log.print(metrics.counts_line(res.summary))
     log.print(wilson_line(res.summary))
@@ -73,5 +82,8 @@ def _print_notes(console: Any, res: Any) -> None:
 
     errs = ", ".join(f"{CATEGORY_TITLES[c]} {res.analysis['episodes_with'][c]}" for c in CATEGORIES)
     console.print(f"{res.name}: error analysis of {res.analysis['n_failed']} failed episodes: {errs}")
+    from rich.console import Console
+
+    err = Console(stderr=True, soft_wrap=True)  # warnings on stderr, one line each: stdout keeps the tables
     for w in res.warnings:
-        console.print(f"[yellow]warning[/] ({res.name}): {w}")
+        err.print(f"[yellow]warning[/] ({res.name}): {w}")

@@ -51,15 +51,19 @@ def selected_types(values: list[str] | None) -> list[str] | None:
 
 
 def episode_ids(values: list[str] | None) -> list[str] | None:
-    """Episode ids, comma-separated or repeated; ``@FILE`` reads one id per line."""
+    """Episode ids, comma-separated or repeated; ``@FILE`` reads one id per line. An id given twice
+    counts once (a run of ``A,A,A`` would otherwise never complete)."""
+    from votabench.cli.failures import os_message
+
     ids = []
     for v in split_list(values) or []:
         if v.startswith("@"):
             try:
-                text = Path(v[1:]).read_text()
-            except OSError as e:
-                raise typer.BadParameter(f"{v}: cannot read the id file ({e.strerror or e})") from None
+                text = Path(v[1:]).read_text(encoding="utf-8")
+            except (OSError, UnicodeDecodeError) as e:
+                why = os_message(e) if isinstance(e, OSError) else f"{v[1:]}: not UTF-8 text"
+                raise typer.BadParameter(f"cannot read {v}: {why}", param_hint="--episodes") from None
             ids += [ln.strip() for ln in text.splitlines() if ln.strip()]
         else:
             ids.append(v)
-    return ids or None
+    return list(dict.fromkeys(ids)) or None

@@ -120,7 +120,11 @@ def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
         data = epath.read_bytes()
     except OSError as e:
         raise SubmissionError(f"{epath}: cannot read ({e.strerror})") from None
-    for lineno, line in enumerate(data.split(b"\n"), 1):
+    for lineno, raw in enumerate(data.split(b"\n"), 1):
+        try:
+            line = raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise SubmissionError(f"{epath}:{lineno}: not UTF-8 text (byte {raw[e.start]:#04x})") from None
         if not line.strip():
             continue
         try:
