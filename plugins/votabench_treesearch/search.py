@@ -227,6 +227,8 @@ class TreeSearchCollector:
 
         registry.policies.check_options(self.spec.policy, self.spec.policy_args)
         registry.judges.check_options(self.spec.judge, self.spec.judge_args)
+        # In-process parts are built first too: a rejected option value leaves no folder and no progress bar.
+        parts = build_parts(self.spec, self.config) if self.workers == 1 else None
         store = CollectStore(out, self.manifest(split), resume=resume)
         t0 = time.perf_counter()
         try:
@@ -234,7 +236,7 @@ class TreeSearchCollector:
             todo = [e for e in episodes if e.id not in done]
             if on_start is not None:
                 on_start(len(todo), len(episodes) - len(todo))
-            for outcome in self._outcomes(todo):
+            for outcome in self._outcomes(todo, parts):
                 rec = store.write(outcome.rows, outcome.record)
                 if on_episode is not None:
                     on_episode(rec)
@@ -247,11 +249,10 @@ class TreeSearchCollector:
             store.close()
         return summary
 
-    def _outcomes(self, todo: list[Episode]) -> Iterable[EpisodeOutcome]:
+    def _outcomes(self, todo: list[Episode], parts: Any = None) -> Iterable[EpisodeOutcome]:
         if not todo:
             return
-        if self.workers == 1:
-            parts = build_parts(self.spec, self.config)
+        if parts is not None:
             for ep in todo:
                 yield run_episode(parts, ep, self.config)
             return

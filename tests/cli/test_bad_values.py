@@ -86,7 +86,7 @@ CASES = [
     ("collect --split valid", "seen, unseen, train"),
     ("collect --out {afile}", "is a file"),
     ("collect --out {root}/c1 --limit 1 --policy-arg noise=abc", "noise='abc' must be a number"),
-    ("collect --out {root}/c2 --limit 1 --types zzz", "unknown task type(s) 'zzz'"),
+    ("collect --out {root}/c2 --limit 1 --types zzz", "unknown task type 'zzz'"),
     ("collect --out {root}/c3 --limit 1 --judge nosuchjudge", "unknown judge"),
     ("collect --out {root}/c4 --base-url http://[::1", "not a valid URL"),
     ("collect --out {root}/c5 --seed -3", "integers >= 0"),
@@ -104,8 +104,8 @@ CASES = [
     ("leaderboard validate --dir {root}/nolb", "no files given"),
     ("leaderboard build --dir {afile}", "no submissions"),
     ("leaderboard schema --out {afile}", "already exists"),
-    ("submit {full} --name Bad_Name --out {root}/s1.json", "--name: 'Bad_Name'"),
-    ("submit {full} --name ok --label " + HUNDRED + " --out {root}/s2.json", "--label"),
+    ("submit {full} --name Bad_Name --out {root}/s1.json", "name: 'Bad_Name'"),
+    ("submit {full} --name ok --label " + HUNDRED + " --out {root}/s2.json", "label:"),
     ("submit {badutf8} --name ok --out {root}/s3.json", "episodes.jsonl:4: not UTF-8"),
     ("submit {small} --name ok --out {root}/s4.json", "the whole split"),
     ("submit /nonexistent --name ok", "not a run directory"),
@@ -120,6 +120,8 @@ CASES = [
     ),
     ("train sft --model {ckpt} --data {root} --out {root}/t5 --beta 0.1", "dpo/d2po only"),
     ("train sft --data {root} --out {root}/t6", "--model"),
+    # compare
+    ("compare {root}/nonexistent-a {root}/nonexistent-b", "is not a directory"),
     # tiny-model
     ("tiny-model foo --out {root}/m1", "'text', 'vlm'"),
     ("tiny-model text --out {afile}", "is a file"),
@@ -245,6 +247,7 @@ def test_read_only_folders(tmp_path, capsys, monkeypatch):
         assert "cannot write the report" in line and "--out DIR" in line
         code = run_app(app, ["report", str(done), "--no-plots", "--out", str(tmp_path / "rep")])
         assert code == 0 and (tmp_path / "rep" / "report.md").is_file()
+        capsys.readouterr()
 
         monkeypatch.setenv("VOTABENCH_HOME", str(home))
         code = run_app(app, ["data", "build", "--force"])

@@ -112,7 +112,8 @@ def test_partial_run_is_flagged_in_summary_and_report(tmp_path, capsys):
     capsys.readouterr()
     assert run_app(app, ["report", str(out), "--no-plots", "--trajectories", "0"]) == 0
     captured = capsys.readouterr()
-    assert "partial" not in captured.err and "Partial run" not in (out / "report" / "report.md").read_text()
+    assert "partial run" not in captured.err
+    assert "Partial run" not in (out / "report" / "report.md").read_text()
 
 
 def test_report_does_not_count_bogus_or_foreign_lines(tmp_path, capsys):
@@ -124,7 +125,7 @@ def test_report_does_not_count_bogus_or_foreign_lines(tmp_path, capsys):
         f.write(json.dumps({**first, "episode_id": "not-selected"}) + "\n")  # not in the run's selection
     assert run_app(app, ["report", str(out), "--no-plots", "--trajectories", "0"]) == 0
     captured = capsys.readouterr()
-    assert "expert: 5 episodes" in captured.out and "partial" not in captured.err
+    assert "expert: 5 episodes" in captured.out and "partial run" not in captured.err
     assert "skipped 1 unreadable line(s)" in captured.err and "[6]" in captured.err
     assert "'not-selected'" in captured.err
     assert json.loads((out / "report" / "analysis.json").read_text())["summary"]["n_episodes"] == 5

@@ -158,15 +158,12 @@ def test_submit_publishes_an_allow_list_of_options(replay_run: Path, tmp_path: P
 
 
 def test_urls_in_published_options_are_redacted() -> None:
-    from votabench.leaderboard.submit import public_policy_args, redact_url
+    from votabench.leaderboard.submit import public_policy_args
 
-    assert redact_url("http://u:pw@host:8/v1?key=abc&x=1#frag") == "http://host:8/v1?key=REDACTED&x=REDACTED"
-    assert redact_url("see https://tok@h/p?a=b now") == "see https://h/p?a=REDACTED now"
-    assert redact_url("plain-model-name") == "plain-model-name"
     public, withheld = public_policy_args(
         {"model": "https://me:SECRET@hub.example/m?token=SECRET", "seed": 3}
     )
-    assert public == {"model": "https://hub.example/m?token=REDACTED", "seed": 3} and withheld == []
+    assert public == {"model": "https://***@hub.example/m?token=***", "seed": 3} and withheld == []
     public, withheld = public_policy_args({"model": "sk-abcdefSECRET", "temperature": "0.7"})
     assert public == {"temperature": "0.7"} and withheld == ["model"]
 
@@ -304,6 +301,6 @@ def test_a_non_utf8_record_is_one_line(replay_run: Path, tmp_path: Path) -> None
     shutil.copytree(replay_run, run)
     with (run / "episodes.jsonl").open("ab") as fh:
         fh.write(b'{"episode_id": "\xff"}\n')
-    with pytest.raises(SubmissionError, match=r"episodes.jsonl:550: not a valid episode record") as e:
+    with pytest.raises(SubmissionError, match=r"episodes.jsonl:550: not UTF-8 text \(byte 0xff\)") as e:
         build_submission([run], name="x")
     assert "\n" not in str(e.value)

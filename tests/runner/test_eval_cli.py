@@ -212,5 +212,5 @@ def test_option_parsing(tmp_path):
     f = tmp_path / "ids.txt"
     f.write_text("a#0\n\nb#1\n")
     assert episode_ids(["x#0,y#2", f"@{f}"]) == ["x#0", "y#2", "a#0", "b#1"]
-    with pytest.raises(typer.BadParameter, match="cannot read the id file"):
+    with pytest.raises(typer.BadParameter, match=r"cannot read @.*no such file"):
         episode_ids([f"@{tmp_path / 'missing.txt'}"])

@@ -20,6 +20,7 @@ from pydantic import ValidationError
 
 from votabench import __version__
 from votabench.records import EpisodeRecord, RunManifest, episodes_digest, scrub_secrets
+from votabench.redact import scrub_text
 from votabench.submission import (
     LEADERBOARD_SPLITS,
     MAX_SUBMISSION_BYTES,
@@ -59,23 +60,7 @@ PUBLIC_OPTIONS = frozenset(
     }
 )
 _OPTION_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.-]{0,63}")
-_URL = re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://)(?:[^\s/?#]*@)?([^\s?#]*)(\?[^\s#]*)?(?:#\S*)?")
 _NOT_ONE_LINE = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
-
-
-def redact_url(text: str) -> str:
-    """``text`` with every URL's user-info and fragment removed and its query values replaced."""
-
-    def one(m: re.Match[str]) -> str:
-        query = ""
-        if m.group(3):
-            params = [p for p in m.group(3)[1:].split("&") if p]
-            query = "?" + "&".join(
-                (p.split("=", 1)[0] + "=REDACTED") if "=" in p else "REDACTED" for p in params
-            )
-        return m.group(1) + m.group(2) + query
-
-    return _URL.sub(one, text)
 
 
 def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
@@ -87,7 +72,7 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
     withheld: list[str] = []
     for k, v in sorted(args.items(), key=lambda kv: str(kv[0])):
         if isinstance(v, str):
-            v = redact_url(v)
+            v = scrub_text(v)  # URLs lose user-info and query values (votabench.redact, as in the manifest)
         ok = (
             k in PUBLIC_OPTIONS
             and (v is None or isinstance(v, bool | int | float | str))
