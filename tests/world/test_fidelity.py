@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from votabench.backends.symbolic import SymbolicBackend
-from votabench.cli.fidelity import expert_episode, replay_episode
 from votabench.data import load_episodes
+from votabench.fidelity import expert_episode, replay_episode
 
 
 @pytest.fixture(scope="module")

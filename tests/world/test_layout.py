@@ -10,7 +10,8 @@ import sys
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import get_episode, load_episodes, load_scene
 from votabench.world import facts
-from votabench.world.layout import build_world, world_from_dict, world_to_dict
+from votabench.world.layout import build_world
+from votabench.world.layout_file import world_from_dict, world_to_dict
 from votabench.world.rules import Rules
 from votabench.world.state import OPEN, OPENABLE
 
@@ -25,7 +26,8 @@ _PRINT_WORLDS = (
     + """
 import json, sys
 from votabench.data import get_episode, load_episodes, load_scene
-from votabench.world.layout import build_world, world_to_dict
+from votabench.world.layout import build_world
+from votabench.world.layout_file import world_to_dict
 from votabench.world.rules import Rules
 eps = load_episodes("seen")[::60] + load_episodes("train")[::3000] + [get_episode(i) for i in GUARDED]
 out = [world_to_dict(build_world(e, load_scene(e.scene), s, Rules())) for e in eps for s in (0, 7)]
@@ -182,7 +184,7 @@ def test_plan_rule_p4_a_lamp_turned_on_starts_off():
 
 
 def test_description_hints_name_the_receptacle_after_the_object():
-    from votabench.world.layout import description_hints
+    from votabench.world.hints import description_hints
 
     e = get_episode("trial_T20190909_115736_122556#0")  # "take the knife from the counter top"
     assert description_hints(e, "ButterKnife") == ("CounterTop",)

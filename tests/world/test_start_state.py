@@ -6,8 +6,8 @@ import pytest
 from world_helpers import backend_for, make_episode
 
 from votabench.backends.symbolic import SymbolicBackend
-from votabench.cli.fidelity import replay_episode
 from votabench.data import get_episode, load_episodes, load_scene
+from votabench.fidelity import replay_episode
 from votabench.world.goal_guard import GoalGuard, settle
 from votabench.world.layout import build_world
 from votabench.world.rules import Rules
@@ -93,7 +93,7 @@ def test_the_guard_only_changes_layouts_that_met_their_goal():
     # layout whose goal does not hold is identical, and the vase one (which did) differs.
     import votabench.world.layout as layout_mod
     from votabench.world.goals import goal_for
-    from votabench.world.layout import world_to_dict
+    from votabench.world.layout_file import world_to_dict
 
     class Off(GoalGuard):
         def avoid(self, types, loc, i):  # type: ignore[override]
@@ -190,6 +190,7 @@ def test_build_world_falls_back_to_settle_when_placement_misses():
     # With G1 switched off, the vase lands on the coffee table again; G2 still hands out a start
     # state where the goal does not hold and the plan still replays step by step.
     import votabench.world.layout as layout_mod
+    from votabench.world.layout_file import world_to_dict
 
     class Off(GoalGuard):
         def avoid(self, types, loc, i):  # type: ignore[override]
@@ -203,7 +204,7 @@ def test_build_world_falls_back_to_settle_when_placement_misses():
     finally:
         mp.undo()
     be = SymbolicBackend(observation="none")
-    be.reset(e, 0, layout=layout_mod.world_to_dict(w))
+    be.reset(e, 0, layout=world_to_dict(w))
     assert not be.goal_satisfied()
     vase = be.state.layout.types.index("Vase")
     assert be.state.loc[vase] <= FLOOR_BASE  # moved to the floor by the coffee table

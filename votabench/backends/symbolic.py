@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING, Any
 from votabench.backends.base import Observation, StepResult
 from votabench.world.describe import describe as _describe
 from votabench.world.goals import Goal, goal_for
-from votabench.world.layout import InitialWorld, build_world, world_from_dict, world_to_dict
+from votabench.world.layout import InitialWorld, build_world
+from votabench.world.layout_file import world_from_dict, world_to_dict
 from votabench.world.rules import Rules
 from votabench.world.skills import execute
 from votabench.world.state import WorldState

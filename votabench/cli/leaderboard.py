@@ -185,7 +185,7 @@ def _verify_one(path: Path) -> bool:
     prov = sub.provenance
     if prov is not None:
         # A changed simulator is the usual cause when the file itself is untouched: say what ran it.
-        from votabench import __version__
+        from votabench._version import __version__
         from votabench.records import git_commit
 
         now = git_commit()

@@ -33,13 +33,7 @@ CORE_COMMANDS = (
 
 def _register_all() -> None:
     for mod in CORE_COMMANDS:
-        try:
-            module = importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name == mod:  # command module not written yet
-                continue
-            raise
-        module.register(app)
+        importlib.import_module(mod).register(app)
     for ep in entry_points(group="votabench.commands"):
         try:
             register = ep.load()

@@ -389,7 +389,7 @@ def split_stats(episodes: list[Episode]) -> dict[str, dict[str, float | int | No
 
 def build(source: Path, out: Path, *, verify: bool = True) -> BuildReport:
     """Verify ``source``, then write ``episodes-<split>.json``, ``scenes.json`` and ``build.json``."""
-    from votabench import __version__
+    from votabench._version import __version__
 
     source = Path(source)
     if verify:

@@ -81,7 +81,7 @@ def file_url(base: str, f: SourceFile) -> str:
 
 
 def _user_agent() -> str:
-    from votabench import __version__
+    from votabench._version import __version__
 
     return f"votabench/{__version__} (+https://github.com/{UPSTREAM_REPO})"
 

@@ -18,7 +18,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from votabench import __version__
+from votabench._version import __version__
 from votabench.records import EpisodeRecord, RunManifest, episodes_digest, scrub_secrets
 from votabench.submission import (
     LEADERBOARD_SPLITS,

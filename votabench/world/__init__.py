@@ -8,15 +8,18 @@ Modules, in the order data flows through them:
 * :mod:`~votabench.world.rules`: :class:`Rules`, one flag per ambiguity of the reference evaluator, with
   presets (``"reference"`` is the default).
 * :mod:`~votabench.world.state`: :class:`Layout` (static per episode) and :class:`WorldState` (flat
-  per-object arrays; ``snapshot()`` is a tuple copy).
+  per-object arrays; ``snapshot()`` is a tuple copy), with the visibility rule (``visible(i)``) and
+  ``scene_view(state)`` (what the agent perceives, as data).
 * :mod:`~votabench.world.layout`: the seeded initial-layout sampler (``build_world``), plan-consistent for
-  valid episodes (with :mod:`~votabench.world.planfit`), and layout files (``world_to_dict`` /
-  ``world_from_dict``); :mod:`~votabench.world.goal_guard` keeps every episode from starting with its
-  goal met (rules G1-G2).
+  valid episodes (with :mod:`~votabench.world.planfit`); it builds through
+  :mod:`~votabench.world.builder`, places objects with :mod:`~votabench.world.placement` (shared with
+  planfit) and reads description hints with :mod:`~votabench.world.hints` (``place_words.json``);
+  :mod:`~votabench.world.goal_guard` keeps every episode from starting with its goal met (rules G1-G2).
+* :mod:`~votabench.world.layout_file`: layout files (``world_to_dict`` / ``world_from_dict``).
 * :mod:`~votabench.world.skills`: the 8 skills (+ ``drop``) with the reference's parsing, instance choice,
   messages and effects (``execute(state, text) -> Outcome``).
 * :mod:`~votabench.world.goals`: goal conditions with ``surface()`` / ``verify(state)`` (``goal_for``).
-* :mod:`~votabench.world.describe`: ``describe(state)`` (the state text) and ``scene_view(state)``.
+* :mod:`~votabench.world.describe`: ``describe(state)`` (the state text of ``scene_view``).
 * ``render`` (report engineer): ``render_observation(state, last_step)``, a PIL schematic.
 
 State queries for renderers and analysis (all on :class:`WorldState`): ``place_object()`` (the static
@@ -39,15 +42,15 @@ _EXPORTS = {
     "Layout": "votabench.world.state",
     "build_world": "votabench.world.layout",
     "InitialWorld": "votabench.world.layout",
-    "world_to_dict": "votabench.world.layout",
-    "world_from_dict": "votabench.world.layout",
+    "world_to_dict": "votabench.world.layout_file",
+    "world_from_dict": "votabench.world.layout_file",
     "execute": "votabench.world.skills",
     "parse_step": "votabench.world.skills",
     "Outcome": "votabench.world.skills",
     "goal_for": "votabench.world.goals",
     "Goal": "votabench.world.goals",
     "describe": "votabench.world.describe",
-    "scene_view": "votabench.world.describe",
+    "scene_view": "votabench.world.state",
 }
 
 __all__ = sorted(_EXPORTS)

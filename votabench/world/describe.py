@@ -7,25 +7,21 @@ contents). Example::
     You are at the fridge. The fridge is open, with an apple, a lettuce, 3 potato slices and a
     wine bottle inside. The butter knife is held.
 
-:func:`scene_view` gives the same content as data (for the renderer and for analysis).
+:func:`~votabench.world.state.scene_view` gives the same content as data (for the renderer and for
+analysis); what is visible is decided there, by :meth:`~votabench.world.state.WorldState.visible` alone.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from votabench.world.state import (
-    ABSENT,
-    FLOOR_BASE,
-    HELD,
     IS_STATIC,
     ON,
     OPEN,
     OPENABLE,
     RECEPTACLE,
-    STATIC,
     TOGGLEABLE,
     WorldState,
+    scene_view,
 )
 
 _IRREGULAR = {"knife": "knives", "butter knife": "butter knives", "shelf": "shelves", "CD": "CDs"}
@@ -68,64 +64,6 @@ def _list(state: WorldState, objs: list[int] | tuple[int, ...]) -> str:
     if len(items) == 1:
         return items[0]
     return ", ".join(items[:-1]) + " and " + items[-1]
-
-
-@dataclass(frozen=True)
-class SceneView:
-    """What the agent perceives: its place, the visible objects with contents, the floor, the held object."""
-
-    place: int  # static object naming the place; -1 at the start
-    statics: tuple[int, ...]  # static objects at the place (the receptacle, a sink's faucet, ...)
-    visible: tuple[int, ...]  # every visible object: the place's statics, then movables in index order
-    floor: tuple[int, ...]  # visible objects lying on the floor here
-    held: int  # -1 when the hand is empty
-    contents: dict[int, tuple[int, ...]]  # visible receptacle -> its visible direct contents
-
-
-def scene_view(state: WorldState) -> SceneView:
-    lay = state.layout
-    loc, flags, bits, home = state.loc, lay.flags, state.bits, lay.home
-    agent = state.agent
-    statics = lay.statics_at[agent] if agent < len(lay.statics_at) else ()
-    visible: list[int] = list(statics)
-    floor: list[int] = []
-    contents: dict[int, list[int]] = {}
-    here_floor = FLOOR_BASE - agent
-    # An object is visible iff its chain of containers ends here and no container on it is closed.
-    for i in lay.movables:
-        where = loc[i]
-        if where >= 0:
-            up = loc[where]
-            if up == STATIC:  # the common case: directly in/on furniture
-                if home[where] == agent and not (flags[where] & OPENABLE and not bits[where] & OPEN):
-                    visible.append(i)
-                    contents.setdefault(where, []).append(i)
-                continue
-        elif where == ABSENT:
-            continue
-        else:
-            if where in (HELD, here_floor):
-                visible.append(i)
-                if where == here_floor:
-                    floor.append(i)
-            continue
-        j, root = where, i
-        while j >= 0:
-            if flags[j] & OPENABLE and not bits[j] & OPEN:
-                break
-            root, j = j, loc[j]
-        else:
-            if j in (HELD, here_floor) or (j == STATIC and home[root] == agent):
-                visible.append(i)
-                contents.setdefault(where, []).append(i)
-    return SceneView(
-        state.place_object(),
-        tuple(statics),
-        tuple(visible),
-        tuple(floor),
-        state.held,
-        {k: tuple(v) for k, v in contents.items()},
-    )
 
 
 def describe(state: WorldState) -> str:

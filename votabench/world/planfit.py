@@ -12,7 +12,7 @@ import random
 from typing import TYPE_CHECKING
 
 from votabench.world import facts
-from votabench.world.layout import floor_spot
+from votabench.world.placement import floor_spot
 from votabench.world.skills import ParsedStep, execute, select
 from votabench.world.state import (
     ABSENT,

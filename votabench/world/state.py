@@ -204,10 +204,26 @@ class WorldState:
         return -1
 
     def visible(self, i: int) -> bool:
-        """Visible and in reach: at the agent's place and not inside a closed container (or held)."""
-        if self.loc[i] == ABSENT:
+        """Visible and in reach: at the agent's place and not inside a closed container (or held).
+
+        The one visibility rule: skills, goals, the expert, :func:`scene_view` (so ``describe()`` and the
+        renderer) all ask this. It equals ``site(i) == agent and not enclosed(i)`` in one walk up the
+        containers.
+        """
+        loc = self.loc
+        where = loc[i]
+        if where == ABSENT:
             return False
-        return self.site(i) == self.agent and not self.enclosed(i)
+        flags, bits = self.layout.flags, self.bits
+        root = i
+        while where >= 0:
+            if flags[where] & OPENABLE and not bits[where] & OPEN:
+                return False
+            root, where = where, loc[where]
+        if where == STATIC:
+            return self.layout.home[root] == self.agent
+        # held (with what is in it), or on the floor here; a container that is gone hides its contents
+        return where == HELD or where == FLOOR_BASE - self.agent
 
     def parent(self, i: int) -> int:
         """The receptacle ``i`` is directly in/on, or -1 (held, on the floor, static, absent)."""
@@ -248,8 +264,6 @@ class WorldState:
     def visible_objects(self) -> list[int]:
         """Objects the agent sees at its place: the place's static objects, then the movable ones in index
         order (the held object and its contents included)."""
-        from votabench.world.describe import scene_view
-
         return list(scene_view(self).visible)
 
     def place_object(self) -> int:
@@ -312,3 +326,45 @@ class WorldState:
             f"WorldState(scene={self.layout.scene}, n={len(self.loc)}, agent={self.agent}, "
             f"held={self.held}, cur_receptacle={self.cur_receptacle!r})"
         )
+
+
+@dataclass(frozen=True)
+class SceneView:
+    """What the agent perceives: its place, the visible objects with contents, the floor, the held object."""
+
+    place: int  # static object naming the place; -1 at the start
+    statics: tuple[int, ...]  # static objects at the place (the receptacle, a sink's faucet, ...)
+    visible: tuple[int, ...]  # every visible object: the place's statics, then movables in index order
+    floor: tuple[int, ...]  # visible objects lying on the floor here
+    held: int  # -1 when the hand is empty
+    contents: dict[int, tuple[int, ...]]  # visible receptacle -> its visible direct contents
+
+
+def scene_view(state: WorldState) -> SceneView:
+    """The visible part of the world, grouped (for ``describe()``, the renderer and analysis); what is
+    visible is :meth:`WorldState.visible`'s decision alone."""
+    lay = state.layout
+    loc = state.loc
+    agent = state.agent
+    statics = lay.statics_at[agent] if agent < len(lay.statics_at) else ()
+    visible: list[int] = list(statics)
+    floor: list[int] = []
+    contents: dict[int, list[int]] = {}
+    here_floor = FLOOR_BASE - agent
+    is_visible = state.visible
+    for i in lay.movables:
+        if is_visible(i):
+            visible.append(i)
+            where = loc[i]
+            if where >= 0:
+                contents.setdefault(where, []).append(i)
+            elif where == here_floor:
+                floor.append(i)
+    return SceneView(
+        state.place_object(),
+        tuple(statics),
+        tuple(visible),
+        tuple(floor),
+        state.held,
+        {k: tuple(v) for k, v in contents.items()},
+    )
