@@ -75,3 +75,18 @@ def test_expert_returns_nothing_when_the_goal_holds(backend):
         backend.step(s)
     assert backend.goal_satisfied()
     assert solve(backend.state, e) == []
+
+
+def test_fidelity_selects_splits_and_spreads_train_episodes():
+    from votabench.fidelity import sample_train, select_episodes
+
+    eps = select_episodes("valid", limit=3)
+    assert [e.split for e in eps] == ["seen"] * 3 + ["unseen"] * 3
+    assert select_episodes("unseen") == load_episodes("unseen")
+    with pytest.raises(ValueError, match="seen, unseen, valid"):
+        select_episodes("test")
+    train = load_episodes("train")
+    assert sample_train(0) == []
+    picked = sample_train(4)
+    assert len({e.id for e in picked}) == 4 and picked[0] == train[0]
+    assert train.index(picked[-1]) >= len(train) // 2  # spread over the split, not its first four
