@@ -20,7 +20,7 @@ Modules, in the order data flows through them:
   messages and effects (``execute(state, text) -> Outcome``).
 * :mod:`~votabench.world.goals`: goal conditions with ``surface()`` / ``verify(state)`` (``goal_for``).
 * :mod:`~votabench.world.describe`: ``describe(state)`` (the state text of ``scene_view``).
-* ``render`` (report engineer): ``render_observation(state, last_step)``, a PIL schematic.
+* :mod:`~votabench.world.render`: ``render_observation(state, last_step)``, a PIL schematic.
 
 State queries for renderers and analysis (all on :class:`WorldState`): ``place_object()`` (the static
 object naming the agent's place, -1 at the start), ``visible_objects()``, ``held`` / ``held_object()``,
