@@ -352,13 +352,21 @@ def scene_view(state: WorldState) -> SceneView:
     contents: dict[int, list[int]] = {}
     here_floor = FLOOR_BASE - agent
     is_visible = state.visible
+    # The rule looks only at what holds an object, so the contents of one receptacle are all visible or
+    # all hidden: it is asked once per receptacle.
+    shown: dict[int, bool] = {}
     for i in lay.movables:
-        if is_visible(i):
-            visible.append(i)
-            where = loc[i]
-            if where >= 0:
+        where = loc[i]
+        if where >= 0:
+            show = shown.get(where)
+            if show is None:
+                show = shown[where] = is_visible(i)
+            if show:
+                visible.append(i)
                 contents.setdefault(where, []).append(i)
-            elif where == here_floor:
+        elif where != ABSENT and is_visible(i):  # (skips uncut slices at once)
+            visible.append(i)
+            if where == here_floor:
                 floor.append(i)
     return SceneView(
         state.place_object(),
