@@ -169,7 +169,9 @@ def test_a_bug_in_a_skill_does_not_count_a_step(monkeypatch) -> None:
 def test_a_non_text_raw_answer_is_recorded_not_a_crash_after_the_step() -> None:
     s = session_for(KITCHEN)
     r = s.step(PolicyOutput(step="find apple", raw=123, error=None))  # type: ignore[arg-type]
-    assert r.record.raw == "123" and s.backend.state.n_steps == s.n_outputs == 1
+    # the policy's bug, recorded as its error on an invalid output; the counts stay equal
+    assert r.record.kind == "invalid" and "raw is int" in (r.record.policy_error or "")
+    assert s.backend.state.n_steps == s.n_outputs == 1
 
 
 def test_gym_env_keeps_the_counts_equal_when_a_step_raises(monkeypatch) -> None:
