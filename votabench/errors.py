@@ -20,3 +20,35 @@ class UnknownEpisodeError(VotabenchError, KeyError):
 
     def __str__(self) -> str:  # KeyError would repr() the message
         return str(self.args[0]) if self.args else ""
+
+
+class InfraError(VotabenchError):
+    """The infrastructure failed (a server, the network, a worker process), not the policy's own output.
+
+    Policies raise it (or subclasses) for failures a rerun may not meet; the runner records the episode
+    as ``error_kind="infra"`` and ``--resume`` runs it again.
+    """
+
+
+# Exception classes of HTTP and RPC libraries that mean "the transport or the server failed", matched by
+# name so that the core imports none of those libraries.
+_INFRA_NAMES = frozenset(
+    {
+        "TransportError",  # httpx (ConnectError, ReadTimeout, RemoteProtocolError, ... derive from it)
+        "TimeoutException",  # httpx
+        "ConnectionError",  # requests
+        "APIConnectionError",  # openai
+        "APITimeoutError",  # openai
+        "InternalServerError",  # openai: HTTP 5xx
+        "ServiceUnavailableError",
+        "ClientConnectionError",  # aiohttp
+        "ServerTimeoutError",  # aiohttp
+    }
+)
+
+
+def is_infra_error(e: BaseException) -> bool:
+    """Whether an exception is an infrastructure failure (see :class:`InfraError`)."""
+    if isinstance(e, (InfraError, ConnectionError, TimeoutError)):
+        return True
+    return any(c.__name__ in _INFRA_NAMES for c in type(e).__mro__)

@@ -4,22 +4,166 @@ A run directory is ``manifest.json`` (a :class:`RunManifest`), ``episodes.jsonl`
 :class:`EpisodeRecord` per finished episode) and ``summary.json`` (computed by :mod:`votabench.metrics`).
 Metrics, reports, the leaderboard, the collector and the trainer all read these models, so a change of
 meaning bumps :data:`SCHEMA_VERSION`.
+
+Records are serializable by construction: every free-form value a policy or a backend hands over (the
+raw response, ``policy_meta``, messages, errors, extra fields) passes :func:`json_safe` when a record is
+built, so one odd value (a numpy scalar, a lone surrogate, a structure nested 300 deep) cannot stop a
+run from writing it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import hashlib
 import json
+import math
 import re
 import subprocess
+from collections.abc import Mapping
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-SCHEMA_VERSION = 1
+# 2: EpisodeRecord.error_kind (absent in version-1 records, which read as before).
+SCHEMA_VERSION = 2
+READABLE_SCHEMA_VERSIONS = (1, 2)  # a run written with one of these can be resumed
+
+# -------------------------------------------------------------------------------------------------
+# Making any value JSON-safe
+
+MAX_DEPTH = 32  # nesting levels kept; deeper values become a marker string
+MAX_STR = 100_000  # characters of one string
+MAX_ITEMS = 10_000  # items of one list or mapping
+MAX_CHARS = 2_000_000  # characters of all strings of one value (a step's meta, a raw response, ...)
+MAX_NODES = 200_000  # values visited in one value (guards fan-out and shared references)
+
+
+class _Budget:
+    __slots__ = ("chars", "nodes")
+
+    def __init__(self) -> None:
+        self.chars, self.nodes = MAX_CHARS, MAX_NODES
+
+
+def _safe_str(s: str, budget: _Budget) -> str:
+    if not s.isascii():
+        try:
+            s.encode("utf-8")
+        except UnicodeEncodeError:  # lone surrogates (from bad bytes or JSON "\ud800"): U+FFFD each
+            s = s.encode("utf-16", "surrogatepass").decode("utf-16", "replace")
+    limit = min(MAX_STR, max(budget.chars, 0))
+    if len(s) > limit:
+        s = s[:limit] + f"...[truncated {len(s) - limit} characters]"
+    budget.chars -= len(s)
+    return s
+
+
+def _key(k: Any, budget: _Budget) -> str:
+    if isinstance(k, str):
+        return _safe_str(k, budget)
+    if isinstance(k, int) and not isinstance(k, bool) and k.bit_length() > 64:
+        return f"<int of {k.bit_length()} bits>"
+    if k is None or isinstance(k, (bool, int, float)):
+        return json.dumps(k)
+    return _safe_str(_other(k), budget)
+
+
+def _other(v: Any) -> str:
+    try:
+        text = str(v)
+    except Exception:
+        text = ""
+    return text[:200] or f"<{type(v).__name__}>"
+
+
+def _safe(v: Any, depth: int, budget: _Budget, path: set[int]) -> Any:
+    budget.nodes -= 1
+    if budget.nodes < 0 or budget.chars < 0:
+        return "<truncated: value size limit>"
+    if v is None or isinstance(v, bool):
+        return v
+    if isinstance(v, int):
+        return int(v) if v.bit_length() <= 256 else f"<int of {v.bit_length()} bits>"
+    if isinstance(v, float):
+        return float(v) if math.isfinite(v) else None  # JSON has no NaN or Infinity
+    if isinstance(v, str):
+        return _safe_str(str(v), budget)
+    if isinstance(v, (bytes, bytearray, memoryview)):
+        return _safe_str(bytes(v[:MAX_STR]).decode("utf-8", "replace"), budget)
+    if isinstance(v, enum.Enum):
+        return _safe(v.value, depth, budget, path)
+    if hasattr(v, "dtype") and callable(getattr(v, "tolist", None)):  # numpy scalars and arrays
+        size = getattr(v, "size", 1)
+        if isinstance(size, int) and size > MAX_ITEMS:
+            return f"<array of shape {getattr(v, 'shape', '?')} and dtype {v.dtype}>"
+        try:
+            return _safe(v.tolist(), depth, budget, path)
+        except Exception:
+            return _other(v)
+    if isinstance(v, BaseModel):
+        v = v.model_dump()
+    elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+        v = {f.name: getattr(v, f.name, None) for f in dataclasses.fields(v)}
+    if isinstance(v, (Mapping, list, tuple, set, frozenset)):
+        if depth >= MAX_DEPTH:
+            return f"<truncated: nested deeper than {MAX_DEPTH} levels>"
+        if id(v) in path:
+            return "<cycle>"
+        path.add(id(v))
+        try:
+            if isinstance(v, Mapping):
+                out: dict[str, Any] = {}
+                for i, (k, x) in enumerate(v.items()):
+                    if i >= MAX_ITEMS:
+                        out["<truncated>"] = f"{len(v) - MAX_ITEMS} more items"
+                        break
+                    out[_key(k, budget)] = _safe(x, depth + 1, budget, path)
+                return out
+            items = list(v) if isinstance(v, (set, frozenset)) else v
+            kept = [_safe(x, depth + 1, budget, path) for x in items[:MAX_ITEMS]]
+            if len(items) > MAX_ITEMS:
+                kept.append(f"<truncated: {len(items) - MAX_ITEMS} more items>")
+            return kept
+        finally:
+            path.discard(id(v))
+    return _safe_str(_other(v), budget)
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` as plain JSON data: numpy scalars and arrays become numbers and lists, lone surrogates
+    become U+FFFD, NaN and infinities None, other objects their text; nesting below :data:`MAX_DEPTH`,
+    long strings, long containers and oversized values are cut, with a marker saying so."""
+    return _safe(value, 0, _Budget(), set())
+
+
+def safe_text(value: Any) -> str | None:
+    """A free-form text field: None stays None, any other value becomes JSON-safe text."""
+    if value is None or isinstance(value, str):
+        return json_safe(value)
+    safe = json_safe(value)
+    return safe if isinstance(safe, str) else json.dumps(safe, ensure_ascii=False)
+
+
+def _sanitize_fields(
+    data: Any, model: type[BaseModel], texts: tuple[str, ...], values: tuple[str, ...]
+) -> Any:
+    if not isinstance(data, dict):
+        return data
+    out = dict(data)
+    for k in texts:
+        if k in out:
+            out[k] = safe_text(out[k])
+    for k in values:
+        if k in out:
+            out[k] = json_safe(out[k])
+    for k in out.keys() - model.model_fields.keys():  # extra="allow": what else a producer attached
+        out[k] = json_safe(out[k])
+    return out
+
 
 # Why an episode ended. "done": the planner said done; "step_limit": 25 planner outputs;
 # "first_step_invalid": the first output was invalid (the reference drops such episodes, we count them
@@ -27,6 +171,11 @@ SCHEMA_VERSION = 1
 # past its time limit.
 EndReason = Literal["done", "step_limit", "first_step_invalid", "error", "timeout", "interrupted"]
 StepKind = Literal["executed", "done", "invalid"]
+# Who failed, for an episode that ended on an error or a timeout. "policy" and "backend": the policy's or
+# the simulator's own failure, kept as the episode's result. "infra": the infrastructure failed (network,
+# a server's 5xx after retries, a dead worker process); not the model's result, so ``--resume`` runs the
+# episode again. "record": the episode's record could not be written as it was; a stub stands for it.
+ErrorKind = Literal["policy", "backend", "infra", "record"]
 
 
 class StepRecord(BaseModel):
@@ -50,6 +199,12 @@ class StepRecord(BaseModel):
     policy_meta: dict[str, Any] = Field(default_factory=dict)
     policy_error: str | None = None
     policy_s: float | None = Field(default=None, description="wall time of the policy call that made it")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _json_safe(cls, data: Any) -> Any:
+        texts = ("step", "raw", "message", "feedback", "reason", "category", "policy_error")
+        return _sanitize_fields(data, cls, texts, ("policy_meta",))
 
 
 class EpisodeRecord(BaseModel):
@@ -79,14 +234,58 @@ class EpisodeRecord(BaseModel):
         description="the reference evaluator would leave this episode out of the SR denominator",
     )
     error: str | None = Field(default=None, description="why the episode crashed or timed out")
+    error_kind: ErrorKind | None = Field(
+        default=None,
+        description="who failed: policy, backend, infra (retried by --resume) or record (schema 2+)",
+    )
     goal_failures: list[str] = Field(
         default_factory=list, description="the goal conditions that failed, and why"
     )
     timings: dict[str, float] = Field(default_factory=dict, description="policy_s, env_s, total_s")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _json_safe(cls, data: Any) -> Any:
+        return _sanitize_fields(data, cls, ("error",), ("goal_failures",))
+
     @property
     def crashed(self) -> bool:
         return self.end_reason in ("error", "timeout")
+
+    @property
+    def retryable(self) -> bool:
+        """An infrastructure failure: ``--resume`` runs this episode again."""
+        return self.error_kind == "infra"
+
+
+def encode_record(rec: EpisodeRecord) -> tuple[str, EpisodeRecord]:
+    """The JSON line of ``rec``, and the record it holds.
+
+    Records are sanitised when built, so this should always be ``rec`` itself; a value attached after
+    construction that still cannot be written makes the record a stub (``error_kind="record"``) that
+    keeps the episode's counts, so the run goes on and a resume does not retry it forever.
+    """
+    try:
+        return rec.model_dump_json(), rec
+    except Exception as e:
+        stub = EpisodeRecord(
+            episode_id=rec.episode_id,
+            split=rec.split,
+            task_type=rec.task_type,
+            type_label=rec.type_label,
+            scene=rec.scene,
+            seed=rec.seed,
+            success=False,
+            n_outputs=rec.n_outputs,
+            L=rec.L,
+            expert_length=rec.expert_length,
+            n_invalid=rec.n_invalid,
+            end_reason="error",
+            error=f"the episode's record could not be written: {type(e).__name__}: {str(e)[:300]}",
+            error_kind="record",
+            timings={k: float(v) for k, v in rec.timings.items() if isinstance(v, (int, float))},
+        )
+        return stub.model_dump_json(), stub
 
 
 class RunManifest(BaseModel):

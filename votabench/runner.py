@@ -9,8 +9,12 @@ Guarantees a user can rely on:
   that call (a hang cannot be pinned on one lane) and the run goes on. ``episode_timeout`` bounds an
   episode's wall time. With ``step_timeout=None`` calls run inline, unguarded.
 * **Durability.** Each finished episode is appended to ``episodes.jsonl`` and flushed (fsynced at least
-  once a second and at the end). Ctrl-C stops after the current step and leaves a consistent directory;
-  ``resume=True`` skips recorded ids and repairs a torn last line left by a hard kill.
+  once a second and at the end). Ctrl-C (or SIGTERM) stops after the current step and leaves a consistent
+  directory; ``resume=True`` skips recorded ids and repairs a torn last line left by a hard kill. One
+  process writes a run directory at a time (``DIR/.lock``); worker processes die with their parent.
+* **Infrastructure failures** (transport errors, a server's 5xx after retries, a dead worker) are
+  recorded with ``error_kind="infra"``: not the model's result, so ``resume=True`` runs those episodes
+  again, and ``max_infra_errors`` consecutive ones stop the run early with a message.
 * **Determinism.** The same config and seed give the same records (in any lane count), given a
   deterministic policy.
 """
@@ -20,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import inspect
 import json
+import math
 import os
 import queue
 import signal
@@ -33,24 +38,30 @@ from pathlib import Path
 from typing import Any
 
 from votabench.data.models import Episode
-from votabench.errors import VotabenchError
-from votabench.io import atomic_write_text
+from votabench.errors import VotabenchError, is_infra_error
+from votabench.io import atomic_write_bytes, atomic_write_text
 from votabench.policies.base import AgentInput, Policy, PolicyOutput
 from votabench.records import (
+    READABLE_SCHEMA_VERSIONS,
     SCHEMA_VERSION,
     EpisodeRecord,
+    ErrorKind,
     RunManifest,
     data_provenance,
+    encode_record,
     episodes_digest,
     git_commit,
     package_versions,
     scrub_secrets,
 )
+from votabench.rundir_lock import dir_lock
 from votabench.session import EpisodeSession
+from votabench.workers import die_with_parent
 
 MANIFEST = "manifest.json"
 EPISODES = "episodes.jsonl"
 SUMMARY = "summary.json"
+RETRIED = "retried.jsonl"  # infra-error records that a resume replaced, kept for the record
 
 
 class RunError(VotabenchError):
@@ -75,12 +86,19 @@ class RunConfig:
     observation: str = "text"
     step_timeout: float | None = 300.0
     episode_timeout: float | None = None
+    # Stop the run after this many consecutive episodes ended on infrastructure errors (0: never).
+    max_infra_errors: int = 20
 
     def __post_init__(self) -> None:
         if self.lanes < 1:
             raise RunError("lanes must be >= 1")
         if self.workers < 0:
             raise RunError("workers must be >= 0")
+        if self.max_infra_errors < 0:
+            raise RunError("max_infra_errors must be >= 0 (0 = never stop early)")
+        bad = _non_finite(self.policy_args)
+        if bad:  # NaN would fail every request (or silently sample garbage); refuse it before the run
+            raise RunError(f"policy option {bad[0]}={bad[1]!r} is not a finite number")
         if self.limit is not None and self.limit < 0:
             raise RunError("limit must be >= 0")
         if self.observation not in ("text", "image", "both", "none"):
@@ -91,6 +109,19 @@ class RunConfig:
             Rules.resolve(self.rules)
         except ValueError as e:
             raise RunError(f"--rules {self.rules!r}: {e}") from None
+
+
+def _non_finite(args: Any, prefix: str = "") -> tuple[str, float] | None:
+    """The first option (``key`` or ``key.sub``) whose value is NaN or an infinity."""
+    items = args.items() if isinstance(args, dict) else enumerate(args) if isinstance(args, list) else ()
+    for k, v in items:
+        name = f"{prefix}{k}"
+        if isinstance(v, float) and not math.isfinite(v):
+            return name, v
+        found = _non_finite(v, name + ".") if isinstance(v, (dict, list)) else None
+        if found:
+            return found
+    return None
 
 
 # ------------------------------------------------------------------------------------------ building
@@ -230,15 +261,37 @@ class RunDir:
         self.path.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.manifest_path, manifest.model_dump_json(indent=2) + "\n")
 
-    def append(self, record: EpisodeRecord) -> None:
+    def append(self, record: EpisodeRecord) -> EpisodeRecord:
+        """Append one record; return what was written (a stub if ``record`` could not be encoded)."""
+        line, record = encode_record(record)
         if self._fh is None:
             self._fh = open(self.episodes_path, "a", encoding="utf-8")  # noqa: SIM115 - held for the run
-        self._fh.write(record.model_dump_json() + "\n")
+        self._fh.write(line + "\n")
         self._fh.flush()
         now = time.monotonic()
         if now - self._synced >= self.fsync_interval:
             os.fsync(self._fh.fileno())
             self._synced = now
+        return record
+
+    def set_aside_retryable(self) -> int:
+        """Move the infra-error records out of ``episodes.jsonl`` (into ``retried.jsonl``), so that their
+        episodes run again and the file keeps one record per episode. Returns how many were moved."""
+        lines = self.episodes_path.read_bytes().splitlines(keepends=True)
+        keep, moved = [], []
+        for line in lines:
+            try:
+                retry = json.loads(line).get("error_kind") == "infra" if line.strip() else False
+            except ValueError:  # read_records has vetted every complete line; keep anything else as is
+                retry = False
+            (moved if retry else keep).append(line)
+        if moved:
+            with open(self.path / RETRIED, "ab") as fh:
+                fh.writelines(moved)
+                fh.flush()
+                os.fsync(fh.fileno())
+            atomic_write_bytes(self.episodes_path, b"".join(keep))
+        return len(moved)
 
     def close(self) -> None:
         if self._fh is not None:
@@ -368,6 +421,8 @@ class RunResult:
     n_skipped: int
     interrupted: bool
     elapsed_s: float
+    stop_reason: str | None = None  # why the run stopped early on its own (consecutive infra errors)
+    n_retried: int = 0  # infra-error records of an earlier attempt that this resume ran again
 
 
 class Runner:
@@ -392,28 +447,33 @@ class Runner:
         self.records: list[EpisodeRecord] = []
         self._resumed: list[EpisodeRecord] = []
         self._stop = False
+        self.stop_reason: str | None = None
+        self._infra_streak = 0
+        self._n_retried = 0
 
     # ------------------------------------------------------------------------------------- public
     def run(self) -> RunResult:
         t0 = time.perf_counter()
         episodes = select_episodes(self.cfg)
-        done_ids = self._prepare_dir(episodes)
-        todo = [e for e in episodes if e.id not in done_ids]
-        interrupted = False
-        with self._sigint_guard():
-            try:
-                if todo:
-                    if self.cfg.workers > 1:
-                        self._run_processes(todo, len(episodes), len(done_ids))
-                    else:
-                        self._run_local(todo, len(episodes), len(done_ids))
-            except KeyboardInterrupt:
-                interrupted = True
-            finally:
-                if self.run_dir is not None:
-                    self.run_dir.close()
-        interrupted = interrupted or self._stop
-        summary = self._summarize(len(episodes), interrupted)
+        locked = dir_lock(self.run_dir.path, "eval") if self.run_dir else contextlib.nullcontext()
+        with locked:  # one writer per run directory, from the first look at it to the summary
+            done_ids = self._prepare_dir(episodes)
+            todo = [e for e in episodes if e.id not in done_ids]
+            interrupted = False
+            with self._sigint_guard():
+                try:
+                    if todo:
+                        if self.cfg.workers > 1:
+                            self._run_processes(todo, len(episodes), len(done_ids))
+                        else:
+                            self._run_local(todo, len(episodes), len(done_ids))
+                except KeyboardInterrupt:
+                    interrupted = True
+                finally:
+                    if self.run_dir is not None:
+                        self.run_dir.close()
+            interrupted = interrupted or (self._stop and self.stop_reason is None)
+            summary = self._summarize(len(episodes), interrupted)
         return RunResult(
             out_dir=self.run_dir.path if self.run_dir else Path("."),
             summary=summary,
@@ -422,6 +482,8 @@ class Runner:
             n_skipped=len(done_ids),
             interrupted=interrupted,
             elapsed_s=time.perf_counter() - t0,
+            stop_reason=self.stop_reason,
+            n_retried=self._n_retried,
         )
 
     def stop(self) -> None:
@@ -468,9 +530,10 @@ class Runner:
             raise RunError(
                 f"{rd.path} has episode records but no {MANIFEST}; cannot check it is the same run"
             )
-        if old.schema_version != SCHEMA_VERSION:
+        if old.schema_version not in READABLE_SCHEMA_VERSIONS:
             raise RunError(
-                f"{rd.path} was written with run schema {old.schema_version}; this is {SCHEMA_VERSION}"
+                f"{rd.path} was written with run schema {old.schema_version}; this votabench resumes "
+                f"schema {', '.join(map(str, READABLE_SCHEMA_VERSIONS))}"
             )
         keys = ("policy", "policy_args", "backend", "rules", "observation", "seed", "split", "episode_ids")
         diff = [k for k in keys if getattr(old, k) != getattr(new, k)]
@@ -479,6 +542,11 @@ class Runner:
         if diff:
             raise RunError(f"cannot resume {rd.path}: {', '.join(diff)} differ from the recorded run")
         recorded = read_records(rd.episodes_path, repair=True)
+        if any(r.get("error_kind") == "infra" for r in recorded):
+            self._n_retried = rd.set_aside_retryable()  # their episodes run again
+            recorded = [r for r in recorded if r.get("error_kind") != "infra"]
+        if old.schema_version != SCHEMA_VERSION:
+            rd.write_manifest(old.model_copy(update={"schema_version": SCHEMA_VERSION}))
         wanted = set(new.episode_ids)
         try:
             self._resumed = [EpisodeRecord.model_validate(r) for r in recorded if r["episode_id"] in wanted]
@@ -493,22 +561,42 @@ class Runner:
 
         records: list[Any] = [*self._resumed, *self.records]
         summary = summarize(records)
+        latest: dict[str, EpisodeRecord] = {r.episode_id: r for r in records}
+        n_infra = sum(r.retryable for r in latest.values())
         summary["n_selected"] = n_selected
-        summary["complete"] = summary["n_episodes"] == n_selected
+        summary["n_infra_errors"] = n_infra  # retried by --resume: the run is not complete while any remain
+        summary["complete"] = summary["n_episodes"] == n_selected and n_infra == 0
         summary["interrupted"] = interrupted
+        if self.stop_reason is not None:
+            summary["stop_reason"] = self.stop_reason
         if self.run_dir is not None:
             self.run_dir.write_summary(summary)
         return summary
 
-    def _emit(self, rec: EpisodeRecord) -> None:
-        if self.run_dir is not None:
-            self.run_dir.append(rec)
+    def _emit(self, rec: EpisodeRecord, *, streak: bool = True) -> None:
+        # In memory too, a record is one that could be written.
+        rec = self.run_dir.append(rec) if self.run_dir is not None else encode_record(rec)[1]
         self.records.append(rec)
+        if streak:
+            self._count_infra(rec)
         if self.on_record is not None:
             self.on_record(rec)
 
+    def _count_infra(self, rec: EpisodeRecord) -> None:
+        """Stop early when the last ``max_infra_errors`` episodes all failed on the infrastructure: a dead
+        server would otherwise fail every remaining episode in turn."""
+        if not rec.retryable:
+            self._infra_streak = 0
+            return
+        self._infra_streak += 1
+        n = self.cfg.max_infra_errors
+        if n and self._infra_streak >= n and self.stop_reason is None:
+            self.stop_reason = f"the last {n} episodes all failed on infrastructure errors ({rec.error})"
+            self._stop = True
+
     @contextlib.contextmanager
     def _sigint_guard(self) -> Iterator[None]:
+        """Ctrl-C and SIGTERM stop after the current step; a second one stops at once."""
         if threading.current_thread() is not threading.main_thread():
             yield
             return
@@ -518,11 +606,12 @@ class Runner:
                 raise KeyboardInterrupt
             self._stop = True
 
-        previous = signal.signal(signal.SIGINT, handler)
+        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             yield
         finally:
-            signal.signal(signal.SIGINT, previous)
+            for sig, old in previous.items():
+                signal.signal(sig, old)
 
     # ------------------------------------------------------------------------------------- the loop
     def _run_processes(self, todo: list[Episode], n_total: int, n_done: int) -> None:
@@ -538,8 +627,9 @@ class Runner:
         stop = ctx.Event()
         n = min(self.cfg.workers, len(todo))
         shares = [[e.id for e in todo[i::n]] for i in range(n)]
+        me = os.getpid()
         procs = [
-            ctx.Process(target=_worker_main, args=(asdict(self.cfg), ids, i, results, stop), daemon=True)
+            ctx.Process(target=_worker_main, args=(asdict(self.cfg), ids, i, results, stop, me), daemon=True)
             for i, ids in enumerate(shares)
         ]
         for p in procs:
@@ -581,12 +671,16 @@ class Runner:
     def _worker_died(
         self, i: int, code: int | None, left: set[str], by_id: dict[str, Episode], bar: Callable[..., None]
     ) -> None:
-        # A crashed worker (segfault, OOM kill) must not drop its episodes from the denominator.
+        # A crashed worker (segfault, OOM kill) must not drop its episodes from the denominator, nor pass
+        # them off as the model's failures: they are infra errors, run again by --resume. They do not count
+        # toward the early stop (they come all at once, not from recent requests).
         for eid in sorted(left):
             s = EpisodeSession(None, by_id[eid], seed=self.cfg.seed, rules=self.cfg.rules)  # type: ignore[arg-type]
-            s.fail("error", f"worker process {i} exited with code {code} before finishing this episode")
+            s.fail(
+                "error", f"worker process {i} exited with code {code} before finishing this episode", "infra"
+            )
             rec = s.record()
-            self._emit(rec)
+            self._emit(rec, streak=False)
             bar(rec)
         left.clear()
 
@@ -606,8 +700,11 @@ class Runner:
                 close()  # the runner built it, the runner closes it (HTTP clients, model memory)
 
 
-def _worker_main(cfg_dict: dict[str, Any], ids: list[str], worker: int, results: Any, stop: Any) -> None:
+def _worker_main(
+    cfg_dict: dict[str, Any], ids: list[str], worker: int, results: Any, stop: Any, parent_pid: int
+) -> None:
     """A worker process: its own policy and backends; finished records go back to the parent."""
+    die_with_parent(parent_pid)  # a killed parent must not leave this process (and a GPU's memory) behind
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
     try:
         from votabench.data import load_episodes
@@ -615,9 +712,11 @@ def _worker_main(cfg_dict: dict[str, Any], ids: list[str], worker: int, results:
         cfg = RunConfig(**cfg_dict)
         episodes = load_episodes(cfg.split, ids=ids)
         policy = make_policy(cfg.policy, cfg.policy_args)
-        run_lanes(
-            cfg, policy, episodes, lambda rec: results.put((worker, rec.model_dump_json())), stop.is_set
-        )
+
+        def send(rec: EpisodeRecord) -> None:
+            results.put((worker, encode_record(rec)[0]))
+
+        run_lanes(cfg, policy, episodes, send, stop.is_set)
         close = getattr(policy, "close", None)
         if callable(close):
             close()
@@ -656,12 +755,15 @@ def run_lanes(
                 ln.policy_s += call_s
                 if isinstance(out, BaseException):
                     reason = "timeout" if isinstance(out, PolicyTimeout) else "error"
-                    ln.session.fail(reason, f"policy: {_one_line(out)}")
+                    ln.session.fail(reason, f"policy: {_one_line(out)}", _kind(out, "policy"))
+                elif out.error and out.infra:  # the server or the network failed, not the model
+                    ln.session.fail("error", f"policy: {out.error}", "infra")
                 else:
                     try:
                         ln.session.step(out, policy_s=round(call_s, 6))
                     except Exception as e:
-                        ln.session.fail("error", f"backend: {_one_line(e)} ({_where(e)})")
+                        why = f"backend: {_one_line(e)} ({_where(e)})"
+                        ln.session.fail("error", why, _kind(e, "backend"))
                 if (
                     not ln.session.finished
                     and cfg.episode_timeout is not None
@@ -673,6 +775,10 @@ def run_lanes(
                     lanes[ln.lane] = None
     finally:
         caller.close()
+
+
+def _kind(e: BaseException, default: ErrorKind) -> ErrorKind:
+    return "infra" if is_infra_error(e) else default
 
 
 def _finish(ln: _Lane, emit: Callable[[EpisodeRecord], None]) -> None:
@@ -704,7 +810,7 @@ def _fill_lanes(
                     # The very first reset of the run fails on purpose (missing data, unavailable simulator):
                     # a setup problem that would fail every episode alike, so stop with its message.
                     raise RunError(f"backend {cfg.backend!r} cannot start episodes: {e}") from e
-                ln.session.fail("error", f"backend reset: {_one_line(e)} ({_where(e)})")
+                ln.session.fail("error", f"backend reset: {_one_line(e)} ({_where(e)})", _kind(e, "backend"))
                 backends[i] = None  # a backend that failed to reset may be broken: rebuild it
                 _finish(ln, emit)
                 continue
@@ -747,7 +853,7 @@ def _policy_reset(
     except BaseException as e:
         reason = "timeout" if isinstance(e, PolicyTimeout) else "error"
         for ln in started:
-            ln.session.fail(reason, f"policy.reset: {_one_line(e)}")
+            ln.session.fail(reason, f"policy.reset: {_one_line(e)}", _kind(e, "policy"))
             _finish(ln, emit)
             lanes[ln.lane] = None
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from votabench.policies.base import HistoryItem, PolicyOutput
-from votabench.records import EndReason, EpisodeRecord, StepKind, StepRecord
+from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
 from votabench.world.rules import Rules
 
 if TYPE_CHECKING:
@@ -71,6 +71,7 @@ class EpisodeSession:
     observation: Observation | None = field(init=False, default=None)
     end_reason: EndReason | None = field(init=False, default=None)
     error: str | None = field(init=False, default=None)
+    error_kind: ErrorKind | None = field(init=False, default=None)
     env_s: float = field(init=False, default=0.0)
     _success: bool | None = field(init=False, default=None)
     _goal_failures: list[str] = field(init=False, default_factory=list)
@@ -109,6 +110,7 @@ class EpisodeSession:
         self.env_s += time.perf_counter() - t0
         self.steps, self.history = [], []
         self.end_reason, self.error, self._success, self._goal_failures = None, None, None, []
+        self.error_kind = None
         return self.observation
 
     def step(self, action: str | PolicyOutput | None, policy_s: float | None = None) -> SessionStep:
@@ -186,11 +188,13 @@ class EpisodeSession:
             self._end("step_limit")
         return SessionStep(record=rec, observation=obs, finished=self.finished)
 
-    def fail(self, reason: EndReason, error: str) -> None:
-        """End the episode as a failure because the policy or the backend broke (or timed out)."""
+    def fail(self, reason: EndReason, error: str, kind: ErrorKind | None = None) -> None:
+        """End the episode as a failure because the policy or the backend broke (or timed out); ``kind``
+        says who failed (see :data:`votabench.records.ErrorKind`)."""
         if self.finished:
             return
         self.error = error
+        self.error_kind = kind
         self.end_reason = reason
         self._success = False
 
@@ -231,6 +235,7 @@ class EpisodeSession:
             dropped_by_reference=self.end_reason == "first_step_invalid"
             and self.rule_set.first_step_exception == "drop",
             error=self.error,
+            error_kind=self.error_kind,
             goal_failures=list(self._goal_failures),
             timings={"env_s": round(self.env_s, 6), **(timings or {})},
         )
@@ -240,7 +245,7 @@ class EpisodeSession:
         if isinstance(action, PolicyOutput):
             step = action.step if isinstance(action.step, str) else ""
             meta = action.meta if isinstance(action.meta, dict) else {}
-            return PolicyOutput(step=step, raw=action.raw, meta=meta, error=action.error)
+            return PolicyOutput(step=step, raw=action.raw, meta=meta, error=action.error, infra=action.infra)
         if isinstance(action, str):
             return PolicyOutput(step=action)
         return PolicyOutput(step="", error=f"policy returned {type(action).__name__}, not a step text")

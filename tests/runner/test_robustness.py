@@ -127,7 +127,7 @@ def test_coerce_outputs_contract():
     assert out.step == "" and "float" in out.error
 
 
-def test_a_dying_worker_process_leaves_its_episodes_recorded_as_failures():
+def test_a_dying_worker_process_leaves_its_episodes_recorded_as_infra_errors():
     from votabench.data import load_episodes
 
     eps = load_episodes("seen")[:8]
@@ -141,10 +141,13 @@ def test_a_dying_worker_process_leaves_its_episodes_recorded_as_failures():
     )
     r = Runner(cfg, None, progress=False)
     res = r.run()
-    assert res.summary["n_episodes"] == 8 and res.summary["complete"]
+    assert res.summary["n_episodes"] == 8
     died = [x for x in r.records if x.error and "worker process" in x.error]
     assert eps[0].id in {x.episode_id for x in died}
     assert all("exited with code 3" in x.error for x in died)
+    # Not the model's failures: retryable, so the run is not complete until a resume redid them.
+    assert all(x.error_kind == "infra" and x.retryable for x in died)
+    assert res.summary["n_infra_errors"] == len(died) and not res.summary["complete"]
     # The other worker's episodes ran normally.
     assert len(died) <= 4 and all(not x.error for x in r.records if x not in died)
 

@@ -144,3 +144,36 @@ class SeesImages:
         for i in inputs:
             type(self).seen.append((i.observation.image.size, i.observation.visible_text))
         return [PolicyOutput(step="done") for _ in inputs]
+
+
+def _nested(depth: int) -> dict:
+    root: dict = {}
+    node = root
+    for _ in range(depth):
+        node["next"] = {}
+        node = node["next"]
+    return root
+
+
+class OddMeta:
+    """Replays the plan, attaching what careless policies and servers hand over: a numpy scalar and array,
+    lone surrogates (a server's ``id``, the raw text) and a ``usage`` nested 300 deep."""
+
+    name = "odd-meta"
+
+    def reset(self, episodes: Sequence[Any]) -> None:
+        return None
+
+    def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
+        import numpy as np
+
+        out = SlowReplay(0).act(inputs)
+        for o in out:
+            o.raw = f"Reasoning: \udcff\ud800 Action: {o.step}"
+            o.meta = {
+                "logprob": np.float32(-1.5),
+                "token_ids": np.arange(3, dtype=np.int64),
+                "id": "cmpl-\ud800",
+                "usage": _nested(300),
+            }
+        return out

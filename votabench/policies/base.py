@@ -40,6 +40,9 @@ class PolicyOutput:
     raw: str | None = None  # raw model response, kept in the record
     meta: dict[str, Any] = field(default_factory=dict)  # retries, token counts, latency, ...
     error: str | None = None  # a recorded failure (network error, unparsable output): the step is invalid
+    # The error is the infrastructure's (network, a server's 5xx after retries), not the model's answer: the
+    # runner ends the episode as a retryable infra error instead of counting an invalid step.
+    infra: bool = False
 
 
 @runtime_checkable

@@ -1,0 +1,76 @@
+"""Worker processes that never outlive their parent, and SIGTERM handled like Ctrl-C.
+
+A worker left behind by a killed ``eval --workers N`` or ``collect --workers N`` keeps its policy (a GPU's
+memory with ``--policy hf``), its simulator and the multiprocessing resource tracker alive. Two guards,
+both set up first thing in the worker:
+
+* Linux's parent-death signal (``prctl(PR_SET_PDEATHSIG)``): the kernel sends SIGTERM the moment the
+  parent dies, even by SIGKILL. It fires when the *thread* that started the worker ends, so workers
+  must be started from a thread that outlives them (the runner's and the collector's are).
+* A watchdog thread for every platform: it polls the parent pid and exits the process when it changes
+  (the worker was re-parented because its parent died).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import os
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+PR_SET_PDEATHSIG = 1
+
+
+def _set_parent_death_signal(sig: int) -> bool:
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Make this worker process exit when the process ``parent_pid`` dies (call it first in the worker)."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the death signal must terminate, whatever was inherited
+    _set_parent_death_signal(signal.SIGTERM)
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        stop = threading.Event()
+        while not stop.wait(poll_s):
+            if os.getppid() != parent_pid:
+                os._exit(1)  # nobody is left to read this worker's results
+
+    threading.Thread(target=watch, name="votabench-parent-watch", daemon=True).start()
+
+
+@contextlib.contextmanager
+def sigterm_as_sigint() -> Iterator[None]:
+    """While the block runs, SIGTERM does what SIGINT (Ctrl-C) does: the run stops cleanly and can resume.
+
+    A no-op outside the main thread (signal handlers can only be set there).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum: int, frame: Any) -> None:
+        handler = signal.getsignal(signal.SIGINT)
+        if callable(handler):
+            handler(signal.SIGINT, frame)
+        else:
+            raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
