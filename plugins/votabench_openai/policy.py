@@ -20,6 +20,7 @@ from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
 from votabench_openai.client import (
+    RETRY_STATUS,
     ChatClient,
     ChatResult,
     OpenAIConfigError,
@@ -39,6 +40,16 @@ async def _guarded(coro: Coroutine[Any, Any, PolicyOutput]) -> PolicyOutput:
         return await coro
     except Exception as e:
         return PolicyOutput(step="", error=f"openai policy: {type(e).__name__}: {e}")
+
+
+def _infra(res: ChatResult) -> bool:
+    """A failed request whose cause is the server or the network (no answer, a 5xx or 429 after retries, a
+    wrong key or URL), not this request's content (a 400 such as a too-long prompt): the runner records
+    the episode as a retryable infra error rather than as the model's invalid output."""
+    if res.error is None:
+        return False
+    status = res.attempts[-1].get("status") if res.attempts else None
+    return status is None or status == 200 or status in RETRY_STATUS or status in (401, 403, 404)
 
 
 class OpenAIPolicy:
@@ -154,7 +165,8 @@ class OpenAIPolicy:
         res = await self.client.chat(msgs, **self._params())
         meta = self._base_meta(inp, prompt, res)
         if res.error is not None:
-            return PolicyOutput(step="", raw=None, meta=meta, error=f"request failed: {res.error}")
+            error = f"request failed: {res.error}"
+            return PolicyOutput(step="", raw=None, meta=meta, error=error, infra=_infra(res))
         raw = res.content
         flow = RetryFlow(raw, inp.observation.object_words, retries=self.parse_retries)
         while flow.pending is not None:
@@ -187,7 +199,8 @@ class OpenAIPolicy:
         for i, (content, r) in enumerate(pairs):
             meta = {**self._base_meta(inp, prompt, r), "sample_index": i, "temperature": temperature}
             if r.error is not None:
-                outs.append(PolicyOutput(step="", meta=meta, error=f"request failed: {r.error}"))
+                error = f"request failed: {r.error}"
+                outs.append(PolicyOutput(step="", meta=meta, error=error, infra=_infra(r)))
                 continue
             p = parse_response(content, inp.observation.object_words)
             meta.update({"action": p.action, "object": p.object, "reasoning": p.reasoning})

@@ -94,9 +94,12 @@ def test_eval_records_every_kind_of_server_outcome(chat_server, reply_cls, tmp_p
 
     server = chat_server(responder)
     ids = ",".join(e.id for e in episodes)
-    _eval("--model", "M", "--base-url", server.url, "--episodes", ids, "--concurrency", "4", "--prompt-mode",
-          "zero-shot", "--policy-arg", "timeout=0.3", "--policy-arg", "max_retries=1", "--policy-arg",
-          "backoff=0.01", "--out", str(tmp_path / "run"))  # fmt: skip
+    result = CliRunner().invoke(app, [
+        "eval", "--policy", "openai", "--split", "seen", "--model", "M", "--base-url", server.url, "--episodes",
+        ids, "--concurrency", "4", "--prompt-mode", "zero-shot", "--policy-arg", "timeout=0.3", "--policy-arg",
+        "max_retries=1", "--policy-arg", "backoff=0.01", "--out", str(tmp_path / "run")])  # fmt: skip
+    # Two episodes met server failures (500s, timeouts) after retries: the run is incomplete (exit 3).
+    assert result.exit_code == 3 and "2 episodes failed on infrastructure errors" in result.output
     records = {
         json.loads(x)["episode_id"]: json.loads(x) for x in (tmp_path / "run" / "episodes.jsonl").open()
     }
@@ -122,15 +125,15 @@ def test_eval_records_every_kind_of_server_outcome(chat_server, reply_cls, tmp_p
         and first("Done")["kind"] == "done"
         and first("Done")["step"].startswith("done ")
     )
-    # Failed requests and unusable answers: invalid first outputs, each with its reason.
+    # An unusable answer: an invalid first output, with its reason.
     assert "no Action and Object" in first("empty")["policy_error"]
     assert [x["kind"] for x in first("empty")["policy_meta"]["retries"]] == ["regen", "regen"]
-    assert (
-        "HTTP 500" in first("500")["policy_error"]
-        and "gave up after 2 attempts" in first("500")["policy_error"]
-    )
-    assert "timeout after 0.3s" in first("slow")["policy_error"]
-    for name in ("empty", "500", "slow"):
-        assert first(name)["kind"] == "invalid" and rec[name]["end_reason"] == "first_step_invalid"
+    assert first("empty")["kind"] == "invalid" and rec["empty"]["end_reason"] == "first_step_invalid"
+    # Failed requests are the infrastructure's failures, not the model's: retryable errors, no step.
+    assert "HTTP 500" in rec["500"]["error"] and "gave up after 2 attempts" in rec["500"]["error"]
+    assert "timeout after 0.3s" in rec["slow"]["error"]
+    for name in ("500", "slow"):
+        assert rec[name]["error_kind"] == "infra" and rec[name]["end_reason"] == "error"
+        assert rec[name]["steps"] == [] and not rec[name]["success"]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary  # the run's summary was written despite the failures

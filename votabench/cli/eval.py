@@ -122,6 +122,12 @@ def eval_cmd(
         typer.Option(min=0, help="Seconds a policy call may take; 0 = no limit (the call runs inline)."),
     ] = 300.0,
     episode_timeout: Annotated[float | None, typer.Option(help="Seconds an episode may take.")] = None,
+    max_infra_errors: Annotated[
+        int,
+        typer.Option(
+            min=0, help="Stop after this many consecutive episodes fail on infrastructure errors; 0 = never."
+        ),
+    ] = 20,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Evaluate a policy on VoTa-Bench and write a run directory (manifest, episodes.jsonl, summary)."""
@@ -157,6 +163,7 @@ def eval_cmd(
         observation=observation,
         step_timeout=step_timeout or None,
         episode_timeout=episode_timeout,
+        max_infra_errors=max_infra_errors,
     )
     if resume and out is None:
         raise typer.BadParameter("--resume needs --out (the run directory to continue)")
@@ -171,6 +178,27 @@ def eval_cmd(
     if res.n_skipped:
         console.print(f"resumed: {res.n_skipped} episodes were already recorded, {res.n_new} run now")
     console.print(f"run written to [bold]{res.out_dir}[/]")
+    _infra_lines(console, res)
     if res.interrupted:
         console.print(f"[yellow]interrupted[/]: rerun with --resume --out {res.out_dir} to finish")
         raise typer.Exit(130)
+
+
+def _infra_lines(console: Any, res: Any) -> None:
+    """What to do about infrastructure errors (not the model's results: a resume redoes them). A run that
+    ends with some exits 3, as one that stopped early on them."""
+    if res.n_retried:
+        console.print(f"retried: {res.n_retried} episodes that had failed on infrastructure errors")
+    if res.stop_reason:
+        console.print(
+            f"[red]stopped early[/]: {res.stop_reason}. Finished episodes are saved; fix the cause, "
+            f"then rerun with --resume --out {res.out_dir}"
+        )
+        raise typer.Exit(3)
+    n = res.summary.get("n_infra_errors", 0)
+    if n and not res.interrupted:
+        console.print(
+            f"[yellow]incomplete[/]: {n} episodes failed on infrastructure errors (network, server, "
+            f"worker), not the model; rerun with --resume --out {res.out_dir} to run them again"
+        )
+        raise typer.Exit(3)
