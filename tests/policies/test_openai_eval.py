@@ -94,10 +94,10 @@ def test_eval_records_every_kind_of_server_outcome(chat_server, reply_cls, tmp_p
 
     server = chat_server(responder)
     ids = ",".join(e.id for e in episodes)
-    result = CliRunner().invoke(app, [
-        "eval", "--policy", "openai", "--split", "seen", "--model", "M", "--base-url", server.url, "--episodes",
-        ids, "--concurrency", "4", "--prompt-mode", "zero-shot", "--policy-arg", "timeout=0.3", "--policy-arg",
-        "max_retries=1", "--policy-arg", "backoff=0.01", "--out", str(tmp_path / "run")])  # fmt: skip
+    args = ["--model", "M", "--base-url", server.url, "--episodes", ids, "--concurrency", "4",
+            "--prompt-mode", "zero-shot", "--policy-arg", "timeout=0.3", "--policy-arg", "max_retries=1",
+            "--policy-arg", "backoff=0.01", "--out", str(tmp_path / "run")]  # fmt: skip
+    result = CliRunner().invoke(app, ["eval", "--policy", "openai", "--split", "seen", *args])
     # Two episodes met server failures (500s, timeouts) after retries: the run is incomplete (exit 3).
     assert result.exit_code == 3 and "2 episodes failed on infrastructure errors" in result.output
     records = {

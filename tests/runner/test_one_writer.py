@@ -71,11 +71,11 @@ def alive(pid: int) -> bool:
 
 def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
     out = tmp_path / "run"
-    first = start(slow_eval_args(out))
+    first = start(slow_eval_args(out, limit=24))
     try:
         wait_for_records(first, out)
         for extra in ((), ("--resume",)):
-            second = votabench(*slow_eval_args(out, *extra))
+            second = votabench(*slow_eval_args(out, *extra, limit=24))
             assert second.returncode == 2, second.stderr
             msg = second.stderr.strip().splitlines()
             assert len(msg) == 1 and f"in use by eval (pid {first.pid})" in msg[0], second.stderr
@@ -84,25 +84,27 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
         first.kill()
         first.communicate()
     ids = [r["episode_id"] for r in lines(out)]
-    assert len(ids) == len(set(ids)) == 40
+    assert len(ids) == len(set(ids)) == 24
     # Once the holder is gone, the directory is free again (its stale .lock locks nothing).
-    again = votabench(*slow_eval_args(out, "--resume"))
-    assert again.returncode == 0 and "40 episodes were already recorded" in again.stderr
+    again = votabench(*slow_eval_args(out, "--resume", limit=24))
+    assert again.returncode == 0 and "24 episodes were already recorded" in again.stderr
 
 
 def test_the_lock_is_held_by_the_process_not_the_file(tmp_path):
     (tmp_path / ".lock").write_text("999999 eval\n")  # left by a killed run: locks nothing
     with dir_lock(tmp_path, "eval"):
         assert (tmp_path / ".lock").read_text() == f"{os.getpid()} eval\n"
-        code = "from votabench.rundir_lock import dir_lock\nwith dir_lock(%r, 'collect'): pass" % str(tmp_path)
+        code = f"from votabench.rundir_lock import dir_lock\nwith dir_lock({str(tmp_path)!r}, 'x'): pass"
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=cli_env())
         assert p.returncode == 1 and f"in use by eval (pid {os.getpid()})" in p.stderr
     with dir_lock(tmp_path, "collect"):
         pass
     (tmp_path / "afile").write_text("")
-    with pytest.raises(DirectoryLockedError, match="cannot use .* as an output directory"):
-        with dir_lock(tmp_path / "afile", "eval"):
-            pass
+    with (
+        pytest.raises(DirectoryLockedError, match=r"cannot use .* as an output directory"),
+        dir_lock(tmp_path / "afile", "eval"),
+    ):
+        pass
 
 
 @linux_only
@@ -133,7 +135,7 @@ def test_killing_eval_with_workers_leaves_no_process_behind(tmp_path, sig):
 @linux_only
 def test_a_worker_killed_mid_run_leaves_retryable_episodes_that_resume_redoes(tmp_path):
     out = tmp_path / "run"
-    args = slow_eval_args(out, "--workers", "2", limit=60)
+    args = slow_eval_args(out, "--workers", "2", limit=40)
     proc = start(args)
     try:
         wait_for_records(proc, out, n=4)
@@ -148,10 +150,10 @@ def test_a_worker_killed_mid_run_leaves_retryable_episodes_that_resume_redoes(tm
     recs = lines(out)
     died = [r for r in recs if r["error_kind"] == "infra"]
     assert died and all("worker process" in r["error"] and "-9" in r["error"] for r in died)
-    assert len(recs) == 60 and not json.loads((out / "summary.json").read_text())["complete"]
+    assert len(recs) == 40 and not json.loads((out / "summary.json").read_text())["complete"]
 
     again = votabench(*args, "--resume")
     assert again.returncode == 0, again.stderr
     assert f"retried: {len(died)} episodes" in again.stderr
     recs = lines(out)
-    assert len(recs) == len({r["episode_id"] for r in recs}) == 60 and not any(r["error"] for r in recs)
+    assert len(recs) == len({r["episode_id"] for r in recs}) == 40 and not any(r["error"] for r in recs)
