@@ -142,8 +142,11 @@ def collect_cmd(
         config=cfg,
         workers=workers,
     )
+    from votabench.workers import sigterm_as_sigint
+
     try:
-        summary = _run_with_progress(console, collector, eps, out, split, resume)
+        with sigterm_as_sigint():  # a SIGTERM (a scheduler, `kill`) stops as Ctrl-C does: resumable
+            summary = _run_with_progress(console, collector, eps, out, split, resume)
     except KeyboardInterrupt:
         # Finished episodes are already on disk (the log line is the commit point); nothing else to save.
         console.print(f"[yellow]interrupted[/]: rerun the same command with --resume to continue {out}")

@@ -1,16 +1,23 @@
 """The tree-search collector: episodes in, SFT rows and action/state preference pairs out.
 
 Resumable by episode (see :mod:`votabench_treesearch.store`), parallel over episodes in worker
-processes (each builds its own backend, policy and judge from their registry names), and budgeted per
-episode (nodes, judge calls, wall time). A failing episode is recorded with its error; the run goes on.
+processes (each builds its own backend, policy and judge from their registry names; they die with the
+collecting process), and budgeted per episode (nodes, judge calls, wall time). A failing episode is
+recorded with its error and the run goes on, except when a process's very first episode fails on a
+votabench error (missing simulator data, say): that is a setup problem every episode would meet, so
+the collection stops at once with its message.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
+import signal
+import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -19,6 +26,8 @@ from typing import Any
 
 from votabench import __version__
 from votabench.data.models import Episode
+from votabench.errors import VotabenchError
+from votabench.workers import die_with_parent
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows
 from votabench_treesearch.store import CollectError, CollectStore
@@ -45,6 +54,11 @@ class Parts:
     policy_name: str
     judge_name: str
     renderer: Any = None
+    started: bool = False  # an episode of this process got past its start (set by run_episode)
+
+
+class StartupError(CollectError):
+    """A process's first episode failed on a setup problem (missing simulator data, ...): stop."""
 
 
 _NO_IMAGE = {"text": "text", "image": "none", "both": "text", "none": "none"}
@@ -120,6 +134,10 @@ def run_episode(parts: Parts, episode: Episode, cfg: SearchConfig) -> EpisodeOut
         result = search_episode(parts.backend, episode, parts.policy, parts.judge, cfg, parts.renderer)
         rows = build_rows(result, cfg, parts.judge_name, parts.policy_name)
     except Exception as e:
+        if isinstance(e, VotabenchError) and not parts.started:
+            backend = getattr(parts.backend, "name", type(parts.backend).__name__)
+            raise StartupError(f"the collection cannot start episodes (backend {backend!r}): {e}") from None
+        parts.started = True
         return EpisodeOutcome(
             EpisodeRows(),
             {
@@ -135,6 +153,7 @@ def run_episode(parts: Parts, episode: Episode, cfg: SearchConfig) -> EpisodeOut
                 "path": [],
             },
         )
+    parts.started = True
     return EpisodeOutcome(rows, _record(result, rows))
 
 
@@ -156,8 +175,10 @@ def _record(result: SearchResult, rows: EpisodeRows) -> dict[str, Any]:
 _WORKER: tuple[Parts, SearchConfig] | None = None
 
 
-def _worker_init(spec: PartsSpec, cfg: SearchConfig) -> None:
+def _worker_init(spec: PartsSpec, cfg: SearchConfig, parent_pid: int) -> None:
     global _WORKER
+    die_with_parent(parent_pid)  # a killed collector must not leave its workers searching
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
     _WORKER = (build_parts(spec, cfg), cfg)
 
 
@@ -191,6 +212,7 @@ class TreeSearchCollector:
             policy, judge, backend, dict(policy_args or {}), dict(judge_args or {}), dict(backend_args or {})
         )
         self.workers = workers
+        self._stop_asked = False
 
     def manifest(self, split: str) -> dict[str, Any]:
         s = self.spec
@@ -229,25 +251,53 @@ class TreeSearchCollector:
         registry.judges.check_options(self.spec.judge, self.spec.judge_args)
         store = CollectStore(out, self.manifest(split), resume=resume)
         t0 = time.perf_counter()
+        interrupted = False
         try:
             done = store.done_ids()
             todo = [e for e in episodes if e.id not in done]
             if on_start is not None:
                 on_start(len(todo), len(episodes) - len(todo))
-            for outcome in self._outcomes(todo):
-                rec = store.write(outcome.rows, outcome.record)
-                if on_episode is not None:
-                    on_episode(rec)
+            with self._interrupts(), contextlib.closing(self._outcomes(todo)) as outcomes:
+                for outcome in outcomes:
+                    rec = store.write(outcome.rows, outcome.record)
+                    if on_episode is not None:
+                        on_episode(rec)
+        except KeyboardInterrupt:
+            interrupted = True
+            raise
         finally:
             wall = time.perf_counter() - t0
             wanted = {e.id for e in episodes}
             summary = summarize([r for r in store.records if r["episode_id"] in wanted], wall_s=wall)
             summary["workers"] = self.workers
+            summary["interrupted"] = interrupted
             store.write_summary(summary)
             store.close()
         return summary
 
-    def _outcomes(self, todo: list[Episode]) -> Iterable[EpisodeOutcome]:
+    @contextlib.contextmanager
+    def _interrupts(self) -> Iterator[None]:
+        """With worker processes, Ctrl-C and SIGTERM only ask the loop to stop (a second one stops at once):
+        a KeyboardInterrupt raised at an arbitrary point could leave a future's lock held, and the pool's
+        shutdown would then wait forever. One process (workers=1) keeps Python's immediate interrupt."""
+        self._stop_asked = False
+        if self.workers == 1 or threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum: int, frame: Any) -> None:
+            if self._stop_asked:
+                raise KeyboardInterrupt
+            self._stop_asked = True
+
+        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for sig, old in previous.items():
+                signal.signal(sig, old)
+
+    def _outcomes(self, todo: list[Episode]) -> Iterator[EpisodeOutcome]:
         if not todo:
             return
         if self.workers == 1:
@@ -261,7 +311,7 @@ class TreeSearchCollector:
             max_workers=self.workers,
             mp_context=ctx,
             initializer=_worker_init,
-            initargs=(self.spec, self.config),
+            initargs=(self.spec, self.config, os.getpid()),
         ) as pool:
             queue = iter(todo)
             inflight: dict[Future[EpisodeOutcome], Episode] = {}
@@ -287,20 +337,30 @@ class TreeSearchCollector:
             try:
                 fill()
                 while inflight:
-                    finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                    finished, _ = wait(inflight, timeout=0.2, return_when=FIRST_COMPLETED)
+                    if self._stop_asked:
+                        raise KeyboardInterrupt
                     for fut in finished:
                         ep = inflight.pop(fut)
                         try:
                             outcome = fut.result()
                         except BrokenProcessPool as e:
                             raise died(ep, e) from None
+                        except StartupError:
+                            raise
                         except Exception as e:  # an episode's result could not come back (unpicklable)
                             outcome = EpisodeOutcome(EpisodeRows(), _crash_record(ep, e))
                         yield outcome
                     fill()
-            finally:
-                for fut in inflight:
-                    fut.cancel()
+            except BaseException:
+                # Interrupted (Ctrl-C, SIGTERM), stopping on an error, or closed by the consumer: the episodes
+                # in flight are not recorded (a resume searches them again); end their workers now.
+                # (No fut.cancel(): Python 3.11's pool then fails setting BrokenProcessPool on a cancelled
+                # future, in a thread that prints its traceback.)
+                procs: dict[int, Any] = getattr(pool, "_processes", None) or {}
+                for proc in list(procs.values()):
+                    proc.terminate()
+                raise
 
 
 def _crash_record(ep: Episode, e: BaseException) -> dict[str, Any]:

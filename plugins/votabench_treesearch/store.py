@@ -10,11 +10,14 @@ Layout (the trainer reads every ``*.jsonl`` at the top, so bookkeeping lives in 
 Only the parent process writes. An episode's rows are appended and flushed, then its log line; the
 line records the data files' sizes after it. A resumed collection truncates the data files to the
 sizes of the last logged episode, so rows of an episode interrupted mid-write are dropped and
-rewritten, never duplicated.
+rewritten, never duplicated. The log is read as ``eval`` reads ``episodes.jsonl``: a torn last line (a
+hard kill mid-write) is cut off, a corrupt complete line stops the resume naming it. One process writes
+a collection at a time (``DIR/.lock``, see :mod:`votabench.rundir_lock`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 from pathlib import Path
@@ -24,6 +27,9 @@ from votabench_d2po.format import PAIR_FILES, SFT_FILE, DataWriter
 
 from votabench.errors import VotabenchError
 from votabench.io import atomic_write_bytes, atomic_write_text
+from votabench.records import json_safe
+from votabench.rundir_lock import dir_lock
+from votabench.runner import read_records
 from votabench_treesearch.extract import EpisodeRows, episode_key
 
 DATA_FILES = (SFT_FILE, PAIR_FILES["action"], PAIR_FILES["state"])
@@ -42,6 +48,15 @@ class CollectStore:
         self.dir = Path(out)
         self.meta = self.dir / META_DIR
         self.log_path = self.meta / "episodes.jsonl"
+        self._lock = contextlib.ExitStack()
+        self._lock.enter_context(dir_lock(self.dir, "collect"))  # refuses a second writer, names the first
+        try:
+            self._open(manifest, resume)
+        except BaseException:
+            self._lock.close()
+            raise
+
+    def _open(self, manifest: dict[str, Any], resume: bool) -> None:
         existing = self.log_path.exists() or any((self.dir / f).exists() for f in DATA_FILES)
         if existing and not resume:
             raise CollectError(
@@ -83,23 +98,18 @@ class CollectStore:
             )
 
     def _read_log(self) -> list[dict[str, Any]]:
-        records: list[dict[str, Any]] = []
-        good = 0  # byte length of the log up to its last complete line
-        if not self.log_path.exists():
-            return records
-        with open(self.log_path, "rb") as fh:
-            for line in fh:
-                if not line.endswith(b"\n"):
-                    break  # torn by a kill mid-write
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    break
-                records.append(rec)
-                good += len(line)
-        if good != self.log_path.stat().st_size:
-            with open(self.log_path, "r+b") as fh:
-                fh.truncate(good)
+        # eval's reader and repair policy: only an unterminated last line is a torn write (cut off);
+        # a corrupt complete line is refused with its number, never silently cut with all that follows.
+        try:
+            records = read_records(self.log_path, repair=True)
+        except VotabenchError as e:
+            raise CollectError(str(e)) from None
+        for i, r in enumerate(records):
+            if not isinstance(r.get("offsets"), dict):
+                raise CollectError(
+                    f"{self.log_path}: record {i + 1} ({r['episode_id']!r}) has no data-file offsets; "
+                    "move it aside to resume"
+                )
         return records
 
     def _truncate_to_log(self) -> None:
@@ -132,7 +142,7 @@ class CollectStore:
         for row in (*rows.sft, *rows.action, *rows.state):
             self.writer.write(row)  # validates against the trainer's format, then appends and flushes
         record = {
-            **record,
+            **json_safe(record),  # one odd value (a numpy number, a lone surrogate) must not stop the run
             "offsets": {
                 f: (self.dir / f).stat().st_size if (self.dir / f).exists() else 0 for f in DATA_FILES
             },
@@ -148,5 +158,8 @@ class CollectStore:
         return p
 
     def close(self) -> None:
-        self.writer.close()
-        self._log.close()
+        try:
+            self.writer.close()
+            self._log.close()
+        finally:
+            self._lock.close()

@@ -71,23 +71,25 @@ def alive(pid: int) -> bool:
 
 def test_a_second_writer_is_refused_naming_the_holder(tmp_path):
     out = tmp_path / "run"
-    first = start(slow_eval_args(out, limit=24))
+    first = start(slow_eval_args(out, limit=300))  # long enough to outlast both attempts; stopped below
     try:
         wait_for_records(first, out)
         for extra in ((), ("--resume",)):
-            second = votabench(*slow_eval_args(out, *extra, limit=24))
+            second = votabench(*slow_eval_args(out, *extra, limit=300))
             assert second.returncode == 2, second.stderr
             msg = second.stderr.strip().splitlines()
             assert len(msg) == 1 and f"in use by eval (pid {first.pid})" in msg[0], second.stderr
-        assert first.wait(timeout=120) == 0, first.stderr.read()
+        assert first.poll() is None, "the first run ended before the second one was refused"
+        first.send_signal(signal.SIGINT)
+        assert first.wait(timeout=60) == 130
     finally:
         first.kill()
         first.communicate()
     ids = [r["episode_id"] for r in lines(out)]
-    assert len(ids) == len(set(ids)) == 24
+    assert ids and len(ids) == len(set(ids))
     # Once the holder is gone, the directory is free again (its stale .lock locks nothing).
-    again = votabench(*slow_eval_args(out, "--resume", limit=24))
-    assert again.returncode == 0 and "24 episodes were already recorded" in again.stderr
+    with dir_lock(out, "eval"):
+        pass
 
 
 def test_the_lock_is_held_by_the_process_not_the_file(tmp_path):

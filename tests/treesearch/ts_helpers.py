@@ -66,3 +66,26 @@ class DyingPolicy:
 
     def sample(self, inp: object, k: int, temperature: float) -> list:
         return self.inner.sample(inp, k, temperature)
+
+
+class SlowPolicy:
+    """The noisy expert with a delay per sample call, so that a test can act while a collection runs."""
+
+    name = "slow"
+
+    def __init__(self, delay: float = 0.01, **kw: object) -> None:
+        from votabench_treesearch.builtin import NoisyExpertPolicy
+
+        self.delay, self.inner = float(delay), NoisyExpertPolicy()
+
+    def reset(self, episodes: list) -> None:
+        return None
+
+    def act(self, inputs: list) -> list:
+        return self.inner.act(inputs)
+
+    def sample(self, inp: object, k: int, temperature: float) -> list:
+        import time
+
+        time.sleep(self.delay)
+        return self.inner.sample(inp, k, temperature)
