@@ -70,7 +70,8 @@ def _run(method: str, model: str, data: Path, out: Path, resume: str | None, opt
     resume_arg: bool | str | None = None
     if resume is not None:
         resume_arg = True if resume in ("", "last") else resume
-    result = train(method, model, data, out, cfg, resume=resume_arg)
+    with _one_writer(out):
+        result = train(method, model, data, out, cfg, resume=resume_arg)
     console.print(f"[bold]data[/bold]: {result.report.summary()}")
     for ex in result.report.examples[:5]:
         console.print(f"  skipped {ex}")
@@ -78,6 +79,17 @@ def _run(method: str, model: str, data: Path, out: Path, resume: str | None, opt
     console.print(
         f"[bold green]saved[/bold green] {result.out_dir} (loads by path with AutoModel / --policy hf)"
     )
+
+
+def _one_writer(out: Path):
+    """The run directory's exclusive lock (``OUT/.lock``), held by the main process only: the ranks of one
+    ``accelerate launch`` share the directory, a second training on it is refused naming the holder."""
+    import contextlib
+    import os
+
+    from votabench.rundir_lock import dir_lock
+
+    return dir_lock(out, "train") if os.environ.get("RANK", "0") == "0" else contextlib.nullcontext()
 
 
 METRIC_ROWS = (

@@ -1,4 +1,10 @@
-"""Load built episodes and scenes; build them on first use when a source is at hand."""
+"""Load built episodes and scenes; build them on first use when a source is at hand.
+
+Built files are validated when loaded (every entry against the :mod:`votabench.data.models` types). A
+damaged one (truncated, edited, an entry missing a field) is rebuilt once when the upstream files are at
+hand (``$VOTABENCH_SOURCE`` or a complete download cache); otherwise loading stops with one line that
+names the file and the command to run, instead of failing every episode later.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +12,10 @@ import json
 import os
 import sys
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from votabench.data import paths
 from votabench.data.build import FORMAT_VERSION, build, verify_sources
@@ -18,6 +24,12 @@ from votabench.data.sources import source_files, sources_digest
 from votabench.errors import DataIntegrityError, DataNotFoundError, UnknownEpisodeError, VotabenchError
 
 _lock = threading.Lock()
+T = TypeVar("T")
+
+
+class _Damaged(Exception):
+    """A built file parses as JSON but does not hold what it should."""
+
 
 OFFLINE_ENV = "VOTABENCH_OFFLINE"
 
@@ -94,28 +106,70 @@ def ensure_built() -> Path:
     return out
 
 
-def _read_built(name: str) -> dict[str, Any]:
+def _sources_at_hand() -> bool:
+    return paths.env_source() is not None or downloaded_complete()
+
+
+def _read_built(name: str, parse: Callable[[dict[str, Any]], T]) -> T:
+    """The built file ``name``, parsed and validated by ``parse`` (which raises :class:`_Damaged`)."""
     out = ensure_built()
     p = out / name
     for attempt in (0, 1):
         try:
             data = json.loads(p.read_text())
             if isinstance(data, dict) and is_current(data):
-                return data
+                return parse(data)
             problem = "it is from another build (format version or sources differ)"
-        except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError) as e:
-            problem = f"{type(e).__name__}: {e}"
-        if attempt == 0:
+        except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError, _Damaged) as e:
+            problem = str(e) if isinstance(e, _Damaged) else f"{type(e).__name__}: {e}"
+        except RecursionError:
+            problem = "it is nested too deeply"
+        if attempt == 0 and _sources_at_hand():
             # A built file deleted or damaged behind build.json's back: drop the marker and rebuild once.
             (out / "build.json").unlink(missing_ok=True)
             out = ensure_built()
-    raise DataIntegrityError(f"{p}: built file is unusable ({problem}); run `votabench data build --force`")
+            continue
+        break
+    raise DataIntegrityError(
+        f"{p}: built file is damaged ({problem}); rebuild it with `votabench data build --force`"
+        + ("" if _sources_at_hand() else " (after `votabench data download`, or with --source DIR)")
+    )
+
+
+@cache
+def _adapter(model: type) -> Any:
+    from pydantic import TypeAdapter
+
+    return TypeAdapter(list[model])  # type: ignore[valid-type]
+
+
+def _entries(data: dict[str, Any], key: str, model: type[T]) -> list[T]:
+    """``data[key]`` validated as a list of ``model`` (a dataclass of :mod:`votabench.data.models`)."""
+    from pydantic import ValidationError
+
+    items = data.get(key)
+    if not isinstance(items, list):
+        raise _Damaged(f"no {key!r} list")
+    try:
+        return _adapter(model).validate_python(items)
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        more = f" and {e.error_count() - 1} more" if e.error_count() > 1 else ""
+        raise _Damaged(f"{key}[{where}]: {err['msg']}{more}") from None
+
+
+def _parse_episodes(data: dict[str, Any]) -> tuple[Episode, ...]:
+    return tuple(_entries(data, "episodes", Episode))
+
+
+def _parse_scenes(data: dict[str, Any]) -> dict[int, Scene]:
+    return {s.number: s for s in _entries(data, "scenes", Scene)}
 
 
 @cache
 def _episodes(split: str) -> tuple[Episode, ...]:
-    data = _read_built(f"episodes-{split}.json")
-    return tuple(Episode.from_dict(d) for d in data["episodes"])
+    return _read_built(f"episodes-{split}.json", _parse_episodes)
 
 
 @cache
@@ -125,8 +179,7 @@ def _episode_index(split: str) -> dict[str, Episode]:
 
 @cache
 def _scenes() -> dict[int, Scene]:
-    data = _read_built("scenes.json")
-    return {d["number"]: Scene.from_dict(d) for d in data["scenes"]}
+    return _read_built("scenes.json", _parse_scenes)
 
 
 def _clear_caches() -> None:
