@@ -454,15 +454,17 @@ class Runner:
     # ------------------------------------------------------------------------------------- public
     def run(self) -> RunResult:
         t0 = time.perf_counter()
-        episodes = select_episodes(self.cfg)
-        locked = dir_lock(self.run_dir.path, "eval") if self.run_dir else contextlib.nullcontext()
-        with locked:  # one writer per run directory, from the first look at it to the summary
-            done_ids = self._prepare_dir(episodes)
-            todo = [e for e in episodes if e.id not in done_ids]
-            interrupted = False
-            with self._sigint_guard():
+        # Ctrl-C and SIGTERM are handled from here to the summary: whenever they arrive, the run stops
+        # with a consistent directory and a summary marked interrupted.
+        with self._sigint_guard():
+            episodes = select_episodes(self.cfg)
+            locked = dir_lock(self.run_dir.path, "eval") if self.run_dir else contextlib.nullcontext()
+            with locked:  # one writer per run directory, from the first look at it to the summary
+                done_ids = self._prepare_dir(episodes)
+                todo = [e for e in episodes if e.id not in done_ids]
+                interrupted = False
                 try:
-                    if todo:
+                    if todo and not self._stop:
                         if self.cfg.workers > 1:
                             self._run_processes(todo, len(episodes), len(done_ids))
                         else:
@@ -472,8 +474,8 @@ class Runner:
                 finally:
                     if self.run_dir is not None:
                         self.run_dir.close()
-            interrupted = interrupted or (self._stop and self.stop_reason is None)
-            summary = self._summarize(len(episodes), interrupted)
+                interrupted = interrupted or (self._stop and self.stop_reason is None)
+                summary = self._summarize(len(episodes), interrupted)
         return RunResult(
             out_dir=self.run_dir.path if self.run_dir else Path("."),
             summary=summary,
