@@ -148,21 +148,52 @@ def safe_text(value: Any) -> str | None:
     return safe if isinstance(safe, str) else json.dumps(safe, ensure_ascii=False)
 
 
+def _plain(v: Any) -> bool:
+    """Already JSON-safe and small (the common case, checked without building anything)."""
+    t = type(v)
+    if v is None or t is bool or t is int:
+        return t is not int or -(2**63) <= v < 2**63
+    if t is float:
+        return math.isfinite(v)
+    if t is str:
+        return len(v) <= MAX_STR and (v.isascii() or _encodes(v))
+    return False
+
+
+def _encodes(s: str) -> bool:
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
+def _plain_mapping(v: Any) -> bool:
+    return (
+        type(v) is dict
+        and len(v) <= MAX_ITEMS
+        and all(type(k) is str and _plain(k) and _plain(x) for k, x in v.items())
+    )
+
+
 def _sanitize_fields(
     data: Any, model: type[BaseModel], texts: tuple[str, ...], values: tuple[str, ...]
 ) -> Any:
     if not isinstance(data, dict):
         return data
-    out = dict(data)
+    changes: dict[str, Any] = {}
     for k in texts:
-        if k in out:
-            out[k] = safe_text(out[k])
+        v = data.get(k)
+        if v is not None and not (type(v) is str and _plain(v)):
+            changes[k] = safe_text(v)
     for k in values:
-        if k in out:
-            out[k] = json_safe(out[k])
-    for k in out.keys() - model.model_fields.keys():  # extra="allow": what else a producer attached
-        out[k] = json_safe(out[k])
-    return out
+        if k in data and not _plain_mapping(data[k]):
+            changes[k] = json_safe(data[k])
+    fields = model.model_fields
+    for k, v in data.items():  # extra="allow": what else a producer attached
+        if k not in fields and not _plain(v):
+            changes[k] = json_safe(v)
+    return {**data, **changes} if changes else data
 
 
 # Why an episode ended. "done": the planner said done; "step_limit": 25 planner outputs;

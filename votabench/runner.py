@@ -576,8 +576,8 @@ class Runner:
         return summary
 
     def _emit(self, rec: EpisodeRecord, *, streak: bool = True) -> None:
-        # In memory too, a record is one that could be written.
-        rec = self.run_dir.append(rec) if self.run_dir is not None else encode_record(rec)[1]
+        if self.run_dir is not None:
+            rec = self.run_dir.append(rec)  # what was written: a stub if the record could not be encoded
         self.records.append(rec)
         if streak:
             self._count_infra(rec)
