@@ -44,12 +44,13 @@ async def _guarded(coro: Coroutine[Any, Any, PolicyOutput]) -> PolicyOutput:
 
 def _infra(res: ChatResult) -> bool:
     """A failed request whose cause is the server or the network (no answer, a 5xx or 429 after retries, a
-    wrong key or URL), not this request's content (a 400 such as a too-long prompt): the runner records
-    the episode as a retryable infra error rather than as the model's invalid output."""
+    wrong key or URL), not this request's content or answer (a 400 such as a too-long prompt, a 200 whose
+    body is unusable): the runner records the episode as a retryable infra error rather than as the
+    model's invalid output."""
     if res.error is None:
         return False
     status = res.attempts[-1].get("status") if res.attempts else None
-    return status is None or status == 200 or status in RETRY_STATUS or status in (401, 403, 404)
+    return status is None or status in RETRY_STATUS or status in (401, 403, 404)
 
 
 class OpenAIPolicy:
