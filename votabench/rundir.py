@@ -13,7 +13,7 @@ under one policy (docs/metrics.md, "Reading a run directory"):
   the position of the first, exactly as :func:`votabench.metrics.dedupe` (and so ``summary.json``)
   counts them; each repeat is listed as a ``duplicate`` problem, never an error.
 * **Record versions**: a record of a newer schema than this votabench is an error (it cannot be read
-  faithfully); older versions go through :data:`MIGRATIONS` (none yet: version 1 is the only one).
+  faithfully); older versions go through :data:`MIGRATIONS` (1 → 2 added ``error_kind``, absent means unknown).
 * **The manifest** must exist and validate, unless ``require_manifest=False`` (then it may be None and
   its absence is a ``no_manifest`` problem).
 
@@ -40,7 +40,9 @@ SUMMARY = "summary.json"
 ProblemKind = Literal["torn_tail", "corrupt", "invalid", "duplicate", "no_manifest"]
 
 # schema version -> a function that turns a record dict of that version into one of the next version.
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {}
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {
+    1: lambda rec: {**rec, "schema_version": 2},  # schema 2 added the optional ``error_kind``
+}
 
 
 class RunDirError(VotabenchError):

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from votabench.policies.base import HistoryItem, PolicyOutput
-from votabench.records import EndReason, EpisodeRecord, StepKind, StepRecord
+from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
 from votabench.redact import scrub
 from votabench.world.rules import Rules
 
@@ -80,6 +80,7 @@ class EpisodeSession:
     end_reason: EndReason | None = field(init=False, default=None)
     error: str | None = field(init=False, default=None)
     reference_parser_crash: bool = field(init=False, default=False)
+    error_kind: ErrorKind | None = field(init=False, default=None)
     env_s: float = field(init=False, default=0.0)
     _success: bool | None = field(init=False, default=None)
     _goal_failures: list[str] = field(init=False, default_factory=list)
@@ -119,6 +120,7 @@ class EpisodeSession:
         self.steps, self.history = [], []
         self.end_reason, self.error, self._success, self._goal_failures = None, None, None, []
         self.reference_parser_crash = False
+        self.error_kind = None
         return self.observation
 
     def step(self, action: str | PolicyOutput | None, policy_s: float | None = None) -> SessionStep:
@@ -214,11 +216,13 @@ class EpisodeSession:
             self._end("step_limit")
         return SessionStep(record=rec, observation=obs, finished=self.finished)
 
-    def fail(self, reason: EndReason, error: str) -> None:
-        """End the episode as a failure because the policy or the backend broke (or timed out)."""
+    def fail(self, reason: EndReason, error: str, kind: ErrorKind | None = None) -> None:
+        """End the episode as a failure because the policy or the backend broke (or timed out); ``kind``
+        says who failed (see :data:`votabench.records.ErrorKind`)."""
         if self.finished:
             return
         self.error = error
+        self.error_kind = kind
         self.end_reason = reason
         self._success = False
 
@@ -267,6 +271,7 @@ class EpisodeSession:
             first_step_invalid=self.end_reason == "first_step_invalid",
             dropped_by_reference=self.dropped_by_reference,
             error=self.error,
+            error_kind=self.error_kind,
             goal_failures=list(self._goal_failures),
             timings={"env_s": round(self.env_s, 6), **(timings or {})},
         )
@@ -287,7 +292,7 @@ class EpisodeSession:
             error = (
                 action.error if action.error is None or isinstance(action.error, str) else repr(action.error)
             )
-            return PolicyOutput(step=step, raw=action.raw, meta=meta, error=error)
+            return PolicyOutput(step=step, raw=action.raw, meta=meta, error=error, infra=action.infra)
         if isinstance(action, str):
             return PolicyOutput(step=action)
         return PolicyOutput(step="", error=f"policy returned {type(action).__name__}, not a step text")
