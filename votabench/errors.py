@@ -25,6 +25,8 @@ class UnknownEpisodeError(VotabenchError, KeyError):
 class OptionError(VotabenchError, ValueError):
     """A bad option or argument value (an unknown split, a negative timeout); the message names the
     accepted values."""
+
+
 class InfraError(VotabenchError):
     """The infrastructure failed (a server, the network, a worker process), not the policy's own output.
 

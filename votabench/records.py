@@ -18,7 +18,6 @@ import enum
 import hashlib
 import json
 import math
-import re
 import subprocess
 from collections.abc import Mapping
 from datetime import datetime, timezone

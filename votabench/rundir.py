@@ -13,7 +13,7 @@ under one policy (docs/metrics.md, "Reading a run directory"):
   the position of the first, exactly as :func:`votabench.metrics.dedupe` (and so ``summary.json``)
   counts them; each repeat is listed as a ``duplicate`` problem, never an error.
 * **Record versions**: a record of a newer schema than this votabench is an error (it cannot be read
-  faithfully); older versions go through :data:`MIGRATIONS` (1 → 2 added ``error_kind``, absent means unknown).
+  faithfully); older versions go through :data:`MIGRATIONS` (1 → 2 added the optional ``error_kind``).
 * **The manifest** must exist and validate, unless ``require_manifest=False`` (then it may be None and
   its absence is a ``no_manifest`` problem).
 

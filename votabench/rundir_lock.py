@@ -49,12 +49,10 @@ def dir_lock(directory: str | Path, what: str) -> Iterator[Path]:
     """
     directory = Path(directory)
     path = directory / LOCK_NAME
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
-    except OSError as e:
-        why = e.strerror or e
-        raise DirectoryLockedError(f"cannot use {directory} as an output directory: {why}") from None
+    # A folder that cannot be made or written (read-only, full, a file in the way) raises its OSError,
+    # which the CLI words as one line naming the path.
+    directory.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
     try:
         if fcntl is not None:
             try:
@@ -70,3 +68,24 @@ def dir_lock(directory: str | Path, what: str) -> Iterator[Path]:
         yield path
     finally:
         os.close(fd)  # closing the last descriptor releases the flock
+
+
+def check_unlocked(directory: str | Path) -> None:
+    """Raise :class:`DirectoryLockedError` if another process holds ``directory``'s lock; create nothing.
+
+    A first look before a run builds its policy, so that a second writer hears "in use" at once."""
+    path = Path(directory) / LOCK_NAME
+    if fcntl is None or not path.is_file():
+        return
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return  # unreadable: the real lock attempt reports it
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise DirectoryLockedError(
+            f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another --out"
+        ) from None
+    finally:
+        os.close(fd)

@@ -55,7 +55,7 @@ from votabench.records import (
     package_versions,
     scrub_secrets,
 )
-from votabench.rundir_lock import LOCK_NAME, dir_lock
+from votabench.rundir_lock import LOCK_NAME, check_unlocked, dir_lock
 from votabench.session import EpisodeSession
 from votabench.workers import die_with_parent
 
@@ -503,6 +503,8 @@ class Runner:
         # with a consistent directory and a summary marked interrupted.
         with self._sigint_guard():
             episodes = select_episodes(self.cfg)
+            if self.run_dir is not None:
+                check_unlocked(self.run_dir.path)  # a second writer is told so before anything else
             done_ids = self._prepare_dir(episodes)  # a first look, writing nothing
             todo = [e for e in episodes if e.id not in done_ids]
             policy, owned = self._policy, False
@@ -518,9 +520,12 @@ class Runner:
             self._created = _missing_folders(self.run_dir.path) if self.run_dir else []
             interrupted = False
             try:
-                locked = dir_lock(self.run_dir.path, "eval") if self.run_dir else contextlib.nullcontext()
+                # Nothing to run (a finished run resumed) writes nothing, so it needs no lock (and a
+                # read-only folder still reports); check_unlocked above refused a live writer.
+                writes = self.run_dir is not None and (bool(todo) or self._new_manifest is not None)
+                locked = dir_lock(self.run_dir.path, "eval") if writes else contextlib.nullcontext()
                 with locked:  # one writer per run directory, from here to the summary
-                    if self.run_dir is not None:  # again under the lock: another writer may have run
+                    if writes:  # again under the lock: another writer may have run meanwhile
                         done_ids = self._prepare_dir(episodes)
                         todo = [e for e in episodes if e.id not in done_ids]
                     self._open_dir()

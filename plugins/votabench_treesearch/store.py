@@ -27,8 +27,8 @@ from votabench_d2po.format import PAIR_FILES, SFT_FILE, DataWriter
 
 from votabench.errors import VotabenchError
 from votabench.io import atomic_write_bytes, atomic_write_text
-from votabench.redact import scrub
 from votabench.records import json_safe
+from votabench.redact import scrub
 from votabench.rundir_lock import dir_lock
 from votabench.runner import read_records
 from votabench_treesearch.extract import EpisodeRows, episode_key

@@ -285,7 +285,7 @@ def test_disk_full_message_without_a_mount(tmp_path, capsys, monkeypatch):
         calls["n"] += 1
         if calls["n"] > 3:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        real(self, record)
+        return real(self, record)
 
     monkeypatch.setattr(RunDir, "append", append)
     run = tmp_path / "run"

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from test_eval_cli import cli_env, lines, votabench
 
-from votabench.rundir_lock import DirectoryLockedError, dir_lock
+from votabench.rundir_lock import dir_lock
 
 linux_only = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 
@@ -103,7 +103,7 @@ def test_the_lock_is_held_by_the_process_not_the_file(tmp_path):
         pass
     (tmp_path / "afile").write_text("")
     with (
-        pytest.raises(DirectoryLockedError, match=r"cannot use .* as an output directory"),
+        pytest.raises(OSError),  # a file in the way: the CLI words it as one line naming the path
         dir_lock(tmp_path / "afile", "eval"),
     ):
         pass

@@ -110,7 +110,7 @@ def test_killing_collect_with_workers_leaves_no_process_behind(tmp_path: Path, s
         kids = children(proc.pid)
         assert len(kids) >= 2, kids
         proc.send_signal(sig)
-        stdout, _ = proc.communicate(timeout=60)
+        _, stderr = proc.communicate(timeout=60)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and any(alive(k) for k in kids):
             time.sleep(0.05)
@@ -118,7 +118,7 @@ def test_killing_collect_with_workers_leaves_no_process_behind(tmp_path: Path, s
     finally:
         proc.kill()
     if sig == signal.SIGTERM:  # handled like Ctrl-C: exit 130, a resume hint, a summary marked interrupted
-        assert proc.returncode == 130 and "--resume" in stdout
+        assert proc.returncode == 130 and "--resume" in stderr  # hints go to stderr, tables to stdout
         summary = json.loads((out / "collect" / "summary.json").read_text())
         assert summary["interrupted"] and 0 < summary["n_episodes"] < 400
 
