@@ -127,8 +127,8 @@ backends: Registry = Registry("backend", "votabench.backends")
 collectors: Registry = Registry("collector", "votabench.collectors")
 trainers: Registry = Registry("trainer", "votabench.trainers")
 
+# The core's own backend; others (``ai2thor`` from the ``[thor]`` plugin) come from the entry points.
 backends.register("symbolic", "votabench.backends.symbolic:SymbolicBackend")
-backends.register("ai2thor", "votabench.backends.ai2thor:AI2ThorBackend")
 policies.register("expert", "votabench.policies.builtin:ExpertPolicy")
 policies.register("replay", "votabench.policies.builtin:ReplayPolicy")
 policies.register("random", "votabench.policies.builtin:RandomPolicy")

@@ -3,46 +3,78 @@
 Each :class:`Condition` has a text ``surface()`` and a pure ``verify(state) -> bool``; a :class:`Goal` is
 the conjunction the reference counts (success iff every condition holds, on the final state). Object
 sets use the reference's **substring** matching on ids (``Knife`` matches ``ButterKnife``, ``Pot`` matches
-``Potato``, parent ``Toilet`` matches ``ToiletPaperHanger``); which objects qualify is fixed per layout,
-so verification only reads locations and state bits.
+``Potato``, parent ``Toilet`` matches ``ToiletPaperHanger``); which objects qualify is fixed per object
+table, so verification only reads locations and state bits.
+
+The algebra is not tied to the symbolic world: :func:`goal_for` builds a goal over any
+:class:`GoalObjects` (ids and capability flags, index-aligned), and conditions read a world only through
+:class:`GoalState`. :class:`~votabench.world.state.WorldState` is one; the AI2-THOR plugin's view of THOR
+metadata is another, so both backends check one goal definition.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
-from votabench.world.state import ABSENT, HELD, ON, PICKUP, RECEPTACLE, TOGGLEABLE, Layout, WorldState
+from votabench.world.state import PICKUP, RECEPTACLE, TOGGLEABLE, WorldState
 
 if TYPE_CHECKING:
     from votabench.data.models import Episode
 
 
-def matching(layout: Layout, name: str, flag: int) -> tuple[int, ...]:
+class GoalObjects(Protocol):
+    """The objects a goal is built over: AI2-THOR-style ids and capability flags, index-aligned."""
+
+    @property
+    def ids(self) -> Sequence[str]: ...
+
+    @property
+    def flags(self) -> Sequence[int]: ...
+
+
+class GoalState(Protocol):
+    """What goal conditions read from a world; object arguments are indices into its :class:`GoalObjects`."""
+
+    @property
+    def held(self) -> int:
+        """The held object, or -1."""
+        ...
+
+    def exists(self, i: int) -> bool: ...
+
+    def inside(self, p: int, recs: frozenset[int]) -> bool:
+        """Whether ``p`` is in one of ``recs`` (the reference: ``p in r.receptacleObjectIds``)."""
+        ...
+
+    def marked(self, mark: str, i: int) -> bool:
+        """Whether ``i`` is in the sticky ``heated`` / ``cooled`` / ``cleaned`` set."""
+        ...
+
+    def is_on(self, i: int) -> bool: ...
+
+    def lamp_visible(self, i: int) -> bool:
+        """Whether the lamp ``i`` counts as visible for Examine & Light (SEMANTICS §E.3)."""
+        ...
+
+
+def goal_flags(*, pickupable: bool = False, receptacle: bool = False, toggleable: bool = False) -> int:
+    """The capability flags :func:`matching` reads, for an object table built outside the symbolic world."""
+    flags = PICKUP if pickupable else 0
+    flags |= RECEPTACLE if receptacle else 0
+    return flags | (TOGGLEABLE if toggleable else 0)
+
+
+def matching(layout: GoalObjects, name: str, flag: int) -> tuple[int, ...]:
     """``get_objects_with_name_and_prop``: objects whose id contains ``name`` and that have ``flag``."""
     return tuple(i for i, oid in enumerate(layout.ids) if name in oid and layout.flags[i] & flag)
 
 
 def inside(state: WorldState, p: int, rs: frozenset[int]) -> bool:
     """Whether ``p`` is in one of ``rs`` (direct containment, or any depth under nested_containment)."""
-    where = state.loc[p]
-    if where < 0:
-        return False
-    if where in rs:
-        return True
-    if state.rules.nested_containment:
-        where = state.loc[where]
-        while where >= 0:
-            if where in rs:
-                return True
-            where = state.loc[where]
-    return False
-
-
-def _exists(state: WorldState, objs: tuple[int, ...]) -> tuple[int, ...]:
-    loc = state.loc
-    return tuple(i for i in objs if loc[i] != ABSENT)
+    return state.inside(p, rs)
 
 
 class Condition(ABC):
@@ -52,7 +84,7 @@ class Condition(ABC):
     def surface(self) -> str: ...
 
     @abstractmethod
-    def verify(self, state: WorldState) -> bool: ...
+    def verify(self, state: GoalState) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -67,8 +99,8 @@ class InReceptacle(Condition):
     def surface(self) -> str:
         return f"a {self.what} is in a {self.where}"
 
-    def verify(self, state: WorldState) -> bool:
-        return any(inside(state, p, self.recs) for p in self.objs)
+    def verify(self, state: GoalState) -> bool:
+        return any(state.inside(p, self.recs) for p in self.objs)
 
 
 @dataclass(frozen=True)
@@ -79,8 +111,8 @@ class SliceExists(Condition):
     def surface(self) -> str:
         return f"a {self.what} exists (it has been sliced)"
 
-    def verify(self, state: WorldState) -> bool:
-        return bool(_exists(state, self.objs))
+    def verify(self, state: GoalState) -> bool:
+        return any(state.exists(i) for i in self.objs)
 
 
 @dataclass(frozen=True)
@@ -94,9 +126,8 @@ class Marked(Condition):
     def surface(self) -> str:
         return f"a {self.what} is {self.mark}"
 
-    def verify(self, state: WorldState) -> bool:
-        m = getattr(state, self.mark)
-        return any(m >> p & 1 for p in self.objs)
+    def verify(self, state: GoalState) -> bool:
+        return any(state.marked(self.mark, p) for p in self.objs)
 
 
 @dataclass(frozen=True)
@@ -112,9 +143,8 @@ class MarkedAndIn(Condition):
     def surface(self) -> str:
         return f"the same {self.what} is {self.mark} and in a {self.where}"
 
-    def verify(self, state: WorldState) -> bool:
-        m = getattr(state, self.mark)
-        return any(m >> p & 1 and inside(state, p, self.recs) for p in self.objs)
+    def verify(self, state: GoalState) -> bool:
+        return any(state.marked(self.mark, p) and state.inside(p, self.recs) for p in self.objs)
 
 
 @dataclass(frozen=True)
@@ -125,7 +155,7 @@ class Held(Condition):
     def surface(self) -> str:
         return f"a {self.what} is held"
 
-    def verify(self, state: WorldState) -> bool:
+    def verify(self, state: GoalState) -> bool:
         return state.held in self.objs
 
 
@@ -137,9 +167,8 @@ class LampOnVisible(Condition):
     def surface(self) -> str:
         return f"a {self.what} is on and visible"
 
-    def verify(self, state: WorldState) -> bool:
-        room = state.rules.lamp_visibility == "room"
-        return any(state.bits[i] & ON and (room or state.visible(i)) for i in self.lamps)
+    def verify(self, state: GoalState) -> bool:
+        return any(state.is_on(i) and state.lamp_visible(i) for i in self.lamps)
 
 
 @dataclass(frozen=True)
@@ -156,11 +185,13 @@ class StackedIn(Condition):
     def surface(self) -> str:
         return f"one {self.mrecep} holds a {self.what} and is in a {self.where}"
 
-    def verify(self, state: WorldState) -> bool:
+    def verify(self, state: GoalState) -> bool:
+        held = state.held
         for m in self.movs:
-            if state.loc[m] == HELD or not inside(state, m, self.recs):
+            if m == held or not state.inside(m, self.recs):  # a held m has no parent (§E.3)
                 continue
-            if any(inside(state, p, frozenset((m,))) for p in self.objs):
+            only_m = frozenset((m,))
+            if any(state.inside(p, only_m) for p in self.objs):
                 return True
         return False
 
@@ -170,22 +201,22 @@ class Goal:
     task_type: str
     conditions: tuple[Condition, ...]
 
-    def verify(self, state: WorldState) -> bool:
+    def verify(self, state: GoalState) -> bool:
         return all(c.verify(state) for c in self.conditions)
 
-    def report(self, state: WorldState) -> list[dict[str, object]]:
+    def report(self, state: GoalState) -> list[dict[str, object]]:
         """Per-condition results: ``[{"condition": surface, "ok": bool}, ...]``."""
         return [{"condition": c.surface(), "ok": c.verify(state)} for c in self.conditions]
 
-    def failed(self, state: WorldState) -> list[str]:
+    def failed(self, state: GoalState) -> list[str]:
         return [c.surface() for c in self.conditions if not c.verify(state)]
 
     def surface(self) -> str:
         return "; ".join(c.surface() for c in self.conditions)
 
 
-def goal_for(episode: Episode, layout: Layout) -> Goal:
-    """The goal conditions of ``episode`` over the objects of ``layout``."""
+def goal_for(episode: Episode, layout: GoalObjects) -> Goal:
+    """The goal conditions of ``episode`` over the objects of ``layout`` (a symbolic Layout or any table)."""
     g = episode.goal
     target = g.object_target
     what = target

@@ -236,6 +236,32 @@ class WorldState:
             where = self.loc[where]
         return out
 
+    # The goal algebra's reads (``votabench.world.goals.GoalState``): the rule flags decide here what
+    # THOR's metadata decides for the AI2-THOR backend.
+    def inside(self, p: int, recs: frozenset[int]) -> bool:
+        """Whether ``p`` is in one of ``recs``: directly, or at any depth under ``nested_containment``."""
+        loc = self.loc
+        where = loc[p]
+        if where < 0:
+            return False
+        if where in recs:
+            return True
+        if self.rules.nested_containment:
+            where = loc[where]
+            while where >= 0:
+                if where in recs:
+                    return True
+                where = loc[where]
+        return False
+
+    def marked(self, mark: str, i: int) -> bool:
+        """Whether ``i`` is in the sticky set ``mark`` (``heated`` | ``cooled`` | ``cleaned``)."""
+        return bool(getattr(self, mark) >> i & 1)
+
+    def lamp_visible(self, i: int) -> bool:
+        """A lamp counts as visible at the agent's place, or anywhere under ``lamp_visibility="room"``."""
+        return self.rules.lamp_visibility == "room" or self.visible(i)
+
     def is_open(self, i: int) -> bool:
         return bool(self.bits[i] & OPEN)
 
