@@ -125,7 +125,7 @@ class AI2ThorBackend:
     # --------------------------------------------------------------------------------------- helpers
     def _require(self) -> Episode:
         if self.episode is None:
-            raise RuntimeError("AI2ThorBackend.step() before reset()")
+            raise RuntimeError("AI2ThorBackend used before reset(episode): reset it first")
         return self.episode
 
     def _observation(self, feedback: str) -> Observation:

@@ -185,7 +185,7 @@ class ThorSession:
             self.step("SetStateOfAllObjects", StateChange="CanBeFilled", forceAction=False)
         self.step("SetObjectPoses", objectPoses=scene["object_poses"])
         md = self.step("GetReachablePositions")
-        # ai2thor 2.1.0 answers in ``reachablePositions``; later versions in ``actionReturn``.
+        # Releases differ in where they answer (``actionReturn`` or ``reachablePositions``): read both.
         self.reachable = list(md.get("actionReturn") or md.get("reachablePositions") or [])
         init = dict(scene["init_action"])
         self.step(init.pop("action"), **init)
