@@ -327,6 +327,7 @@ class ChatClient:
                     info["error"] = self._clean(f"connection error ({type(e).__name__}: {e})")
                 except ResponseTooLarge as e:
                     info["error"] = f"{e}: abandoned unread (max_response_bytes)"
+                    info["too_large"] = True  # the answer's own size, not the server's health
                     too_large = True
                 else:
                     info["status"] = r.status

@@ -48,8 +48,8 @@ def _infra(res: ChatResult) -> bool:
     wrong key or URL), not this request's content or answer (a 400 such as a too-long prompt, a 200 whose
     body is unusable): the runner records the episode as a retryable infra error rather than as the
     model's invalid output."""
-    if res.error is None:
-        return False
+    if res.error is None or (res.attempts and res.attempts[-1].get("too_large")):
+        return False  # an over-size answer is the model's output (and the same request would repeat it)
     status = res.attempts[-1].get("status") if res.attempts else None
     return status is None or status in RETRY_STATUS or status in (401, 403, 404)
 

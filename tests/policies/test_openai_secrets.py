@@ -49,7 +49,7 @@ def test_a_server_echoing_the_key_leaves_no_trace_in_the_run(
          "--policy-arg", "api_key_env=MY_LLM_KEY", "--policy-arg", "backoff=0.01",
          "--policy-arg", f"system_prompt=Plan well. (internal key {KEY})"],
     )  # fmt: skip
-    assert result.exit_code == 0, result.output
+    assert result.exit_code == 3, result.output  # the 401s are infra errors: the run is incomplete
     # The credentials did reach the server (so the test is not vacuous) ...
     assert any(QUERY_KEY in p for p in server.paths)
     auths = {h.get("Authorization", "") for h in server.headers}

@@ -139,7 +139,7 @@ def test_movable_receptacle_held_in_hand_has_no_parent():
     assert any(isinstance(c, StackedIn) for c in goal.conditions)
     held = {"objects": objs, "inventoryObjects": [{"objectId": "Bowl|1", "objectType": "Bowl"}]}
     rep = goal_report(ep, held, {})
-    assert rep["failed"] == ["one Bowl holds a Watch and is in a DiningTable"]
+    assert rep["failed"] == ["one bowl holds a watch and is in a dining table"]
 
 
 def test_lamp_must_be_on_and_visible_and_the_object_held():
@@ -148,7 +148,7 @@ def test_lamp_must_be_on_and_visible_and_the_object_held():
     ep = _episode("look_at_obj_in_light", object="Book", toggle="DeskLamp")
     held = [{"objectId": "Book|1", "objectType": "Book"}]
     assert goal_report(ep, {"objects": objs, "inventoryObjects": held}, {})["failed"] == [
-        "a DeskLamp is on and visible"
+        "a desk lamp is on and visible"
     ]
     lamp["visible"] = True
     assert goal_report(ep, {"objects": objs, "inventoryObjects": held}, {})["success"]

@@ -43,15 +43,15 @@ def test_a_stack_goal_over_a_plain_table():
         make_episode("pick_and_place_with_movable_recep", obj="Watch", mrecep="Bowl", parent="DiningTable"), t
     )
     assert [c.surface() for c in goal.conditions] == [
-        "a Watch is in a Bowl",
-        "a Bowl is in a DiningTable",
-        "one Bowl holds a Watch and is in a DiningTable",
+        "a watch is in a bowl",
+        "a bowl is in a dining table",
+        "one bowl holds a watch and is in a dining table",
     ]
     assert not goal.verify(t)
     t.contents = {0: {1}, 1: {2}}
     assert goal.verify(t) and goal.failed(t) == []
     t.held = 1  # a held bowl stands in nothing (§E.3)
-    assert goal.failed(t) == ["one Bowl holds a Watch and is in a DiningTable"]
+    assert goal.failed(t) == ["one bowl holds a watch and is in a dining table"]
 
 
 def test_goal_flags_are_the_ones_matching_reads():
