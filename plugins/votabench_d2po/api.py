@@ -3,14 +3,23 @@
 These are the ``votabench.trainers`` entry points (``sft``, ``dpo``, ``d2po``): preference or SFT data
 and a base checkpoint in, a checkpoint out that loads by path with ``AutoModel*`` (and so with the
 ``hf`` policy). Under LoRA the adapters are merged into the saved final model; intermediate
-checkpoints hold the adapters (PEFT format) and the trainer state for resuming.
+checkpoints hold the adapters (PEFT format) and the trainer state for resuming. Every checkpoint has a
+``votabench.json`` with the prompt and observation modes of its data (:mod:`votabench_d2po.meta`), which
+the ``hf`` policy uses by default. The output directory's rules (refusing to overwrite a run, resume
+checks, complete checkpoints only): :mod:`votabench_d2po.rundir`. SIGINT/SIGTERM stop after the current
+step with a checkpoint to resume from.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-from dataclasses import asdict, dataclass, field
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +27,6 @@ from votabench_d2po.config import ConfigError, DPOConfig, SFTConfig, TrainConfig
 from votabench_d2po.data import DataError, DataReport, load_rows
 
 METHODS = ("sft", "dpo", "d2po")
-RUN_FILE = "votabench_train.json"
 
 
 @dataclass
@@ -29,6 +37,10 @@ class TrainResult:
     report: DataReport
     log_history: list[dict[str, Any]] = field(default_factory=list)
     ref_cache: Path | None = None
+    interrupted: bool = False  # stopped by SIGINT/SIGTERM: ``checkpoint`` resumes it
+    checkpoint: Path | None = None
+    global_step: int = 0
+    max_steps: int = 0
 
 
 def _check_method(method: str, cfg: TrainConfig) -> None:
@@ -57,6 +69,8 @@ def _training_args(cfg: TrainConfig, out: Path, accum: int, vision: bool) -> Any
     import torch
     from transformers import TrainingArguments
 
+    from votabench_d2po.trainers import MAX_SAVE_INTERVAL
+
     # transformers 5 renamed gradient_checkpointing to activation_checkpointing (old name: a warning).
     ckpt = (
         "activation_checkpointing"
@@ -82,7 +96,7 @@ def _training_args(cfg: TrainConfig, out: Path, accum: int, vision: bool) -> Any
         max_grad_norm=cfg.max_grad_norm,
         bf16=cfg.bf16,
         logging_steps=cfg.logging_steps,
-        save_steps=cfg.save_steps,
+        save_steps=cfg.save_steps or MAX_SAVE_INTERVAL,  # None: set per run by AutoSaveSteps
         save_total_limit=cfg.save_total_limit,
         seed=cfg.seed,
         data_seed=cfg.seed,
@@ -116,6 +130,7 @@ class Built:
     examples: list[Any]
     model_path: str
     ref_cache: Path | None
+    settings: dict[str, str] = field(default_factory=dict)  # prompt_mode / observation of the data
 
 
 def build_trainer(
@@ -125,23 +140,31 @@ def build_trainer(
     out: str | Path,
     config: TrainConfig | None = None,
     callbacks: list[Any] | None = None,
+    allow_download: bool = False,
 ) -> Built:
-    """Load model, processor and data and assemble the trainer, without training (tests, notebooks)."""
+    """Load model, processor and data and assemble the trainer, without training (tests, notebooks).
+
+    ``model``: a checkpoint directory, or a hub id in the local cache; any other id fails at once unless
+    ``allow_download`` (or ``HF_HUB_OFFLINE=0``).
+    """
     from accelerate import PartialState
     from transformers import AutoConfig
     from transformers.trainer_callback import PrinterCallback, ProgressCallback
+    from votabench_hf.engine import resolve_model
     from votabench_hf.processing import load_processor
 
     from votabench_d2po.collators import PreferenceCollator, SFTCollator, VisionInputs, family_of
     from votabench_d2po.encoding import Encoder
-    from votabench_d2po.trainers import JsonlLog, PreferenceTrainer, RichProgress, SFTTrainer
+    from votabench_d2po.meta import checkpoint_meta, data_settings
+    from votabench_d2po.rundir import definition
+    from votabench_d2po.trainers import AutoSaveSteps, JsonlLog, PreferenceTrainer, RichProgress, SFTTrainer
 
     cfg = config if config is not None else preset(method)
     cfg.validate()
     _check_method(method, cfg)
     out = Path(out)
     state = PartialState()
-    model_path = str(model)
+    model_path = str(resolve_model(str(model), allow_download))
 
     family = family_of(AutoConfig.from_pretrained(model_path).model_type)
     vision = family != "text"
@@ -152,6 +175,7 @@ def build_trainer(
     sft = method == "sft"
     kinds = ("action", "state") if sft else tuple(cfg.kinds)
     rows, report = load_rows(data, "sft" if sft else "pair", kinds, strict=cfg.strict_data)
+    settings = data_settings(rows, data)
     encoder = Encoder(processor, vision, cfg.max_length, cfg.truncation, cfg.min_prompt_tokens)
     examples = encoder.encode_all(rows, sft, report)
     if not examples:
@@ -194,10 +218,15 @@ def build_trainer(
     if cfg.show_progress:
         trainer.add_callback(RichProgress())
     trainer.add_callback(JsonlLog(out / "metrics.jsonl"))
+    if cfg.save_steps is None:
+        trainer.add_callback(AutoSaveSteps())
     for cb in callbacks or ():
         trainer.add_callback(cb)
-
-    return Built(trainer, cfg, report, examples, model_path, ref_cache)
+    trainer.checkpoint_meta = {
+        **checkpoint_meta(settings, model_path, method),
+        "run": definition(method, model_path, data, cfg),
+    }
+    return Built(trainer, cfg, report, examples, model_path, ref_cache, settings)
 
 
 def train(
@@ -208,45 +237,90 @@ def train(
     config: TrainConfig | None = None,
     resume: bool | str | None = None,
     callbacks: list[Any] | None = None,
+    *,
+    overwrite: bool = False,
+    allow_download: bool = False,
 ) -> TrainResult:
     """Run SFT / DPO / D²PO. ``config`` defaults to the paper's preset for ``method``.
 
-    ``resume``: a checkpoint directory, or True for the newest ``checkpoint-*`` in ``out``.
+    ``resume``: a checkpoint directory, or True for the newest complete ``checkpoint-*`` in ``out``; the
+    run's method, model, data and options must be the recorded ones. Without it, an ``out`` that holds a
+    run is refused unless ``overwrite``. SIGINT/SIGTERM (in the main thread) end the current step, save a
+    checkpoint and return with ``interrupted=True``; a second signal stops at once.
     """
     from accelerate import PartialState
-    from transformers.trainer_utils import get_last_checkpoint
+    from votabench_hf.engine import resolve_model
+    from votabench_hf.quiet import quiet_transformers
 
-    from votabench_d2po.trainers import copy_processor_files
+    from votabench_d2po import rundir
+    from votabench_d2po.meta import CHECKPOINT_FILE
+    from votabench_d2po.trainers import StopOnSignal, copy_processor_files
 
     out = Path(out)
-    built = build_trainer(method, model, data, out, config, callbacks)
-    trainer, cfg, report, model_path, ref_cache = (
-        built.trainer,
-        built.config,
-        built.report,
-        built.model_path,
-        built.ref_cache,
-    )
+    cfg = config if config is not None else preset(method)
+    cfg.validate()
+    _check_method(method, cfg)
+    model_path = resolve_model(str(model), allow_download)  # fails at once, before anything loads
     state = PartialState()
-    if resume is True:
-        resume = get_last_checkpoint(str(out))
-        if resume is None:
-            raise ConfigError(f"resume: no checkpoint-* directory in {out}")
-    trainer.train(resume_from_checkpoint=resume or None)
+    run = rundir.definition(method, model_path, data, cfg)
+    checkpoint = rundir.prepare(out, run, resume, overwrite, write=state.is_main_process)
+    state.wait_for_everyone()
 
-    if cfg.lora:
-        merged = trainer.accelerator.unwrap_model(trainer.model).merge_and_unload()
+    stopper = StopOnSignal()
+    with quiet_transformers(), _stop_on_signals(stopper):
+        built = build_trainer(method, model_path, data, out, cfg, [stopper, *(callbacks or ())])
+        trainer, report, ref_cache = built.trainer, built.report, built.ref_cache
+        if stopper.requested:
+            raise rundir.Interrupted("interrupted before the first training step; nothing was saved")
+        record = {**run, "status": "running", **built.settings}
         if state.is_main_process:
-            merged.save_pretrained(out)
-    else:
-        trainer.save_model(str(out))
+            rundir.write_run_file(out, record)
+        trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)
+        history = trainer.state.log_history
+        last = next((h for h in reversed(history) if "loss" in h), {})
+        steps = (trainer.state.global_step, trainer.state.max_steps)
+        if stopper.stopped_at is not None:
+            if state.is_main_process:
+                rundir.write_run_file(out, {**record, "status": "interrupted", "global_step": steps[0]})
+            state.wait_for_everyone()
+            saved = out / f"checkpoint-{stopper.stopped_at}"
+            return TrainResult(out, method, last, report, history, ref_cache, True, saved, *steps)
+
+        if cfg.lora:
+            merged = trainer.accelerator.unwrap_model(trainer.model).merge_and_unload()
+            if state.is_main_process:
+                merged.save_pretrained(out)
+        else:
+            trainer.save_model(str(out))
     if state.is_main_process:
         copy_processor_files(Path(model_path), out)
-        _write_run_file(out, method, model_path, data, cfg, report, ref_cache)
+        meta = {**trainer.checkpoint_meta, "global_step": steps[0]}
+        (out / CHECKPOINT_FILE).write_text(json.dumps(meta, indent=2, default=str) + "\n")
+        rundir.write_run_file(out, _run_info(record, report, ref_cache, steps[0]))
     state.wait_for_everyone()
-    history = trainer.state.log_history
-    last = next((h for h in reversed(history) if "loss" in h), {})
-    return TrainResult(out, method, last, report, history, ref_cache)
+    return TrainResult(out, method, last, report, history, ref_cache, False, None, *steps)
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stopper: Any) -> Iterator[None]:
+    """SIGINT/SIGTERM ask ``stopper`` to stop after the current step; a second one stops at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if stopper.requested:
+            raise KeyboardInterrupt
+        stopper.request()
+        name = signal.Signals(signum).name
+        print(f"\n{name}: saving a checkpoint after this step (again: stop at once)", file=sys.stderr)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _precomputed(policy, examples, collator, cfg: DPOConfig, model_path: str, out: Path, state) -> tuple:
@@ -291,21 +365,19 @@ def _precomputed(policy, examples, collator, cfg: DPOConfig, model_path: str, ou
     return table, path
 
 
-def _write_run_file(out: Path, method, model_path, data, cfg, report: DataReport, ref_cache) -> None:
+def _run_info(record: dict[str, Any], report: DataReport, ref_cache: Path | None, step: int) -> dict:
     import torch
     import transformers
 
-    info = {
-        "method": method,
-        "base_model": str(model_path),
-        "data": str(data),
-        "config": asdict(cfg),
+    return {
+        **record,
+        "status": "finished",
+        "global_step": step,
         "data_report": report.to_dict(),
         "ref_cache": str(ref_cache) if ref_cache else None,
         "world_size": int(os.environ.get("WORLD_SIZE", "1")),
         "versions": {"torch": torch.__version__, "transformers": transformers.__version__},
     }
-    (out / RUN_FILE).write_text(json.dumps(info, indent=2, default=str) + "\n")
 
 
 def train_sft(model: str | Path, data: str | Path, out: str | Path, **options: Any) -> TrainResult:

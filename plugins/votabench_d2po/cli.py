@@ -59,7 +59,16 @@ def _options(
     return opts
 
 
-def _run(method: str, model: str, data: Path, out: Path, resume: str | None, opts: dict) -> None:
+def _run(
+    method: str,
+    model: str,
+    data: Path,
+    out: Path,
+    resume: str | None,
+    opts: dict,
+    overwrite: bool = False,
+    allow_download: bool = False,
+) -> None:
     from rich.console import Console
 
     from votabench_d2po.api import train
@@ -70,7 +79,21 @@ def _run(method: str, model: str, data: Path, out: Path, resume: str | None, opt
     resume_arg: bool | str | None = None
     if resume is not None:
         resume_arg = True if resume in ("", "last") else resume
-    result = train(method, model, data, out, cfg, resume=resume_arg)
+    hint = f"rerun the same command with --resume last (or --resume {out}/checkpoint-N) to continue"
+    try:
+        result = train(
+            method, model, data, out, cfg, resume_arg, overwrite=overwrite, allow_download=allow_download
+        )
+    except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, the last saved checkpoint resumes
+        console.print(f"[yellow]stopped[/]: {hint}", soft_wrap=True)
+        raise typer.Exit(130) from None
+    if result.interrupted:
+        console.print(
+            f"[yellow]interrupted[/] at step {result.global_step} of {result.max_steps}: saved "
+            f"{result.checkpoint}; {hint}",
+            soft_wrap=True,
+        )
+        raise typer.Exit(130)
     console.print(f"[bold]data[/bold]: {result.report.summary()}")
     for ex in result.report.examples[:5]:
         console.print(f"  skipped {ex}")
@@ -116,7 +139,7 @@ def register(app: typer.Typer) -> None:
 
     common = {
         "model": typer.Option(
-            ..., "--model", help="Base checkpoint directory (or hub id available offline)."
+            ..., "--model", help="Base checkpoint directory (or a hub id in the local cache)."
         ),
         "data": typer.Option(..., "--data", help="Data directory (*.jsonl + images) or one JSONL file."),
         "out": typer.Option(..., "--out", help="Output directory: checkpoints, metrics.jsonl, final model."),
@@ -155,9 +178,15 @@ def register(app: typer.Typer) -> None:
             lora_alpha: int = typer.Option(32, help="LoRA alpha."),
             seed: int | None = typer.Option(None, help="Seed of init, sampling order and dropout."),
             logging_steps: int | None = typer.Option(None, help="Log every N steps."),
-            save_steps: int | None = typer.Option(None, help="Checkpoint every N steps."),
+            save_steps: int | None = typer.Option(
+                None, help="Checkpoint every N steps [default: ~10 per run, at least every 500]."
+            ),
             resume: str | None = typer.Option(
-                None, help="Resume: a checkpoint directory, or 'last' for the newest in --out."
+                None, help="Resume: a checkpoint directory, or 'last' for the newest complete one in --out."
+            ),
+            overwrite: bool = typer.Option(False, help="Replace the run already in --out."),
+            allow_download: bool = typer.Option(
+                False, help="Download --model from the Hugging Face hub if it is not a local directory."
             ),
             strict_data: bool = typer.Option(False, help="Stop at the first bad row instead of skipping it."),
             report_to: str | None = typer.Option(None, help="'none', 'tensorboard', 'wandb', ..."),
@@ -177,7 +206,7 @@ def register(app: typer.Typer) -> None:
                 raise typer.BadParameter(
                     "dpo uses action pairs only; --lambda/--state-per-batch are for d2po"
                 )
-            _run(method, model, data, out, resume, {**opts, **pref})
+            _run(method, model, data, out, resume, {**opts, **pref}, overwrite, allow_download)
 
         command.__doc__ = doc
         return command

@@ -64,7 +64,7 @@ class TrainConfig:
     lora: LoraOptions | None = None
     seed: int = 0
     logging_steps: int = 1
-    save_steps: int = 500
+    save_steps: int | None = None  # None: about 10 checkpoints per run, at least every 500 steps
     save_total_limit: int | None = 2
     strict_data: bool = False  # a bad row raises instead of being skipped and counted
     num_workers: int = 0
@@ -77,7 +77,7 @@ class TrainConfig:
         if not self.epochs > 0 and self.max_steps <= 0:
             raise ConfigError("give epochs > 0 or max_steps > 0")
         for name in ("batch_size", "micro_batch_size", "max_length", "logging_steps", "save_steps"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.grad_accum is not None and self.grad_accum < 1:
             raise ConfigError(f"grad_accum must be >= 1, got {self.grad_accum}")

@@ -7,7 +7,10 @@ metrics and checkpoints that hold the processor files so they load by path.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
+import os
 import shutil
 from collections import defaultdict
 from pathlib import Path
@@ -47,6 +50,7 @@ class _Base(transformers.Trainer):
         self.config = config
         self.source_dir = Path(source_dir) if source_dir else None
         self.loss_is_scaled_for_ga = False  # our loss is a per-micro-batch mean; Trainer divides by GA
+        self.checkpoint_meta: dict[str, Any] = {}  # written as votabench.json into every checkpoint
         self._sums: dict[str, float] = defaultdict(float)
         self._counts: dict[str, float] = defaultdict(float)
 
@@ -71,6 +75,43 @@ class _Base(transformers.Trainer):
         super()._save(output_dir, state_dict)
         if self.source_dir is not None and self.args.should_save:
             copy_processor_files(self.source_dir, Path(output_dir or self.args.output_dir))
+
+    def _save_checkpoint(self, model: Any, trial: Any) -> None:
+        """Write ``checkpoint-N`` in a staging folder and rename it into place once complete, so a kill
+        mid-save never leaves a partial checkpoint where ``--resume`` looks; then rotate old ones."""
+        from transformers.trainer_utils import rotate_checkpoints
+
+        from votabench_d2po.meta import CHECKPOINT_FILE
+        from votabench_d2po.rundir import STAGING_DIR
+
+        run_dir = Path(self._get_output_dir(trial))
+        staging = run_dir / STAGING_DIR
+        name = f"checkpoint-{self.state.global_step}"
+        if self.args.should_save:
+            shutil.rmtree(staging / name, ignore_errors=True)
+        limit = self.args.save_total_limit
+        self.args.output_dir, self.args.save_total_limit = str(staging), None
+        try:
+            super()._save_checkpoint(model, trial)
+        finally:
+            self.args.output_dir, self.args.save_total_limit = str(run_dir), limit
+        self.accelerator.wait_for_everyone()  # every rank's shards are in the staging folder
+        if self.args.should_save:
+            meta = {**self.checkpoint_meta, "global_step": self.state.global_step}
+            (staging / name / CHECKPOINT_FILE).write_text(json.dumps(meta, indent=2, default=str) + "\n")
+            final = run_dir / name
+            if final.exists():  # an older save of the same step (a resumed run passing it again)
+                shutil.rmtree(final)
+            os.replace(staging / name, final)
+            with contextlib.suppress(OSError):
+                staging.rmdir()  # only when empty
+            rotate_checkpoints(
+                output_dir=str(run_dir),
+                save_total_limit=limit,
+                best_model_checkpoint=self.state.best_model_checkpoint,
+                use_mtime=True,
+            )
+        self.accelerator.wait_for_everyone()
 
 
 def copy_processor_files(src: Path, dst: Path) -> None:
@@ -216,6 +257,46 @@ class RichProgress(transformers.TrainerCallback):
         if self.progress is not None:
             self.progress.stop()
             self.progress = None
+
+
+DEFAULT_SAVES = 10  # checkpoints over a run when --save-steps is not given ...
+MAX_SAVE_INTERVAL = 500  # ... but at least every this many steps
+
+
+def default_save_steps(max_steps: int) -> int:
+    return max(1, min(MAX_SAVE_INTERVAL, math.ceil(max_steps / DEFAULT_SAVES)))
+
+
+class AutoSaveSteps(transformers.TrainerCallback):
+    """Sets the save interval from the run's length, once it is known (:func:`default_save_steps`)."""
+
+    def on_train_begin(self, args, state, control, **kwargs):
+        state.save_steps = default_save_steps(state.max_steps)
+
+
+class StopOnSignal(transformers.TrainerCallback):
+    """After ``request()`` (the SIGINT/SIGTERM handler calls it), the current optimizer step ends, a
+    checkpoint is saved and training stops. Under several processes the request is shared, so every rank
+    stops at the same step."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.stopped_at: int | None = None
+
+    def request(self) -> None:
+        self.requested = True
+
+    def on_step_end(self, args, state, control, **kwargs):
+        stop = self.requested
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            flag = torch.tensor([int(stop)], device=args.device)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            stop = bool(flag.item())
+        if stop and state.global_step < state.max_steps:
+            control.should_save = True
+            control.should_training_stop = True
+            self.stopped_at = state.global_step
+        return control
 
 
 class JsonlLog(transformers.TrainerCallback):

@@ -28,6 +28,7 @@ def register(app: typer.Typer) -> None:
         """Build a tiny randomly initialised checkpoint from configs (no downloads) and save it to --out."""
         try:
             from votabench_hf import tiny
+            from votabench_hf.quiet import quiet_transformers
         except ImportError as e:  # pragma: no cover - depends on the installed extras
             typer.echo(
                 f"`votabench tiny-model` needs the [hf] extra (pip install 'votabench[hf]'): {e}", err=True
@@ -35,6 +36,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2) from None
         build = tiny.build_tiny_text_model if kind is TinyKind.text else tiny.build_tiny_vlm
         fixed = answer.replace("\\n", "\n") if answer is not None else None
-        path = build(out, seed=seed, answer=fixed)
+        with quiet_transformers():
+            path = build(out, seed=seed, answer=fixed)
         card = (path / "votabench_tiny.json").read_text()
         typer.echo(f"wrote tiny {kind.value} model to {path}\n{card.strip()}")

@@ -3,8 +3,9 @@
 Shared by the ``hf`` policy and judge. Loading resolves the device and dtype, picks the model class from
 the checkpoint's config (a ``vision_config`` means a VLM with a processor), and turns the usual failures
 into :class:`ModelLoadError` with a hint: a path that is not a checkpoint, a hub id that is not in the
-local cache (runs are offline), a model that does not fit in memory. Generation left-pads the batch,
-so every lane's answer starts right after its own prompt.
+local cache (downloads are opt-in: :func:`resolve_model`), a model that does not fit in memory.
+Generation left-pads the batch, so every lane's answer starts right after its own prompt; planner
+answers can stop at the end of their format (``stop_at_answer``). transformers' progress bars stay off.
 """
 
 from __future__ import annotations
@@ -68,17 +69,52 @@ def resolve_dtype(dtype: str, device: str) -> Any:
     return getattr(torch, dtype)
 
 
-def _check_path(model: str) -> Path | str:
+def downloads_allowed(allow_download: bool = False) -> bool:
+    """Hub downloads are opt-in: ``allow_download``, or ``HF_HUB_OFFLINE`` explicitly set to ``0``."""
+    return bool(allow_download) or os.environ.get("HF_HUB_OFFLINE", "").strip() == "0"
+
+
+def resolve_model(model: str, allow_download: bool = False, opt_in: str = "--allow-download") -> Path:
+    """The local checkpoint directory for ``model``: a path, or a hub id already in the local cache.
+
+    Anything else fails at once, without touching the network, unless downloads are allowed
+    (:func:`downloads_allowed`); then the hub id is downloaded. ``opt_in`` names the option to suggest.
+    """
     path = Path(model).expanduser()
     if path.is_dir():
         if not (path / "config.json").is_file():
             raise ModelLoadError(f"{path} is a directory but not a checkpoint (it has no config.json)")
         return path
     if path.exists():
-        raise ModelLoadError(f"{path} is a file; --model must be a checkpoint directory or a cached hub id")
+        raise ModelLoadError(f"{path} is a file; --model must be a checkpoint directory")
     if model.startswith((".", "/", "~", os.sep)) or model.count("/") > 1:  # a path, not an "org/name" hub id
         raise ModelLoadError(f"model path {model!r} does not exist")
-    return model  # a hub id, resolved from the local cache only (offline runs)
+    cached = _cached_snapshot(model)
+    if cached is not None:
+        return cached
+    if not downloads_allowed(allow_download):
+        raise ModelLoadError(
+            f"--model {model!r} is not a checkpoint directory nor a model in the local hub cache; give a "
+            f"checkpoint path, or pass {opt_in} (or set HF_HUB_OFFLINE=0) to download it from the hub"
+        )
+    from huggingface_hub import snapshot_download
+
+    try:
+        return Path(snapshot_download(model))
+    except Exception as e:  # unknown id, no network, gated repo: one line, not the hub's traceback
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+        raise ModelLoadError(f"cannot download {model!r} from the hub: {first}") from None
+
+
+def _cached_snapshot(model: str) -> Path | None:
+    """The cached snapshot directory of hub id ``model``, looked up locally (no network), or None."""
+    try:
+        from huggingface_hub import snapshot_download
+
+        path = Path(snapshot_download(model, local_files_only=True))
+    except Exception:  # not cached, or not a valid repo id
+        return None
+    return path if (path / "config.json").is_file() else None
 
 
 class LocalModel:
@@ -92,31 +128,39 @@ class LocalModel:
         dtype: str = "auto",
         trust_remote_code: bool = False,
         attn_implementation: str | None = None,
+        allow_download: bool = False,
+        opt_in: str = "--policy-arg allow_download=true",
+    ) -> None:
+        from votabench_hf.quiet import quiet_transformers
+
+        if not model:
+            raise ModelLoadError("the hf policy needs --model PATH (a checkpoint directory)")
+        src = resolve_model(str(model), allow_download, opt_in)
+        with quiet_transformers():
+            self._load(str(model), src, device, dtype, trust_remote_code, attn_implementation)
+
+    def _load(
+        self, model: str, src: Path, device: str, dtype: str, trust_remote_code: bool, attn: str | None
     ) -> None:
         import torch
         from transformers import AutoConfig
 
         from votabench_hf.processing import load_processor
 
-        if not model:
-            raise ModelLoadError("the hf policy needs --model PATH (a checkpoint directory)")
-        src = _check_path(str(model))
+        self.source = src
         self.device = resolve_device(device)
         self.dtype = resolve_dtype(dtype, self.device)
         try:
             config = AutoConfig.from_pretrained(src, trust_remote_code=trust_remote_code)
         except (OSError, ValueError) as e:
-            raise ModelLoadError(
-                f"cannot load a model config from {model!r}: {e}. Runs are offline: give a local checkpoint "
-                "directory, or download the model first (huggingface-cli download ...)"
-            ) from None
+            raise ModelLoadError(f"cannot load a model config from {model!r}: {e}") from None
         self.vision = getattr(config, "vision_config", None) is not None
         from transformers import AutoModelForCausalLM, AutoModelForImageTextToText
 
         cls = AutoModelForImageTextToText if self.vision else AutoModelForCausalLM
         kwargs: dict[str, Any] = {"dtype": self.dtype, "trust_remote_code": trust_remote_code}
-        if attn_implementation:
-            kwargs["attn_implementation"] = attn_implementation
+        if attn:
+            kwargs["attn_implementation"] = attn
         try:
             self.model = cls.from_pretrained(src, **kwargs)
             self.model.to(self.device)
@@ -167,8 +211,13 @@ class LocalModel:
         temperature: float = 0.0,
         k: int = 1,
         top_p: float | None = None,
+        stop_at_answer: bool = False,
     ) -> Generation:
-        """Answers for rendered prompts (``images[i]``: prompt i's image or None), in one ``generate``."""
+        """Answers for rendered prompts (``images[i]``: prompt i's image or None), in one ``generate``.
+
+        ``stop_at_answer``: each answer stops once its ``Action:`` / ``Object:`` lines are complete
+        (:mod:`votabench_hf.stopping`) instead of running to ``max_new_tokens``.
+        """
         torch = self._torch
         t0 = time.perf_counter()
         imgs = [im for im in (images or []) if im is not None] if self.vision else []
@@ -192,6 +241,13 @@ class LocalModel:
                 gen_kwargs["top_p"] = float(top_p)
         else:  # greedy: silence the checkpoint's sampling defaults instead of warning about them
             gen_kwargs.update({"temperature": None, "top_p": None, "top_k": None})
+        if stop_at_answer:
+            from transformers import StoppingCriteriaList
+
+            from votabench_hf.stopping import answer_stopping_criteria
+
+            stop = answer_stopping_criteria(self.tokenizer, enc["input_ids"].shape[1])
+            gen_kwargs["stopping_criteria"] = StoppingCriteriaList([stop])
         with torch.inference_mode():
             out = self.model.generate(**enc, **gen_kwargs)
         n_in = enc["input_ids"].shape[1]

@@ -14,8 +14,13 @@ from votabench.policies.parsing import extract_score
 from votabench.policies.prompts import JUDGE_PLACEHOLDERS, build_judge_prompt, load_template
 
 
+def _flag(value: object) -> bool:
+    return value if isinstance(value, bool) else str(value).strip().lower() in ("1", "true", "yes", "on")
+
+
 class HFJudge:
-    """Options: model (checkpoint directory), device, dtype, max_tokens (256), template, send_image."""
+    """Options: model (checkpoint directory), device, dtype, max_tokens (256), template, send_image,
+    trust_remote_code, allow_download (false: a model that is not a local directory fails at once)."""
 
     name = "hf"
 
@@ -28,17 +33,23 @@ class HFJudge:
         template: str | Path | None = None,
         send_image: bool = True,
         trust_remote_code: bool = False,
+        allow_download: bool = False,
     ) -> None:
         from votabench_hf.engine import LocalModel, ModelLoadError
 
         if model is None:
             raise ModelLoadError("the hf judge needs model=PATH (a checkpoint directory)")
         self.lm = LocalModel(
-            str(model), device=device, dtype=dtype, trust_remote_code=bool(trust_remote_code)
+            str(model),
+            device=device,
+            dtype=dtype,
+            trust_remote_code=_flag(trust_remote_code),
+            allow_download=_flag(allow_download),
+            opt_in="--judge-arg allow_download=true",
         )
         self.max_tokens = int(max_tokens)
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None
-        self.send_image = send_image if isinstance(send_image, bool) else str(send_image).lower() == "true"
+        self.send_image = _flag(send_image)
         self.last_raw: list[str] = []
 
     def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:

@@ -11,7 +11,9 @@ extra ``generate`` per retry round for the lanes that need it, recorded in ``met
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from votabench.errors import VotabenchError
@@ -20,6 +22,20 @@ from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_respo
 from votabench.policies.prompts import PromptBuilder
 
 FOLLOW_UP_SYSTEM = "You are a helpful assistant."  # the reference's system message for follow-ups
+DEFAULT_PROMPT_MODE = "icl"
+OPT_IN = "--policy-arg allow_download=true"
+CHECKPOINT_FILE = "votabench.json"  # written by `votabench train` beside the weights
+
+
+def recorded_settings(checkpoint: Path) -> dict[str, str]:
+    """``prompt_mode`` and ``observation`` from a checkpoint's ``votabench.json`` (those it records)."""
+    try:
+        info = json.loads((Path(checkpoint) / CHECKPOINT_FILE).read_text())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(info, dict):
+        return {}
+    return {k: info[k] for k in ("prompt_mode", "observation") if isinstance(info.get(k), str)}
 
 
 def _coerce(name: str, value: Any, kind: type) -> Any:
@@ -36,11 +52,14 @@ def _coerce(name: str, value: Any, kind: type) -> Any:
 
 
 class HFPolicy:
-    """Options: model (checkpoint directory; required), prompt_mode (``icl`` | ``zero-shot`` | ``sft``),
+    """Options: model (checkpoint directory; required), prompt_mode (``icl`` | ``zero-shot`` | ``sft``;
+    default: the mode the checkpoint was trained with, recorded in its ``votabench.json``, else ``icl``),
     template, device (``auto`` | ``cpu`` | ``cuda`` | ``cuda:N`` | ``mps``), dtype (``auto`` | ``float32`` |
     ``bfloat16`` | ``float16``), max_tokens (new tokens per answer, 1024 as the reference), temperature
     (0 = greedy), top_p, batch_size (prompts per ``generate``; default: all lanes), parse_retries (2),
-    send_image (true), seed (for sampling), trust_remote_code, attn_implementation.
+    send_image (true), seed (for sampling), trust_remote_code, attn_implementation, allow_download (false:
+    a ``model`` that is not a local directory nor in the hub cache fails at once), stop_at_answer (true:
+    an answer ends once its ``Action:`` and ``Object:`` lines are complete).
     """
 
     name = "hf"
@@ -48,7 +67,7 @@ class HFPolicy:
     def __init__(
         self,
         model: str | None = None,
-        prompt_mode: str = "icl",
+        prompt_mode: str | None = None,
         template: str | None = None,
         device: str = "auto",
         dtype: str = "auto",
@@ -61,9 +80,17 @@ class HFPolicy:
         seed: int = 0,
         trust_remote_code: bool = False,
         attn_implementation: str | None = None,
+        allow_download: bool = False,
+        stop_at_answer: bool = True,
     ) -> None:
-        from votabench_hf.engine import LocalModel, ModelLoadError
+        from votabench_hf.engine import LocalModel, ModelLoadError, resolve_model
 
+        if model is None:
+            raise ModelLoadError("the hf policy needs --model PATH (a checkpoint directory)")
+        allow = _coerce("allow_download", allow_download, bool)
+        source = resolve_model(str(model), allow, OPT_IN)
+        if prompt_mode is None:
+            prompt_mode = recorded_settings(source).get("prompt_mode") or DEFAULT_PROMPT_MODE
         self.prompts = PromptBuilder(prompt_mode, template)
         self.max_tokens = _coerce("max_tokens", max_tokens, int)
         self.temperature = _coerce("temperature", temperature, float)
@@ -72,16 +99,26 @@ class HFPolicy:
         self.parse_retries = _coerce("parse_retries", parse_retries, int)
         self.send_image = _coerce("send_image", send_image, bool)
         self.seed = _coerce("seed", seed, int)
-        if model is None:
-            raise ModelLoadError("the hf policy needs --model PATH (a checkpoint directory)")
+        self.stop_at_answer = _coerce("stop_at_answer", stop_at_answer, bool)
         self.lm = LocalModel(
-            str(model),
+            str(source),
             device=device,
             dtype=dtype,
             trust_remote_code=_coerce("trust_remote_code", trust_remote_code, bool),
             attn_implementation=attn_implementation,
         )
+        self.lm.name = str(model)
         self._torch_seed()
+
+    @staticmethod
+    def recorded_defaults(options: dict[str, Any]) -> dict[str, str]:
+        """What the checkpoint in ``options["model"]`` records about how it was trained (``prompt_mode``,
+        ``observation``), for ``votabench eval`` to use where the user set nothing. Reads one small file."""
+        model = options.get("model")
+        if not model:
+            return {}
+        path = Path(str(model)).expanduser()
+        return recorded_settings(path) if path.is_dir() else {}
 
     def __repr__(self) -> str:
         return f"HFPolicy({self.lm!r}, prompt_mode={self.prompts.mode!r})"
@@ -161,6 +198,7 @@ class HFPolicy:
                     temperature=temperature,
                     k=k,
                     top_p=self.top_p,
+                    stop_at_answer=self.stop_at_answer,
                 )
             )
         if len(parts) == 1:

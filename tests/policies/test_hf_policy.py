@@ -106,7 +106,7 @@ def test_clear_errors_for_bad_paths_and_options(tmp_path: Path, tiny_text_path: 
     (tmp_path / "empty").mkdir()
     with pytest.raises(ModelLoadError, match=r"no config\.json"):
         HFPolicy(model=str(tmp_path / "empty"))
-    with pytest.raises(ModelLoadError, match="Runs are offline"):
+    with pytest.raises(ModelLoadError, match="nor a model in the local hub cache"):
         HFPolicy(model="some-org/not-downloaded-model")
     with pytest.raises(ModelLoadError, match="needs --model"):
         HFPolicy()
@@ -170,3 +170,123 @@ def test_batching_does_not_change_greedy_answers(
     alone = [policy.act([inp])[0].raw for inp in inputs]
     together = [o.raw for o in policy.act(inputs)]
     assert together == alone
+
+
+# ------------------------------------------------------------------------------ stopping at the answer
+def test_answer_complete_follows_the_parser() -> None:
+    from votabench_hf.stopping import answer_complete
+
+    assert not answer_complete("Reasoning: x\nAction: find\nObject: apple")  # the object may still grow
+    assert answer_complete("Reasoning: x\nAction: find\nObject: apple\n")
+    assert answer_complete("Object: [apple]\nAction: open\n")  # either order: both first matches are final
+    assert not answer_complete("Action: find\n")
+    assert not answer_complete("Action: find\nObject:\n")  # an empty value takes the next line
+
+
+def test_stopping_criteria_stop_each_sequence_on_its_own() -> None:
+    """Real tokenizer output fed step by step, as generate does: each row stops when its Object line ends."""
+    import torch
+    from votabench_hf.stopping import answer_stopping_criteria
+    from votabench_hf.tiny import build_tokenizer
+
+    tok = build_tokenizer()
+    texts = [
+        "Reasoning: near.\nAction: find\nObject: apple\nReasoning: more text",
+        "Action: open\nObject: fridge\n",
+    ]
+    prompt = tok("<|im_start|>assistant\n", add_special_tokens=False).input_ids
+    rows = [tok(t, add_special_tokens=False).input_ids for t in texts]
+    n = max(map(len, rows))
+    rows = [r + [tok.pad_token_id] * (n - len(r)) for r in rows]
+    crit = answer_stopping_criteria(tok, len(prompt))
+    stopped_at: list[int | None] = [None, None]
+    for t in range(1, n + 1):
+        ids = torch.tensor([prompt + r[:t] for r in rows])
+        done = crit(ids, None).tolist()
+        for i, d in enumerate(done):
+            if d and stopped_at[i] is None:
+                stopped_at[i] = t
+    for i, text in enumerate(texts):
+        cut = tok.decode(rows[i][: stopped_at[i]], skip_special_tokens=True)
+        assert cut == text[: text.index("Object:")] + text[text.index("Object:") :].split("\n")[0] + "\n"
+    assert stopped_at[0] != stopped_at[1]
+
+
+def test_generation_stops_at_the_end_of_the_answer(tmp_path: Path) -> None:
+    """A model that would go on after its answer (end-of-turn suppressed) stops right after the Object
+    line, every lane of the batch; without the criterion it runs to max_tokens."""
+    from votabench_hf.engine import LocalModel
+    from votabench_hf.tiny import IM_END, PAD, build_tiny_text_model
+
+    answer = "Reasoning: the apple first.\nAction: find\nObject: apple\n"
+    path = build_tiny_text_model(tmp_path / "chatty", answer=answer)
+    lm = LocalModel(str(path), device="cpu")
+    # Neither end-of-turn nor padding: after the answer it emits other (special) tokens until max_tokens.
+    lm.model.generation_config.suppress_tokens = [lm.tokenizer.convert_tokens_to_ids(t) for t in (IM_END, PAD)]
+    prompts = [lm.render("Goal: a"), lm.render("Goal: a longer goal, so the prompts differ in length")]
+    free = lm.generate(prompts, max_new_tokens=12)
+    assert free.new_tokens == [[12], [12]]
+    stopped = lm.generate(prompts, max_new_tokens=12, stop_at_answer=True)
+    assert stopped.new_tokens == [[1], [1]] and stopped.texts == [[answer], [answer]]
+    policy = HFPolicy(model=str(path), prompt_mode="sft", max_tokens=12, device="cpu")
+    policy.lm.model.generation_config.suppress_tokens = lm.model.generation_config.suppress_tokens
+    outs = policy.act(_inputs(2, image=False))
+    assert [o.step for o in outs] == ["find apple"] * 2 and [o.meta["new_tokens"] for o in outs] == [1, 1]
+
+
+# ------------------------------------------------------------------------------ no silent hub access
+def _no_hub_env(endpoint: str) -> dict[str, str]:
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")}
+    env["HF_ENDPOINT"] = endpoint  # a loopback server that records every request
+    return env
+
+
+@pytest.fixture
+def fake_hub():
+    """A loopback 'hub' answering 404 to everything, recording the paths asked for."""
+    import threading
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    hits: list[str] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            hits.append(self.path)
+            self.send_response(404)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+
+        do_HEAD = do_GET
+
+        def log_message(self, *args: object) -> None:
+            return None
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    yield f"http://127.0.0.1:{server.server_address[1]}", hits
+    server.shutdown()
+    server.server_close()
+
+
+def test_a_model_name_that_is_no_directory_fails_at_once_without_the_network(
+    fake_hub, tmp_path: Path
+) -> None:
+    import time
+
+    endpoint, hits = fake_hub
+    cmd = [sys.executable, "-m", "votabench", "eval", "--policy", "hf", "--model", "nosuchmodel",
+           "--split", "seen", "--limit", "1", "--out", str(tmp_path / "run")]  # fmt: skip
+    t0 = time.monotonic()
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_no_hub_env(endpoint))
+    elapsed = time.monotonic() - t0
+    assert res.returncode == 2 and hits == [], res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert "'nosuchmodel' is not a checkpoint directory" in res.stderr
+    assert "allow_download=true" in res.stderr and elapsed < 60  # the hub retried for ~30 s before
+    # Opting in asks the hub (here: a 404), and that failure is one line too.
+    res = subprocess.run([*cmd, "--policy-arg", "allow_download=true"], capture_output=True, text=True,
+                         timeout=120, env=_no_hub_env(endpoint))  # fmt: skip
+    assert res.returncode == 2 and any("nosuchmodel" in h for h in hits)
+    assert "Traceback" not in res.stderr and "cannot download 'nosuchmodel'" in res.stderr

@@ -105,7 +105,12 @@ def eval_cmd(
             help="Rule flags: reference | strict | free, or e.g. reference:slice_requires_knife=true."
         ),
     ] = "reference",
-    observation: Annotated[str, typer.Option(help="text | image | both | none")] = "text",
+    observation: Annotated[
+        str | None,
+        typer.Option(
+            help="text | image | both | none [default: what the checkpoint records (--policy hf), else text]"
+        ),
+    ] = None,
     model: Annotated[str | None, typer.Option(help="Policy option: model name or path.")] = None,
     base_url: Annotated[
         str | None, typer.Option(help="Policy option: server URL (OpenAI-compatible).")
@@ -129,6 +134,7 @@ def eval_cmd(
 
     from votabench.data import ensure_built
     from votabench.metrics import counts_line, rich_table
+    from votabench.policies.recorded import apply_recorded_defaults
     from votabench.runner import RunConfig, Runner, default_out_dir, policy_accepts
 
     console = Console(stderr=True)
@@ -138,6 +144,8 @@ def eval_cmd(
     given |= {"max_tokens": max_tokens, "prompt_mode": prompt_mode}
     policy_args = {k: v for k, v in given.items() if v is not None}
     policy_args |= parse_policy_args(policy_arg)
+    # A trained checkpoint's prompt and observation modes, where the user set none (recorded in the manifest).
+    policy_args, observation = apply_recorded_defaults(policy, policy_args, observation)
     seed = 0 if seed is None else seed  # an omitted --seed is seed 0, recorded the same way
     if "seed" not in policy_args and policy_accepts(policy, "seed"):
         policy_args["seed"] = seed

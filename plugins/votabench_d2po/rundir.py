@@ -1,0 +1,211 @@
+"""A training run's output directory: what it holds, whether a command may write there, what resumes.
+
+``OUT/votabench_train.json`` is written when a run starts (``status: running``) and again when it stops
+(``interrupted`` or ``finished``). It defines the run: method, base model, data and every option that
+changes what is computed. So:
+
+* a new run refuses an ``--out`` that holds a run (finished or not) unless ``overwrite``, which first
+  removes that run's outputs (checkpoints, metrics, final model);
+* ``--resume`` refuses options that differ from the recorded ones, naming them, as ``eval`` does;
+* ``--resume last`` takes the newest *complete* checkpoint. Checkpoints are written into a staging folder
+  and renamed into place when complete (:meth:`votabench_d2po.trainers._Base._save_checkpoint`), and one
+  without ``trainer_state.json`` is never taken;
+* ``metrics.jsonl`` is cut back to the resumed checkpoint's step, so no step is logged twice.
+
+No ML framework here.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from votabench.io import atomic_write_text
+from votabench_d2po.config import ConfigError, TrainConfig
+
+RUN_FILE = "votabench_train.json"
+METRICS_FILE = "metrics.jsonl"
+STAGING_DIR = ".checkpoint-staging"
+TRAINER_STATE = "trainer_state.json"
+_CHECKPOINT = re.compile(r"^checkpoint-(\d+)$")
+# Options that do not change what a run computes; a resumed run may set them differently.
+FREE_OPTIONS = frozenset(
+    {"show_progress", "logging_steps", "save_steps", "save_total_limit", "num_workers", "report_to",
+     "strict_data", "ref_cache_dir", "ref_batch_size", "gradient_checkpointing"}
+)  # fmt: skip
+# What a run writes into OUT (``--overwrite`` removes these, and nothing else).
+_OUTPUT_FILES = (
+    RUN_FILE, METRICS_FILE, "votabench.json", "config.json", "generation_config.json", "training_args.bin",
+    "model.safetensors", "model.safetensors.index.json", "pytorch_model.bin", "adapter_config.json",
+    "adapter_model.safetensors",
+)  # fmt: skip
+
+
+class Interrupted(ConfigError):
+    """Training was stopped (SIGINT/SIGTERM) before it could save anything to resume from."""
+
+
+def _jsonable(value: Any) -> Any:
+    return json.loads(json.dumps(value, default=str))
+
+
+def definition(method: str, model: str | Path, data: str | Path, cfg: TrainConfig) -> dict[str, Any]:
+    """What makes two runs the same run (compared on ``--resume``)."""
+    return {
+        "method": method,
+        "base_model": str(Path(model).expanduser().resolve()),
+        "data": str(Path(data).expanduser().resolve()),
+        "config": _jsonable(asdict(cfg)),  # FREE_OPTIONS are recorded too, but not compared
+    }
+
+
+def read_run_file(out: Path) -> dict[str, Any] | None:
+    try:
+        info = json.loads((out / RUN_FILE).read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {}  # unreadable: a run was here, its definition is lost
+    return info if isinstance(info, dict) else {}
+
+
+def write_run_file(out: Path, info: dict[str, Any]) -> None:
+    atomic_write_text(out / RUN_FILE, json.dumps(_jsonable(info), indent=2) + "\n")
+
+
+def checkpoints(out: Path) -> list[tuple[int, Path]]:
+    """``(step, path)`` of every ``checkpoint-N`` folder, oldest step first (complete or not)."""
+    if not out.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in out.iterdir() if (m := _CHECKPOINT.match(p.name)) and p.is_dir()]
+    return sorted(found)
+
+
+def is_complete(checkpoint: Path) -> bool:
+    """A checkpoint the Trainer finished writing (its trainer state is the last file it writes)."""
+    try:
+        json.loads((checkpoint / TRAINER_STATE).read_text())
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def last_complete(out: Path) -> Path | None:
+    done = [p for _, p in checkpoints(out) if is_complete(p)]
+    return done[-1] if done else None
+
+
+def checkpoint_step(checkpoint: Path) -> int:
+    return int(json.loads((checkpoint / TRAINER_STATE).read_text()).get("global_step", 0))
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    diff = []
+    if "method" in old and old["method"] != new["method"]:
+        diff.append(f"method (was {old['method']!r}, now {new['method']!r})")
+    for key in ("base_model", "data"):  # older run files hold the paths as typed
+        if key in old and str(Path(str(old[key])).expanduser().resolve()) != new[key]:
+            diff.append(f"{key} (was {old[key]!r}, now {new[key]!r})")
+    old_cfg, new_cfg = old.get("config") or {}, new["config"]
+    for key in sorted(set(old_cfg) | set(new_cfg)):
+        if key in FREE_OPTIONS or old_cfg.get(key) == new_cfg.get(key):
+            continue
+        diff.append(f"{key} (was {old_cfg.get(key)!r}, now {new_cfg.get(key)!r})")
+    return diff
+
+
+def prepare(
+    out: Path, run: dict[str, Any], resume: bool | str | None, overwrite: bool, write: bool = True
+) -> Path | None:
+    """Check that this run may write ``out``; return the checkpoint to resume from (None: a fresh start).
+
+    ``write=False`` (non-main ranks) only checks; the main rank also clears (``overwrite``), cuts
+    ``metrics.jsonl`` back and removes incomplete checkpoints left by a kill.
+    """
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file; give a directory for the run")
+    if resume and overwrite:
+        raise ConfigError("--resume continues the run in --out and --overwrite replaces it; give one of them")
+    info = read_run_file(out)
+    found = checkpoints(out)
+    has_run = info is not None or bool(found) or (out / METRICS_FILE).exists()
+    if not resume:
+        if has_run and not overwrite:
+            if info and info.get("status", "finished") == "finished":
+                raise ConfigError(
+                    f"{out} holds a finished {info.get('method', 'training')} run; pass --overwrite to "
+                    "replace it, or choose another --out"
+                )
+            raise ConfigError(
+                f"{out} holds an unfinished training run; continue it with --resume last, or pass "
+                "--overwrite to start over"
+            )
+        if has_run and write:
+            _clear(out)
+        return None
+
+    if resume is True:
+        checkpoint = last_complete(out)
+        if checkpoint is None:
+            raise ConfigError(f"--resume: no complete checkpoint-* folder in {out}; start without --resume")
+    else:
+        checkpoint = Path(resume)
+        if not checkpoint.is_dir():
+            raise ConfigError(f"--resume {resume}: no such checkpoint directory")
+        if not is_complete(checkpoint):
+            raise ConfigError(f"--resume {resume}: not a complete checkpoint (it has no {TRAINER_STATE})")
+    recorded = info if info else None
+    if recorded is None:  # the run file is gone: the checkpoint's own record, if it has one
+        from votabench_d2po.meta import read_checkpoint_meta
+
+        recorded = read_checkpoint_meta(checkpoint).get("run")
+    if recorded:
+        diff = _differences(recorded, run)
+        if diff:
+            verb = "differs" if len(diff) == 1 else "differ"
+            raise ConfigError(
+                f"cannot resume {out}: {', '.join(diff)} {verb} from the recorded run; resume with the "
+                "recorded options, or pass --overwrite to start over"
+            )
+    if write:
+        step = checkpoint_step(checkpoint)
+        trim_metrics(out / METRICS_FILE, step)
+        for n, p in found:
+            if n > step and not is_complete(p):
+                shutil.rmtree(p, ignore_errors=True)  # a save cut short by a kill
+        shutil.rmtree(out / STAGING_DIR, ignore_errors=True)
+    return checkpoint
+
+
+def trim_metrics(path: Path, step: int) -> None:
+    """Keep the log lines up to ``step`` (training lines only at ``step`` itself): the resumed run logs
+    the steps after it again, and its own end-of-run summary."""
+    if not path.exists():
+        return
+    kept = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue  # a torn last line from a kill
+        s = rec.get("step", 0) if isinstance(rec, dict) else None
+        if isinstance(s, int) and (s < step or (s == step and "loss" in rec)):
+            kept.append(line)
+    atomic_write_text(path, "".join(f"{ln}\n" for ln in kept))
+
+
+def _clear(out: Path) -> None:
+    """Remove a previous run's outputs from ``out`` (never files this trainer does not write)."""
+    from votabench_d2po.trainers import PROCESSOR_FILES
+
+    for _, p in checkpoints(out):
+        shutil.rmtree(p)
+    shutil.rmtree(out / STAGING_DIR, ignore_errors=True)
+    for name in (*_OUTPUT_FILES, *PROCESSOR_FILES):
+        (out / name).unlink(missing_ok=True)
+    for p in out.glob("model-*-of-*.safetensors"):
+        p.unlink()
