@@ -248,19 +248,22 @@ def train(
     run is refused unless ``overwrite``. SIGINT/SIGTERM (in the main thread) end the current step, save a
     checkpoint and return with ``interrupted=True``; a second signal stops at once.
     """
-    from accelerate import PartialState
     from votabench_hf.engine import resolve_model
-    from votabench_hf.quiet import quiet_transformers
 
     from votabench_d2po import rundir
-    from votabench_d2po.meta import CHECKPOINT_FILE
-    from votabench_d2po.trainers import StopOnSignal, copy_processor_files
 
     out = Path(out)
     cfg = config if config is not None else preset(method)
     cfg.validate()
     _check_method(method, cfg)
-    model_path = resolve_model(str(model), allow_download)  # fails at once, before anything loads
+    model_path = resolve_model(str(model), allow_download)  # fails at once, before torch even loads
+
+    from accelerate import PartialState
+    from votabench_hf.quiet import quiet_transformers
+
+    from votabench_d2po.meta import CHECKPOINT_FILE
+    from votabench_d2po.trainers import StopOnSignal, copy_processor_files
+
     state = PartialState()
     run = rundir.definition(method, model_path, data, cfg)
     checkpoint = rundir.prepare(out, run, resume, overwrite, write=state.is_main_process)

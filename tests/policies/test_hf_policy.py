@@ -222,7 +222,9 @@ def test_generation_stops_at_the_end_of_the_answer(tmp_path: Path) -> None:
     path = build_tiny_text_model(tmp_path / "chatty", answer=answer)
     lm = LocalModel(str(path), device="cpu")
     # Neither end-of-turn nor padding: after the answer it emits other (special) tokens until max_tokens.
-    lm.model.generation_config.suppress_tokens = [lm.tokenizer.convert_tokens_to_ids(t) for t in (IM_END, PAD)]
+    lm.model.generation_config.suppress_tokens = [
+        lm.tokenizer.convert_tokens_to_ids(t) for t in (IM_END, PAD)
+    ]
     prompts = [lm.render("Goal: a"), lm.render("Goal: a longer goal, so the prompts differ in length")]
     free = lm.generate(prompts, max_new_tokens=12)
     assert free.new_tokens == [[12], [12]]

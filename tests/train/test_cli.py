@@ -67,3 +67,23 @@ def test_shipped_accelerate_configs_load():
         "zero3": ("DEEPSPEED", 3),
         "fsdp": ("FSDP", None),
     }
+
+
+def test_a_model_name_that_is_no_directory_fails_at_once_without_the_network(fake_hub, text_data, tmp_path):
+    import os
+    import time
+
+    endpoint, hits = fake_hub
+    env = {k: v for k, v in os.environ.items() if k not in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")}
+    env["HF_ENDPOINT"] = endpoint  # as a user's machine: downloads not switched off, a hub that answers
+    cmd = [sys.executable, "-m", "votabench", "train", "d2po", "--model", "nosuchmodel",
+           "--data", str(text_data), "--out", str(tmp_path / "out")]  # fmt: skip
+    t0 = time.monotonic()
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 2 and hits == [] and time.monotonic() - t0 < 60, res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert "'nosuchmodel' is not a checkpoint directory" in res.stderr and "--allow-download" in res.stderr
+    assert not (tmp_path / "out").exists()
+    res = subprocess.run([*cmd, "--allow-download"], capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 2 and any("nosuchmodel" in h for h in hits)
+    assert "Traceback" not in res.stderr and "cannot download 'nosuchmodel'" in res.stderr

@@ -74,7 +74,7 @@ def test_resume_continues_where_the_checkpoint_stopped(tiny_text, text_data, tmp
     assert _logs(resumed, "loss")[-2:] == pytest.approx(_logs(whole, "loss")[-2:], abs=1e-5)
     w, r = _weights(whole.out_dir), _weights(resumed.out_dir)
     assert max((w[k] - r[k]).abs().max().item() for k in w) < 1e-5
-    with pytest.raises(ConfigError, match="no checkpoint"):
+    with pytest.raises(ConfigError, match="no complete checkpoint"):
         train("d2po", tiny_text, text_data, tmp_path / "fresh", cfg, resume=True)
 
 

@@ -6,6 +6,7 @@ their image token, transformers' PIL image processors), so no torchvision and no
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -40,6 +41,8 @@ def test_qwen2_vl_trains_with_images(tiny_vlm, vlm_data, tmp_path):
     model = AutoModelForImageTextToText.from_pretrained(res.out_dir)
     assert model.config.model_type == "qwen2_vl"
     assert (res.out_dir / "preprocessor_config.json").is_file()
+    # image prompts: the checkpoint says so, and `eval --policy hf` then defaults to --observation image
+    assert json.loads((res.out_dir / "votabench.json").read_text())["observation"] == "image"
 
 
 def _examples(proc, data, vision=True):
