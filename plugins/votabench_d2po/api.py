@@ -265,8 +265,9 @@ def train(
     from votabench_d2po.trainers import StopOnSignal, copy_processor_files
 
     state = PartialState()
+    main = state.is_main_process and int(os.environ.get("RANK", "0")) == 0  # one writer of run files
     run = rundir.definition(method, model_path, data, cfg)
-    checkpoint = rundir.prepare(out, run, resume, overwrite, write=state.is_main_process)
+    checkpoint = rundir.prepare(out, run, resume, overwrite, write=main)
     state.wait_for_everyone()
 
     stopper = StopOnSignal()
@@ -276,14 +277,14 @@ def train(
         if stopper.requested:
             raise rundir.Interrupted("interrupted before the first training step; nothing was saved")
         record = {**run, "status": "running", **built.settings}
-        if state.is_main_process:
+        if main:
             rundir.write_run_file(out, record)
         trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)
         history = trainer.state.log_history
         last = next((h for h in reversed(history) if "loss" in h), {})
         steps = (trainer.state.global_step, trainer.state.max_steps)
         if stopper.stopped_at is not None:
-            if state.is_main_process:
+            if main:
                 rundir.write_run_file(out, {**record, "status": "interrupted", "global_step": steps[0]})
             state.wait_for_everyone()
             saved = out / f"checkpoint-{stopper.stopped_at}"
@@ -291,11 +292,11 @@ def train(
 
         if cfg.lora:
             merged = trainer.accelerator.unwrap_model(trainer.model).merge_and_unload()
-            if state.is_main_process:
+            if main:
                 merged.save_pretrained(out)
         else:
             trainer.save_model(str(out))
-    if state.is_main_process:
+    if main:
         copy_processor_files(Path(model_path), out)
         meta = {**trainer.checkpoint_meta, "global_step": steps[0]}
         (out / CHECKPOINT_FILE).write_text(json.dumps(meta, indent=2, default=str) + "\n")

@@ -87,16 +87,18 @@ class _Base(transformers.Trainer):
         run_dir = Path(self._get_output_dir(trial))
         staging = run_dir / STAGING_DIR
         name = f"checkpoint-{self.state.global_step}"
-        if self.args.should_save:
-            shutil.rmtree(staging / name, ignore_errors=True)
+        main = self.args.should_save and is_rank0()
+        if main:
+            shutil.rmtree(staging / name, ignore_errors=True)  # a save of this step cut short by a kill
+        self._barrier()  # before any rank writes its part (RNG states, shards)
         limit = self.args.save_total_limit
         self.args.output_dir, self.args.save_total_limit = str(staging), None
         try:
             super()._save_checkpoint(model, trial)
         finally:
             self.args.output_dir, self.args.save_total_limit = str(run_dir), limit
-        self.accelerator.wait_for_everyone()  # every rank's shards are in the staging folder
-        if self.args.should_save:
+        self._barrier()  # every rank's part is in the staging folder
+        if main:
             meta = {**self.checkpoint_meta, "global_step": self.state.global_step}
             (staging / name / CHECKPOINT_FILE).write_text(json.dumps(meta, indent=2, default=str) + "\n")
             final = run_dir / name
@@ -111,7 +113,20 @@ class _Base(transformers.Trainer):
                 best_model_checkpoint=self.state.best_model_checkpoint,
                 use_mtime=True,
             )
-        self.accelerator.wait_for_everyone()
+        self._barrier()
+
+    def _barrier(self) -> None:
+        if torch.distributed.is_available() and torch.distributed.is_initialized():
+            torch.distributed.barrier()  # also where accelerate runs each rank as a single process (CPU)
+        else:
+            self.accelerator.wait_for_everyone()
+
+
+def is_rank0() -> bool:
+    """The process that writes run files: rank 0 of torch.distributed (or of the launcher's ``RANK``)."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank() == 0
+    return int(os.environ.get("RANK", "0")) == 0
 
 
 def copy_processor_files(src: Path, dst: Path) -> None:
