@@ -179,7 +179,7 @@ def register(app: typer.Typer) -> None:
             seed: int | None = typer.Option(None, help="Seed of init, sampling order and dropout."),
             logging_steps: int | None = typer.Option(None, help="Log every N steps."),
             save_steps: int | None = typer.Option(
-                None, help="Checkpoint every N steps [default: ~10 per run, at least every 500]."
+                None, help="Checkpoint every N steps (default: about 10 per run, at least every 500)."
             ),
             resume: str | None = typer.Option(
                 None, help="Resume: a checkpoint directory, or 'last' for the newest complete one in --out."

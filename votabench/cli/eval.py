@@ -107,9 +107,7 @@ def eval_cmd(
     ] = "reference",
     observation: Annotated[
         str | None,
-        typer.Option(
-            help="text | image | both | none [default: what the checkpoint records (--policy hf), else text]"
-        ),
+        typer.Option(help="text | image | both | none (default: what an hf checkpoint records, else text)"),
     ] = None,
     model: Annotated[str | None, typer.Option(help="Policy option: model name or path.")] = None,
     base_url: Annotated[
