@@ -292,3 +292,22 @@ def test_a_model_name_that_is_no_directory_fails_at_once_without_the_network(
                          timeout=120, env=_no_hub_env(endpoint))  # fmt: skip
     assert res.returncode == 2 and any("nosuchmodel" in h for h in hits)
     assert "Traceback" not in res.stderr and "cannot download 'nosuchmodel'" in res.stderr
+
+
+def test_a_hub_id_in_the_local_cache_resolves_without_the_network(
+    fake_hub, tiny_text_path: Path, tmp_path: Path
+):
+    """``org/name`` already downloaded (the hub cache's layout) loads offline, with no request."""
+    import shutil
+
+    endpoint, hits = fake_hub
+    repo = tmp_path / "cache" / "models--some-org--tiny"
+    commit = "0" * 40
+    shutil.copytree(tiny_text_path, repo / "snapshots" / commit)
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text(commit)
+    env = {**_no_hub_env(endpoint), "HF_HUB_CACHE": str(tmp_path / "cache")}
+    code = "from votabench_hf.engine import resolve_model; print(resolve_model('some-org/tiny'))"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 0, res.stderr
+    assert Path(res.stdout.strip()) == repo / "snapshots" / commit and hits == []
