@@ -73,6 +73,7 @@ def _run(
 
     from votabench_d2po.api import train
     from votabench_d2po.config import preset
+    from votabench_d2po.rundir import Interrupted
 
     console = Console(stderr=True)
     cfg = preset(method).replace(**opts)
@@ -86,6 +87,9 @@ def _run(
         )
     except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, the last saved checkpoint resumes
         console.print(f"[yellow]stopped[/]: {hint}", soft_wrap=True)
+        raise typer.Exit(130) from None
+    except Interrupted as e:  # before the first step: nothing to resume
+        console.print(f"[yellow]interrupted[/]: {e}", soft_wrap=True)
         raise typer.Exit(130) from None
     if result.interrupted:
         console.print(

@@ -140,6 +140,11 @@ def prepare(
                     f"{out} holds a finished {info.get('method', 'training')} run; pass --overwrite to "
                     "replace it, or choose another --out"
                 )
+            if last_complete(out) is None:
+                raise ConfigError(
+                    f"{out} holds an unfinished training run with no complete checkpoint; pass --overwrite "
+                    "to start over, or choose another --out"
+                )
             raise ConfigError(
                 f"{out} holds an unfinished training run; continue it with --resume last, or pass "
                 "--overwrite to start over"

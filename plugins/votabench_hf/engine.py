@@ -89,7 +89,7 @@ def resolve_model(model: str, allow_download: bool = False, opt_in: str = "--all
         raise ModelLoadError(f"{path} is a file; --model must be a checkpoint directory")
     if model.startswith((".", "/", "~", os.sep)) or model.count("/") > 1:  # a path, not an "org/name" hub id
         raise ModelLoadError(f"model path {model!r} does not exist")
-    cached = _cached_snapshot(model)
+    cached = cached_snapshot(model)
     if cached is not None:
         return cached
     if not downloads_allowed(allow_download):
@@ -106,7 +106,7 @@ def resolve_model(model: str, allow_download: bool = False, opt_in: str = "--all
         raise ModelLoadError(f"cannot download {model!r} from the hub: {first}") from None
 
 
-def _cached_snapshot(model: str) -> Path | None:
+def cached_snapshot(model: str) -> Path | None:
     """The cached snapshot directory of hub id ``model``, looked up locally (no network), or None."""
     try:
         from huggingface_hub import snapshot_download

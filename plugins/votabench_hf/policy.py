@@ -114,10 +114,14 @@ class HFPolicy:
     def recorded_defaults(options: dict[str, Any]) -> dict[str, str]:
         """What the checkpoint in ``options["model"]`` records about how it was trained (``prompt_mode``,
         ``observation``), for ``votabench eval`` to use where the user set nothing. Reads one small file."""
+        from votabench_hf.engine import cached_snapshot
+
         model = options.get("model")
         if not model:
             return {}
         path = Path(str(model)).expanduser()
+        if not path.is_dir():  # a hub id: only if it is in the local cache (looked up locally)
+            path = cached_snapshot(str(model)) or path
         return recorded_settings(path) if path.is_dir() else {}
 
     def __repr__(self) -> str:

@@ -102,7 +102,7 @@ def test_the_checkpoint_records_its_prompt_mode_and_eval_uses_it(tiny_text, tmp_
 def test_sigint_saves_a_checkpoint_that_resume_finishes(tiny_text, text_data, tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "votabench", "train", "sft", "--model", str(tiny_text),
-           "--data", str(text_data), "--out", str(out), "--max-steps", "100", "--batch-size", "2",
+           "--data", str(text_data), "--out", str(out), "--max-steps", "50", "--batch-size", "2",
            "--micro-batch-size", "2", "--lr", "1e-3", "--no-progress"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_cli_env())
     deadline = time.monotonic() + 120
@@ -115,17 +115,19 @@ def test_sigint_saves_a_checkpoint_that_resume_finishes(tiny_text, text_data, tm
     assert "Traceback" not in err and "--resume last" in err
     ckpt = max(out.glob("checkpoint-*"), key=lambda p: int(p.name.split("-")[1]))
     step = json.loads((ckpt / "trainer_state.json").read_text())["global_step"]
-    assert 3 <= step < 100 and f"interrupted at step {step} of 100: saved {ckpt}" in err
+    assert 3 <= step < 50 and f"interrupted at step {step} of 50: saved {ckpt}" in err
     assert json.loads((out / "votabench_train.json").read_text())["status"] == "interrupted"
+    # transformers' own bars (loading the model, writing the checkpoint) stay out of the command's output
+    assert "Loading weights" not in err and "Writing model shards" not in err
 
-    done = subprocess.run(
-        [*cmd, "--resume", "last"], capture_output=True, text=True, env=_cli_env(), timeout=300
+    # What `--resume last` runs (the command itself is tested in test_cli.py), in this process.
+    cfg = preset("sft").replace(
+        max_steps=50, batch_size=2, micro_batch_size=2, learning_rate=1e-3, show_progress=False
     )
-    assert done.returncode == 0, done.stderr
-    assert _loss_steps(out) == list(range(1, 101))  # every step once, none repeated
-    assert json.loads((out / "votabench_train.json").read_text())["global_step"] == 100
-    # transformers' own bars stay out of the command's output
-    assert "Loading weights" not in done.stderr + err and "Writing model shards" not in done.stderr
+    done = train("sft", tiny_text, text_data, out, cfg, resume=True)
+    assert not done.interrupted and done.global_step == 50
+    assert _loss_steps(out) == list(range(1, 51))  # every step once, none repeated
+    assert json.loads((out / "votabench_train.json").read_text())["status"] == "finished"
 
 
 def test_the_default_save_interval_follows_the_run_length(tiny_text, text_data, tmp_path):
