@@ -6,6 +6,9 @@ torch and transformers load when a training command runs.
 
 from __future__ import annotations
 
+import contextlib
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import typer
@@ -108,15 +111,25 @@ def _run(
     )
 
 
-def _one_writer(out: Path):
+@contextlib.contextmanager
+def _one_writer(out: Path) -> Iterator[None]:
     """The run directory's exclusive lock (``OUT/.lock``), held by the main process only: the ranks of one
-    ``accelerate launch`` share the directory, a second training on it is refused naming the holder."""
-    import contextlib
-    import os
+    ``accelerate launch`` share the directory, a second training on it is refused naming the holder. A
+    training that fails before writing anything leaves no folder behind (the lock made it)."""
+    from votabench.rundir_lock import LOCK_NAME, dir_lock
 
-    from votabench.rundir_lock import dir_lock
-
-    return dir_lock(out, "train") if os.environ.get("RANK", "0") == "0" else contextlib.nullcontext()
+    if os.environ.get("RANK", "0") != "0":
+        yield
+        return
+    new = not out.exists()
+    try:
+        with dir_lock(out, "train"):
+            yield
+    finally:
+        if new and out.is_dir() and [p.name for p in out.iterdir()] == [LOCK_NAME]:
+            with contextlib.suppress(OSError):
+                (out / LOCK_NAME).unlink()
+                out.rmdir()
 
 
 METRIC_ROWS = (
