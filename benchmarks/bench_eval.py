@@ -25,7 +25,7 @@ from rich.table import Table
 def bare_loop(episodes: list, policy_name: str = "expert") -> tuple[int, int, int]:
     """Every episode through EpisodeSession with the expert, one lane, no files; (successes, n, outputs)."""
     from votabench.backends.symbolic import SymbolicBackend
-    from votabench.policies.base import AgentInput
+    from votabench.policies.base import AgentInput, EpisodeView, Privileged, is_privileged
     from votabench.runner import make_policy
     from votabench.session import EpisodeSession
 
@@ -35,9 +35,10 @@ def bare_loop(episodes: list, policy_name: str = "expert") -> tuple[int, int, in
     for ep in episodes:
         s = EpisodeSession(backend, ep, seed=0)
         obs = s.reset()
-        policy.reset([ep])
+        policy.reset([EpisodeView.of(ep)])
+        priv = Privileged(ep, backend.state) if is_privileged(policy) else None
         while not s.finished:
-            (out,) = policy.act([AgentInput(0, ep, obs, list(s.history), backend.state)])
+            (out,) = policy.act([AgentInput(0, EpisodeView.of(ep), obs, list(s.history), priv)])
             obs = s.step(out).observation
         ok += s.success
         steps += s.n_outputs

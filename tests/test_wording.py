@@ -31,7 +31,7 @@ def test_goal_conditions_name_objects_in_natural_words() -> None:
     # Heat & Place of a potato slice into a sink basin: no "a PotatoSliced is in a SinkBasin".
     be = SymbolicBackend(observation="none")
     be.reset(get_episode("trial_T20190909_115736_122556#0"), 0)
-    failed = be.goal_report()["failed"]
+    failed = be.goal_report().failures
     assert "a potato slice is in a sink" in failed
     assert "the same potato slice is heated and in a sink" in failed
     assert not [c for c in failed if "Sliced" in c or " a a" in c or "a apple" in c]
@@ -42,7 +42,7 @@ def test_skill_reasons_name_objects_in_natural_words() -> None:
     be.reset(get_episode("trial_T20190909_115736_122556#0"), 0)
     be.step("find a potato")
     r = be.step("open the potato")
-    assert r.info["reason"] == "a potato cannot be opened"
+    assert r.reason == "a potato cannot be opened"
 
 
 def test_validate_counts_one_published_inconsistency() -> None:

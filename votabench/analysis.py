@@ -49,7 +49,7 @@ CATEGORY_TITLES = {
     INEFFICIENT: "Inefficient Error",
     OTHER: "Others",
 }
-# A step record may carry the symbolic backend's own failure category (``StepResult.info["category"]``).
+# A step record may carry the symbolic backend's own failure category (``StepResult.category``).
 _BACKEND_CATEGORY = {
     "unknown_object": AFFORDANCE,
     "affordance": AFFORDANCE,

@@ -37,7 +37,16 @@ from typing import Any
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.io import atomic_write_text
-from votabench.policies.base import AgentInput, Policy, PolicyOutput
+from votabench.policies.base import (
+    AgentInput,
+    EpisodeView,
+    Policy,
+    PolicyOutput,
+    Privileged,
+    coerce_output,
+    is_privileged,
+    views,
+)
 from votabench.records import (
     SCHEMA_VERSION,
     EpisodeRecord,
@@ -369,19 +378,7 @@ def coerce_outputs(result: Any, n: int) -> list[PolicyOutput]:
         raise ValueError(f"policy.act returned {type(result).__name__}, not a list of outputs")
     if len(result) != n:
         raise ValueError(f"policy.act returned {len(result)} outputs for {n} inputs")
-    out = []
-    for r in result:
-        if isinstance(r, PolicyOutput):
-            if not isinstance(r.step, str):
-                r = PolicyOutput(
-                    step="", raw=r.raw, meta=r.meta, error=f"step is {type(r.step).__name__}, not str"
-                )
-            out.append(r)
-        elif isinstance(r, str):
-            out.append(PolicyOutput(step=r))
-        else:
-            out.append(PolicyOutput(step="", error=f"policy returned {type(r).__name__}, not a PolicyOutput"))
-    return out
+    return [coerce_output(r) for r in result]
 
 
 # -------------------------------------------------------------------------------------------- lanes
@@ -794,14 +791,17 @@ def _fill_lanes(
     return started
 
 
-def _inputs(active: Sequence[_Lane]) -> list[AgentInput]:
+def _inputs(active: Sequence[_Lane], privileged: bool) -> list[AgentInput]:
+    """The lanes' inputs; the episode and the true state reach only a privileged policy."""
     return [
         AgentInput(
             lane=ln.lane,
-            episode=ln.session.episode,
+            episode=EpisodeView.of(ln.session.episode),
             observation=ln.session.observation,  # type: ignore[arg-type]
             history=list(ln.session.history),
-            privileged=getattr(ln.session.backend, "state", None),
+            privileged=Privileged(ln.session.episode, getattr(ln.session.backend, "state", None))
+            if privileged
+            else None,
         )
         for ln in active
     ]
@@ -819,7 +819,7 @@ def _policy_reset(
     reset = getattr(policy, "reset", None)
     if not callable(reset):
         return
-    eps = [ln.session.episode for ln in started]
+    eps = views([ln.session.episode for ln in started])
     try:
         caller.call(lambda: reset(eps), cfg.step_timeout, should_stop)
     except KeyboardInterrupt:
@@ -836,7 +836,7 @@ def _policy_act(
     policy: Policy, active: list[_Lane], caller: _Caller, cfg: RunConfig, should_stop: Callable[[], bool]
 ) -> tuple[list[PolicyOutput | BaseException], float]:
     """One batched call; on an exception, the batch is retried lane by lane to isolate the culprit."""
-    inputs = _inputs(active)
+    inputs = _inputs(active, is_privileged(policy))
     t0 = time.perf_counter()
     try:
         result = caller.call(lambda: policy.act(inputs), cfg.step_timeout, should_stop)

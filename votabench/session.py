@@ -6,10 +6,12 @@ Rules (the reference's ``alfred_evaluator_former.py``; docs/metrics.md), per pla
 2. An output whose step text contains the substring ``done`` ends the episode and is not executed.
 3. Any other output is executed by the backend, its text as it is (not stripped: the reference's
    prefix dispatch sees ``" find apple"`` as no skill). Its feedback is ``"success "`` or
-   ``"failed because <message>"``. An invalid output (empty or unsupported text, an unparsable
-   response, a policy error) is one the reference evaluator's executor raised on: the prompt then shows
-   the previous step's feedback again (``rules.exception_feedback="stale"``), while the observation is
-   the current state (whatever the step changed before it raised).
+   ``"failed because <message>"``, built by :func:`step_feedback` alone (backends build no feedback).
+   An invalid output (empty or unsupported text, an unparsable response, a policy error) or a skill
+   that raises (``StepResult.outcome`` ``invalid`` / ``raised``) is one the reference evaluator's
+   executor raised on: the prompt then shows the previous step's feedback again
+   (``rules.exception_feedback="stale"``), while the observation is the current state (whatever the
+   step changed before it raised).
    On the very first output the reference's exception escapes and the episode is dropped from the SR
    denominator. votabench ends the episode there too, but keeps it as a failure
    (``end_reason="first_step_invalid"``); under ``rules.first_step_exception="drop"`` the record also
@@ -27,18 +29,34 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-from votabench.policies.base import HistoryItem, PolicyOutput
+from votabench.policies.base import HistoryItem, PolicyOutput, coerce_output
 from votabench.records import EndReason, EpisodeRecord, StepKind, StepRecord
 from votabench.redact import scrub
 from votabench.world.rules import Rules
 
 if TYPE_CHECKING:
-    from votabench.backends.base import Backend, Observation
+    from votabench.backends.base import Backend, GoalReport, Observation, StepResult
     from votabench.data.models import Episode
 
 MAX_OUTPUTS = 25
+
+
+def step_feedback(result: StepResult, *, raised: bool, previous: str | None, rules: Rules) -> str:
+    """The feedback string the next prompt shows for an executed output: the one home of ``"success "``,
+    ``"failed because <message>"`` and the stale-feedback rule.
+
+    ``raised``: the reference's executor raised on this output (an invalid text, a raising skill, or an
+    output the session found unusable); then the reference keeps its previous result
+    (``rules.exception_feedback="stale"``): ``previous``, the feedback of the output before, is shown
+    again. ``previous=None`` means there was none to keep, so the error is shown.
+    """
+    if raised:
+        if rules.exception_feedback == "stale" and previous is not None:
+            return previous
+        return f"failed because {result.message or result.reason}"
+    return "success " if result.success else f"failed because {result.message}"
 
 
 def _parse_raw(text: str, object_words: tuple[str, ...]) -> tuple[str, str | None, bool]:
@@ -127,7 +145,9 @@ class EpisodeSession:
             raise RuntimeError("EpisodeSession.step() before reset()")
         if self.finished:
             raise RuntimeError(f"episode {self.episode.id} already ended ({self.end_reason})")
-        out = self._as_output(action)
+        # Coerced before anything is executed: a record that fails to build after the backend stepped
+        # would leave the backend one step ahead of the session.
+        out = coerce_output(action)
         index = self.n_outputs
         prev = self.observation
         prev_feedback = self.history[-1].feedback if self.history else prev.feedback
@@ -150,7 +170,7 @@ class EpisodeSession:
 
         kind: StepKind
         raised = False  # the reference's executor would have raised on this output
-        info: dict[str, Any] = {}
+        result: StepResult | None = None
         if parser_drop:
             # The reference's parser raised before anything was executed: the episode ends here.
             kind, success, feedback, obs = "invalid", False, "", prev
@@ -165,24 +185,12 @@ class EpisodeSession:
             t0 = time.perf_counter()
             result = self.backend.step(step)
             self.env_s += time.perf_counter() - t0
-            info = result.info
-            invalid = (
-                not step
-                or parse_error is not None
-                or bool(info.get("invalid"))
-                or info.get("category") == "invalid"
-            )
+            invalid = not step or parse_error is not None or result.outcome == "invalid"
             kind = "invalid" if invalid else "executed"
             success, obs = result.success, result.observation
-            message = result.message or str(info.get("reason") or "")
-            feedback = result.feedback
-            raised = invalid or bool(info.get("raised") or info.get("exception"))
-            if raised and self.rule_set.exception_feedback == "stale":
-                # The executor raised: the evaluator kept the previous result (the feedback), but its next
-                # frame is of the current state (a faucet turned on before the error stays on).
-                feedback = prev_feedback
-            elif raised:
-                feedback = f"failed because {message}"
+            message = result.message or result.reason
+            raised = invalid or result.raised
+            feedback = step_feedback(result, raised=raised, previous=prev_feedback, rules=self.rule_set)
         obs = dataclasses.replace(obs, feedback=feedback, step_index=index + 1)
 
         rec = StepRecord(
@@ -194,8 +202,8 @@ class EpisodeSession:
             message=message,
             feedback=feedback,
             counted=kind != "done" and not parser_drop,  # L: what the backend executed
-            category=info.get("category"),
-            reason=info.get("reason") or None,
+            category=result.category if result is not None else None,
+            reason=(result.reason or None) if result is not None else None,
             policy_meta=dict(out.meta),
             policy_error=out.error or parse_error,
             policy_s=policy_s,
@@ -274,40 +282,11 @@ class EpisodeSession:
         clean = scrub(data)
         return rec if clean is data else EpisodeRecord.model_validate(clean)
 
-    @staticmethod
-    def _as_output(action: str | PolicyOutput | None) -> PolicyOutput:
-        if isinstance(action, PolicyOutput):
-            # Coerced here, before anything is executed: a record that fails to build after the backend
-            # stepped would leave the backend one step ahead of the session.
-            step = action.step if isinstance(action.step, str) else ""
-            meta = action.meta if isinstance(action.meta, dict) else {}
-            if action.raw is not None and not isinstance(action.raw, str):  # the policy's bug, not the env's
-                wrong = f"policy output's raw is {type(action.raw).__name__}, not str"
-                return PolicyOutput(step="", meta=meta, error=action.error or wrong)
-            error = (
-                action.error if action.error is None or isinstance(action.error, str) else repr(action.error)
-            )
-            return PolicyOutput(step=step, raw=action.raw, meta=meta, error=error)
-        if isinstance(action, str):
-            return PolicyOutput(step=action)
-        return PolicyOutput(step="", error=f"policy returned {type(action).__name__}, not a step text")
 
-
-def _goal_failures(backend: Any) -> list[str]:
-    """The goal conditions that fail on the final state, from backends that can say (``goal_report()``)."""
-    report = getattr(backend, "goal_report", None)
-    if report is None:
-        return []
+def _goal_failures(backend: Backend) -> list[str]:
+    """The goal conditions that fail on the final state (:class:`~votabench.backends.base.GoalReport`)."""
     try:
-        rep = report()
+        report: GoalReport = backend.goal_report()
+        return list(report.failures)
     except Exception as e:  # a broken report must not lose the episode's record
         return [f"goal report failed: {type(e).__name__}: {e}"]
-    if isinstance(rep, dict):
-        if rep.get("failed") is not None:
-            return [str(x) for x in rep["failed"]]
-        rep = rep.get("conditions", [])
-    out = []
-    for c in rep or ():
-        if isinstance(c, dict) and not c.get("ok", True):
-            out.append(str(c.get("condition") or c.get("reason") or c))
-    return out

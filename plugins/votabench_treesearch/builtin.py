@@ -1,7 +1,8 @@
 """Built-in parts that let the collector run with no model: a noisy expert sampler and an oracle judge.
 
 Both read the simulator's true state (``AgentInput.privileged`` / ``JudgeRequest.privileged``), so they
-work with backends that expose one (the symbolic backend). Model policies and judges ignore those fields.
+work with backends that expose one (the symbolic backend). The noisy expert is a privileged policy
+(``privileged = True``): only such policies get ``AgentInput.privileged`` (the episode and the state).
 """
 
 from __future__ import annotations
@@ -148,6 +149,7 @@ class NoisyExpertPolicy:
     """
 
     name = "noisy-expert"
+    privileged = True
 
     def __init__(self, seed: int = 0, noise: float = 0.4, temperature: float = 0.8) -> None:
         number = isinstance(noise, (int, float)) and not isinstance(noise, bool)
@@ -166,12 +168,13 @@ class NoisyExpertPolicy:
         return [self.sample(inp, 1, self.temperature)[0] for inp in inputs]
 
     def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
-        if inp.privileged is None:
+        priv = inp.privileged
+        if priv is None or priv.state is None:
             raise BuiltinPartError(
                 "noisy-expert needs the simulator's true state (AgentInput.privileged); "
                 "use the symbolic backend"
             )
-        plan = self._book.plan(inp.episode, inp.history, inp.privileged) or []
+        plan = self._book.plan(priv.episode, inp.history, priv.state) or []
         expert = plan[0] if plan else "done"
         history = [h.step for h in inp.history]
         rng = _stable_rng(self.seed, inp.episode.id, temperature, *history)

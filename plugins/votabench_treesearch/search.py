@@ -19,6 +19,7 @@ from typing import Any
 
 from votabench import __version__
 from votabench.data.models import Episode
+from votabench.policies.base import views
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows
 from votabench_treesearch.store import CollectError, CollectStore
@@ -114,7 +115,7 @@ def run_episode(parts: Parts, episode: Episode, cfg: SearchConfig) -> EpisodeOut
     t0 = time.perf_counter()
     try:
         if hasattr(parts.policy, "reset"):
-            parts.policy.reset([episode])
+            parts.policy.reset(views([episode]))  # a policy never gets the episode's plan
         if callable(getattr(parts.judge, "reset", None)):  # optional for judges: per-episode caches
             parts.judge.reset([episode])
         result = search_episode(parts.backend, episode, parts.policy, parts.judge, cfg, parts.renderer)

@@ -16,7 +16,19 @@ from typing import Any
 
 from votabench.backends.base import Backend, Observation
 from votabench.data.models import Episode
-from votabench.policies.base import AgentInput, HistoryItem, Judge, JudgeRequest, PolicyOutput, SamplingPolicy
+from votabench.policies.base import (
+    AgentInput,
+    EpisodeView,
+    HistoryItem,
+    Judge,
+    JudgeRequest,
+    PolicyOutput,
+    Privileged,
+    SamplingPolicy,
+    is_privileged,
+)
+from votabench.session import step_feedback
+from votabench.world.rules import Rules
 from votabench_treesearch.builtin import Transition
 from votabench_treesearch.config import SearchConfig
 
@@ -302,10 +314,10 @@ def _expand(
     before = clock.timed("env_s", _true_state_copy, backend)  # the oracle judge's "before"
     inp = AgentInput(
         lane=0,
-        episode=episode,
+        episode=EpisodeView.of(episode),
         observation=node.observation,
         history=list(node.history),
-        privileged=getattr(backend, "state", None),
+        privileged=Privileged(episode, getattr(backend, "state", None)) if is_privileged(policy) else None,
     )
     outputs: Sequence[PolicyOutput] = clock.timed("policy_s", policy.sample, inp, cfg.k, cfg.temperature)
     stats.samples += len(outputs)
@@ -337,10 +349,14 @@ def _expand(
             continue
         res = clock.timed("env_s", backend.step, cand.step)
         cand.executed = bool(res.success)
-        cand.feedback = res.feedback
+        # The session's rule; before the first step there is no feedback to repeat, so the error shows.
+        previous = node.history[-1].feedback if node.history else None
+        cand.feedback = step_feedback(res, raised=res.raised, previous=previous, rules=_rules(backend))
         cand.state_text = clock.timed("env_s", backend.describe)
         cand.snapshot = clock.timed("env_s", backend.snapshot)
-        cand.observation = dataclasses.replace(res.observation, step_index=node.depth + 1)
+        cand.observation = dataclasses.replace(
+            res.observation, feedback=cand.feedback, step_index=node.depth + 1
+        )
         after = clock.timed("env_s", _true_state_copy, backend)
         key = getattr(after, "key", None)
         cand.world_key = key() if callable(key) else None
@@ -359,6 +375,12 @@ def _expand(
         )
         pending.append((cand, req))
     return goal
+
+
+def _rules(backend: Backend) -> Rules:
+    """The backend's rule flags (the symbolic backend has them; others run under the reference's)."""
+    rules = getattr(backend, "rules", None)
+    return rules if isinstance(rules, Rules) else Rules.resolve("reference")
 
 
 def _true_state_copy(backend: Backend) -> Any:

@@ -32,9 +32,12 @@ class FindFirstObject:
 
 
 class SlowReplay:
-    """Replays the upstream plan with a small delay per call, so that a test can interrupt a run."""
+    """Replays the upstream plan with a small delay per call, so that a test can interrupt a run.
+
+    Privileged, as every replaying policy must be: only privileged policies get the plan."""
 
     name = "slow-replay"
+    privileged = True
 
     def __init__(self, delay: float = 0.02) -> None:
         self.delay = float(delay)
@@ -46,7 +49,8 @@ class SlowReplay:
         time.sleep(self.delay)
         out = []
         for i in inputs:
-            plan, n = i.episode.expert_plan, len(i.history)
+            assert i.privileged is not None
+            plan, n = i.privileged.episode.expert_plan, len(i.history)
             out.append(PolicyOutput(step=plan[n] if n < len(plan) else "done"))
         return out
 
@@ -55,6 +59,7 @@ class RaiseEvery7th:
     """Replays the upstream plan but raises on every 7th call of ``act``."""
 
     name = "raise-every-7th"
+    privileged = True
 
     def __init__(self) -> None:
         self.calls = 0
@@ -98,6 +103,7 @@ class HangOn:
     """Replays the plan, but hangs forever (until released) when asked about episode ``episode``."""
 
     name = "hang"
+    privileged = True
     release = threading.Event()
 
     def __init__(self, episode: str) -> None:
@@ -116,6 +122,7 @@ class DieOn:
     """Replays the plan, but kills its whole process (as a segfault would) when it meets ``episode``."""
 
     name = "die"
+    privileged = True
 
     def __init__(self, episode: str) -> None:
         self.episode = episode

@@ -127,8 +127,15 @@ def test_sft_prompt_is_the_planner_prompt(collection: Path) -> None:
     b = SymbolicBackend(observation="text")
     obs = b.reset(ep, 0)
     from votabench.policies.base import HistoryItem
+    from votabench.session import step_feedback
 
-    hist = [HistoryItem(step=s, feedback=b.step(s).feedback) for s in path[: row["step"]]]
+    hist: list[HistoryItem] = []
+    for s in path[: row["step"]]:  # the feedback the tree search recorded: the session's rule
+        r = b.step(s)
+        prev = hist[-1].feedback if hist else None
+        hist.append(
+            HistoryItem(step=s, feedback=step_feedback(r, raised=r.raised, previous=prev, rules=b.rules))
+        )
     assert message_text(row["messages"][:-1]) == build_prompt("sft", ep.instruction, hist, obs.object_words)
 
 

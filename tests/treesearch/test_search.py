@@ -14,8 +14,9 @@ from votabench_treesearch.tree import search_episode
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
 from votabench.expert import solve
-from votabench.policies.base import AgentInput, HistoryItem, PolicyOutput
+from votabench.policies.base import AgentInput, HistoryItem, PolicyOutput, Privileged
 from votabench.policies.parsing import parse_response
+from votabench.session import step_feedback
 
 
 @pytest.fixture(scope="module")
@@ -27,8 +28,16 @@ def _inp(backend: SymbolicBackend, ep, history=()) -> AgentInput:
     obs = backend.reset(ep, 0)
     hist = []
     for s in history:
-        hist.append(HistoryItem(step=s, feedback=backend.step(s).feedback))
-    return AgentInput(lane=0, episode=ep, observation=obs, history=hist, privileged=backend.state)
+        r = backend.step(s)
+        prev = hist[-1].feedback if hist else None
+        hist.append(
+            HistoryItem(
+                step=s, feedback=step_feedback(r, raised=r.raised, previous=prev, rules=backend.rules)
+            )
+        )
+    return AgentInput(
+        lane=0, episode=ep, observation=obs, history=hist, privileged=Privileged(ep, backend.state)
+    )
 
 
 def test_noisy_expert_is_seeded_and_temperature_zero_is_the_expert(episodes) -> None:
@@ -74,8 +83,9 @@ def test_oracle_scores_progress_redundancy_and_regress(episodes) -> None:
     def req(step: str) -> JudgeRequest:
         b.restore(snap)
         r = b.step(step)
+        feedback = step_feedback(r, raised=r.raised, previous=None, rules=b.rules)
         return JudgeRequest(
-            ep, [], step, r.success, r.feedback, b.describe(), None, Transition(before, b.state.copy())
+            ep, [], step, r.success, feedback, b.describe(), None, Transition(before, b.state.copy())
         )
 
     scores = OracleJudge().score([req(plan[0]), req("open nothingness")])
@@ -158,6 +168,7 @@ class _Flaky:
     """A real sampling policy that breaks on one episode (as a model server might)."""
 
     name = "flaky"
+    privileged = True  # it wraps the noisy expert, which reads the true state
 
     def __init__(self, bad: str) -> None:
         self.bad, self.inner = bad, NoisyExpertPolicy()

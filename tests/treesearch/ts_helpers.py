@@ -49,6 +49,7 @@ class DyingPolicy:
     """A sampling policy whose process dies on one episode (as an out-of-memory kill would)."""
 
     name = "dying"
+    privileged = True  # it wraps the noisy expert, which reads the true state
 
     def __init__(self, die_on: str = "", **kw: object) -> None:
         from votabench_treesearch.builtin import NoisyExpertPolicy

@@ -32,8 +32,8 @@ def test_step_counts_and_feedback():
     be = SymbolicBackend()
     be.reset(e, 0)
     r = be.step(e.expert_plan[0])
-    assert r.success and r.feedback == "success " and r.message == "" and r.observation.step_index == 1
-    assert r.info["category"] == "ok" and r.info["skill"] == "find"
+    assert r.success and r.outcome == "success" and r.message == "" and r.observation.step_index == 1
+    assert r.category == "ok" and r.skill == "find" and r.observation.feedback == ""
 
 
 def test_describe_is_deterministic_and_follows_the_state():

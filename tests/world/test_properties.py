@@ -7,6 +7,7 @@ import copy
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from votabench.backends.base import STEP_OUTCOMES
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
 from votabench.world import facts
@@ -37,8 +38,9 @@ def test_random_step_text_never_raises(k, seed, texts):
     for t in texts:
         r = be.step(t)
         assert isinstance(r.success, bool)
-        assert r.feedback == "success " or r.feedback.startswith("failed because") or r.info["stale_feedback"]
-        assert r.success == (r.message == "") or r.info["exception"]
+        assert r.outcome in STEP_OUTCOMES and r.success == (r.outcome == "success")
+        assert r.success == (r.message == "") or r.raised
+        assert r.raised == (r.category in ("invalid", "exception"))
         assert isinstance(be.describe(), str)
     be.goal_satisfied()
 
@@ -61,9 +63,7 @@ def test_snapshot_restore_round_trips_exactly_and_independently(k, before, after
     assert be.snapshot() == frozen
     assert be.describe() == text_before and be.goal_report() == goal_before
     again = [be.step(t) for t in after]  # the same steps from the restored state give the same results
-    assert [(r.success, r.message, r.feedback) for r in again] == [
-        (r.success, r.message, r.feedback) for r in results
-    ]
+    assert again == results
     be.restore(snap)
     be.restore(snap)  # restoring twice is fine: restore copies out of the snapshot
     assert be.snapshot() == frozen
@@ -82,7 +82,7 @@ def test_goal_checks_are_pure(k, texts):
     report = be.goal_report()
     assert be.snapshot() == snap
     assert be.goal_satisfied() == first and be.goal_report() == report
-    assert report["success"] == first
+    assert report.satisfied == first
     for cond in be.goal.conditions:
         a = cond.verify(be.state)
         assert cond.verify(be.state) == a and be.snapshot() == snap

@@ -159,17 +159,19 @@ def test_a_bug_in_a_skill_does_not_count_a_step(monkeypatch) -> None:
 
     s = session_for(KITCHEN)  # text observations: the counters are restored, no snapshot taken
     s.step("find an apple")
-    feedback = s.backend.state.last_feedback
+    last = s.backend.state.last_success
     monkeypatch.setattr(symbolic, "execute", lambda state, text: 1 / 0)
     with pytest.raises(ZeroDivisionError):
         s.step("pick up the apple")
-    assert s.backend.state.n_steps == s.n_outputs == 1 and s.backend.state.last_feedback == feedback
+    assert s.backend.state.n_steps == s.n_outputs == 1 and s.backend.state.last_success is last is True
 
 
-def test_a_non_text_raw_answer_is_recorded_not_a_crash_after_the_step() -> None:
+def test_a_non_text_raw_answer_is_the_policys_error_not_a_crash_after_the_step() -> None:
+    # The one coercion rule (votabench.policies.base.coerce_output), as the runner applies it too.
     s = session_for(KITCHEN)
     r = s.step(PolicyOutput(step="find apple", raw=123, error=None))  # type: ignore[arg-type]
-    assert r.record.raw == "123" and s.backend.state.n_steps == s.n_outputs == 1
+    assert r.record.kind == "invalid" and r.record.policy_error == "policy output's raw is int, not str"
+    assert r.record.raw is None and s.backend.state.n_steps == s.n_outputs == 1
 
 
 def test_gym_env_keeps_the_counts_equal_when_a_step_raises(monkeypatch) -> None:

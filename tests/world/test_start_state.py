@@ -53,7 +53,7 @@ def test_done_at_once_fails_where_the_vase_used_to_start_on_the_coffee_table(bac
     assert not backend.goal_satisfied()
     vase = st.layout.types.index("Vase")
     assert st.layout.types[st.loc[vase]] != "CoffeeTable"
-    assert backend.goal_report()["failed"] == ["a vase is in a coffee table"]
+    assert backend.goal_report().failures == ("a vase is in a coffee table",)
     r = replay_episode(backend, e, 0)  # and the plan still reaches the goal, every step succeeding
     assert r["success"] and not r["failed_steps"] and not r["goal_at_reset"]
 

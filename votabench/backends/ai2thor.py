@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from votabench.backends.base import Observation, StepResult
+from votabench.backends.base import GoalCondition, GoalReport, Observation, StepOutcome, StepResult
 from votabench.errors import VotabenchError
 from votabench.wording import a_an
 from votabench.world.facts import ithor_name, natural_word, prompt_object_words
@@ -212,35 +212,23 @@ class AI2ThorBackend:
         if not text.startswith(_PREFIXES):
             # The reference asserts here; the session treats "invalid" like that exception.
             message = f"Unsupported step {text!r}: expected a skill ({_SKILL_LIST}) followed by an object"
-            return self._result(
-                message, info={"invalid": True, "reason": "not a skill the evaluator can dispatch"}
-            )
+            return self._result(message, {"reason": "not a skill the evaluator can dispatch"}, "invalid")
         info: dict[str, Any] = {}
         try:
             message = self._dispatch(text, info)
         except _ReferenceRaised as e:
             # The reference's executor raised: the session repeats the previous feedback.
-            return self._result(str(e), info={"raised": True, "reason": str(e)}, ok=False)
-        return self._result(message, info=info)
+            return self._result(str(e), {"reason": str(e)}, "raised")
+        return self._result(message, info)
 
     def goal_satisfied(self) -> bool:
-        return bool(self.goal_report()["success"])
+        return self.goal_report().satisfied
 
-    def goal_report(self) -> dict[str, Any]:
-        """ALFRED's goal conditions for the task type (``env/tasks.py``), in the symbolic backend's shape:
-        ``{"success", "conditions": [{"condition", "ok", "needs"}], "failed": [condition, ...]}``."""
+    def goal_report(self) -> GoalReport:
+        """ALFRED's goal conditions for the task type (``env/tasks.py``)."""
         ep = self._require_episode()
-        conds = [
-            {"condition": name, "ok": ok, "needs": needs}
-            for name, ok, needs in _goal_conditions(
-                ep, self._objects(), self._metadata().get("inventoryObjects", [])
-            )
-        ]
-        return {
-            "success": all(c["ok"] for c in conds),
-            "conditions": conds,
-            "failed": [c["condition"] for c in conds if not c["ok"]],
-        }
+        conds = _goal_conditions(ep, self._objects(), self._metadata().get("inventoryObjects", []))
+        return GoalReport(tuple(GoalCondition(name, ok) for name, ok, _needs in conds))
 
     def describe(self) -> str:
         md = self._metadata()
@@ -309,10 +297,17 @@ class AI2ThorBackend:
             image=image,
         )
 
-    def _result(self, message: str, info: dict[str, Any], ok: bool | None = None) -> StepResult:
-        success = (len(message) == 0) if ok is None else ok  # the reference: success = no message
-        feedback = "success " if success else f"failed because {message}"
-        return StepResult(success, message, feedback, self._observation(feedback), info)
+    def _result(self, message: str, info: dict[str, Any], outcome: StepOutcome | None = None) -> StepResult:
+        if outcome is None:
+            outcome = "failed" if message else "success"  # the reference: success = no message
+        return StepResult(
+            outcome,
+            message,
+            self._observation(""),
+            reason=str(info.get("reason", "")),
+            dropped=bool(info.get("dropped")),
+            put_fallback=info.get("put_fallback"),
+        )
 
     # ---------------------------------------------------------------------- skills (thor_connector.py)
 
@@ -326,11 +321,15 @@ class AI2ThorBackend:
             return self._pick(ithor_name(_strip_verb(text, "pick up")))
         if text.startswith("put down "):
             if ep.cur_receptacle is None:
-                return self._drop()
+                message = self._drop()
+                info["dropped"] = not message
+                return message
             message = self._put(ithor_name(ep.cur_receptacle))
             if len(message) > 16:  # the reference's fallback: a long failure message means drop
                 info["put_fallback"] = message
-                return self._drop()
+                dropped = self._drop()
+                info["dropped"] = not dropped
+                return dropped
             return message
         if text.startswith("open "):
             return self._open(ithor_name(_strip_verb(text, "open")))

@@ -1,19 +1,12 @@
 """The default backend: the embedded symbolic VoTa-Bench world (``votabench.world``).
 
 ``SymbolicBackend(rules="reference", observation="text")``. ``step`` executes ONE skill text and never
-raises on bad text; it counts skill steps (``Observation.step_index``) but neither detects ``done`` nor
-applies the 25-output limit: that is :class:`votabench.session.EpisodeSession`'s job.
-
-``StepResult.info`` carries structured details for records and error analysis:
-
-* ``category``: ``ok`` | ``invalid`` | ``unknown_object`` | ``affordance`` | ``dependency`` |
-  ``redundant`` | ``exception`` (see :mod:`votabench.world.skills`);
-* ``reason``: why, in words (``"it is inside the closed Fridge"``); ``skill``/``target``: what was parsed;
-* ``exception``: the reference evaluator would have raised here (unsupported text, the faucet's missing
-  sink basin); ``stale_feedback``: the feedback repeats the previous step's, as the reference's does;
-  ``first_step_exception``: it happened on the first step (the reference drops such episodes;
-  ``Rules.first_step_exception`` says what the session should do);
-* ``dropped``: a put that failed and fell back to dropping the object, reported as success.
+raises on bad text; it counts skill steps (``Observation.step_index``) but applies no loop rule
+(``done``, the 25-output limit, the feedback string, stale feedback): that is
+:class:`votabench.session.EpisodeSession`'s job. It fills the typed
+:class:`~votabench.backends.base.StepResult`: its ``category`` comes from :mod:`votabench.world.skills`;
+``outcome="raised"`` where the reference's evaluator raises on a dispatched skill (the faucet's missing
+sink basin).
 """
 
 from __future__ import annotations
@@ -22,12 +15,12 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from votabench.backends.base import Observation, StepResult
+from votabench.backends.base import GoalCondition, GoalReport, Observation, StepOutcome, StepResult
 from votabench.world.describe import describe as _describe
 from votabench.world.goals import Goal, goal_for
 from votabench.world.layout import InitialWorld, build_world, world_from_dict, world_to_dict
 from votabench.world.rules import Rules
-from votabench.world.skills import execute
+from votabench.world.skills import Outcome, execute
 from votabench.world.state import WorldState
 
 if TYPE_CHECKING:
@@ -72,7 +65,7 @@ class SymbolicBackend:
         self._state = world.new_state(self.rules)
         self._goal = self._goal_of(episode, world)
         self._last_step = None
-        return self._observe("")
+        return self._observe()
 
     def _goal_of(self, episode: Episode, world: InitialWorld) -> Goal:
         key = (episode.id, id(world))
@@ -100,55 +93,43 @@ class SymbolicBackend:
 
     def step(self, skill_text: str) -> StepResult:
         """Execute one skill text. If anything raises (the renderer out of memory, a bug), the step did not
-        happen: its count and feedback are restored, so the backend stays in step with the session, and
+        happen: its count and outcome are restored, so the backend stays in step with the session, and
         with rendered observations (where a frame costs ~1000x a snapshot) the whole world too."""
         state = self._require()
-        last_step, n_steps, feedback = self._last_step, state.n_steps, state.last_feedback
+        last_step, n_steps, last_success = self._last_step, state.n_steps, state.last_success
         snap = state.snapshot() if self.observation in ("image", "both") else None
         try:
             return self._step(state, skill_text)
         except BaseException:
             if snap is not None:
                 state.restore(snap)
-            state.n_steps, state.last_feedback, self._last_step = n_steps, feedback, last_step
+            state.n_steps, state.last_success, self._last_step = n_steps, last_success, last_step
             raise
 
     def _step(self, state: WorldState, skill_text: str) -> StepResult:
         state.n_steps += 1
         out = execute(state, skill_text)
-        if out.exception:
-            msg = out.message
-            stale = self.rules.exception_feedback == "stale" and state.n_steps > 1
-            feedback = state.last_feedback if stale else f"failed because {msg}"
-        else:
-            stale = False
-            feedback = "success " if out.success else f"failed because {out.message}"
-        state.last_feedback = feedback
+        state.last_success = out.success
         self._last_step = skill_text if isinstance(skill_text, str) else repr(skill_text)
-        info = {
-            "category": out.category,
-            "reason": out.reason,
-            "skill": out.skill,
-            "target": out.target,
-            "exception": out.exception,
-            "stale_feedback": stale,
-            "first_step_exception": out.exception and state.n_steps == 1,
-            "dropped": out.dropped,
-        }
-        return StepResult(out.success, out.message, feedback, self._observe(feedback), info)
+        return StepResult(
+            outcome=_outcome(out),
+            message=out.message,
+            observation=self._observe(),
+            reason=out.reason,
+            category=out.category,  # type: ignore[arg-type]  # skills' categories are base.Category
+            skill=out.skill,
+            target=out.target,
+            dropped=out.dropped,
+            put_fallback=out.put_fallback,
+        )
 
     def goal_satisfied(self) -> bool:
         return self._require_goal().verify(self._require())
 
-    def goal_report(self) -> dict[str, Any]:
-        """Which goal conditions hold on the current state: ``{"success", "conditions", "failed"}``."""
+    def goal_report(self) -> GoalReport:
+        """Which goal conditions hold on the current state."""
         state, goal = self._require(), self._require_goal()
-        conds = goal.report(state)
-        return {
-            "success": all(c["ok"] for c in conds),
-            "conditions": conds,
-            "failed": [c["condition"] for c in conds if not c["ok"]],
-        }
+        return GoalReport(tuple(GoalCondition(c.surface(), c.verify(state)) for c in goal.conditions))
 
     def describe(self) -> str:
         return _describe(self._require())
@@ -175,11 +156,10 @@ class SymbolicBackend:
         return world_to_dict(self._require())
 
     def observe(self) -> Observation:
-        """The observation of the current state (after a restore, for instance)."""
-        state = self._require()
-        return self._observe(state.last_feedback)
+        """The observation of the current state (after a restore, for instance); ``feedback`` is ""."""
+        return self._observe()
 
-    def _observe(self, feedback: str) -> Observation:
+    def _observe(self) -> Observation:
         state = self._require()
         ep = self.episode
         assert ep is not None
@@ -189,7 +169,7 @@ class SymbolicBackend:
             from votabench.world.render import render_observation
 
             image = render_observation(state, self._last_step)
-        return Observation(ep.instruction, feedback, state.layout.object_words, state.n_steps, text, image)
+        return Observation(ep.instruction, "", state.layout.object_words, state.n_steps, text, image)
 
     def _require(self) -> WorldState:
         if self._state is None:
@@ -202,6 +182,14 @@ class SymbolicBackend:
         self._require()
         assert self._goal is not None
         return self._goal
+
+
+def _outcome(out: Outcome) -> StepOutcome:
+    if out.success:
+        return "success"
+    if out.exception:
+        return "invalid" if out.category == "invalid" else "raised"
+    return "failed"
 
 
 def _load_layout(layout: str | Path | dict[str, Any]) -> InitialWorld:

@@ -28,7 +28,7 @@ MAX_OUTPUTS = 25
 def _first_failed_step(results: list[tuple[str, Any]]) -> str:
     for k, (step, r) in enumerate(results, 1):
         if not r.success:
-            return f"step {k} {step!r} failed: {r.message or r.info.get('reason')}"
+            return f"step {k} {step!r} failed: {r.message or r.reason}"
     return "every step succeeded"
 
 
@@ -47,7 +47,7 @@ def replay_episode(backend: Any, episode: Episode, seed: int) -> dict[str, Any]:
     if ok_25 is None:  # the plan and its `done` fit in the budget
         ok_25 = ok
     failed_steps = [
-        {"index": k, "step": step, "message": r.message or r.info.get("reason", "")}
+        {"index": k, "step": step, "message": r.message or r.reason}
         for k, (step, r) in enumerate(results, 1)
         if not r.success
     ]
@@ -60,7 +60,7 @@ def replay_episode(backend: Any, episode: Episode, seed: int) -> dict[str, Any]:
     }
     if not ok:
         report = backend.goal_report()
-        out["reason"] = f"goal not met ({'; '.join(report['failed'])}); {_first_failed_step(results)}"
+        out["reason"] = f"goal not met ({'; '.join(report.failures)}); {_first_failed_step(results)}"
     return out
 
 
@@ -79,7 +79,7 @@ def expert_episode(backend: Any, episode: Episode, seed: int) -> dict[str, Any]:
     out: dict[str, Any] = {"success": ok, "length": len(plan), "goal_at_reset": at_reset}
     if not ok:
         out["reason"] = (
-            f"goal not met ({'; '.join(backend.goal_report()['failed'])}); {_first_failed_step(results)}"
+            f"goal not met ({'; '.join(backend.goal_report().failures)}); {_first_failed_step(results)}"
         )
     return out
 

@@ -1,4 +1,11 @@
-"""The Policy protocol: batch-first, so local models batch and HTTP policies keep requests in flight."""
+"""The Policy protocol: batch-first, so local models batch and HTTP policies keep requests in flight.
+
+What a policy sees is :class:`AgentInput`: an :class:`EpisodeView` (the episode without its answer:
+no upstream expert plan, no plan length, no step-by-step descriptions, no structured goal), the
+observation and the history. Only a **privileged** policy (class attribute ``privileged = True``: the
+expert, replay, the collector's noisy expert) also gets :class:`Privileged`: the whole episode, its
+upstream plan included, and the simulator's true state. ``Policy.reset`` gets views too.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +13,60 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+from votabench.data.models import Episode
+
 if TYPE_CHECKING:
     from votabench.backends.base import Observation
-    from votabench.data.models import Episode
+    from votabench.world.state import WorldState
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeView:
+    """The episode as a non-privileged policy may know it: what the benchmark's prompt could show."""
+
+    id: str  # "<trial_id>#<repeat_idx>": a key for per-episode state and seeds
+    split: str
+    task_type: str  # the ALFRED task type, e.g. "pick_heat_then_place_in_recep"
+    type_label: str  # the paper's column label, e.g. "Heat & Place"
+    scene: int
+    room_type: str
+    instruction: str
+    instruction_source: str  # "human" | "template"
+
+    @classmethod
+    def of(cls, episode: Episode | EpisodeView) -> EpisodeView:
+        if isinstance(episode, EpisodeView):
+            return episode
+        e = episode
+        return cls(
+            e.id,
+            e.split,
+            e.task_type,
+            e.type_label,
+            e.scene,
+            e.room_type,
+            e.instruction,
+            e.instruction_source,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Privileged:
+    """What only privileged policies get: the whole episode (upstream expert plan and goal parameters
+    included) and the simulator's true state (None where the backend has none, e.g. AI2-THOR)."""
+
+    episode: Episode
+    state: WorldState | None = None
+
+
+def is_privileged(policy: object) -> bool:
+    """Whether ``policy`` declared itself privileged (``privileged = True`` on the class or instance)."""
+    return getattr(policy, "privileged", False) is True
+
+
+def views(episodes: Sequence[Episode | EpisodeView]) -> list[EpisodeView]:
+    """The episodes as ``Policy.reset`` gets them."""
+    return [EpisodeView.of(e) for e in episodes]
 
 
 @dataclass(frozen=True)
@@ -24,12 +82,15 @@ class AgentInput:
     """What a policy gets for one lane at one runner step."""
 
     lane: int
-    episode: Episode
+    episode: EpisodeView  # an Episode given here is reduced to its view: the plan never rides along
     observation: Observation
     history: list[HistoryItem]
-    # The simulator's true state, offered only to privileged policies (the expert); model policies must
-    # ignore it. None where the backend has no symbolic state.
-    privileged: Any = None
+    # Only for privileged policies (the runner and the collector pass it to no other); else None.
+    privileged: Privileged | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.episode, Episode):
+            self.episode = EpisodeView.of(self.episode)
 
 
 @dataclass
@@ -42,11 +103,35 @@ class PolicyOutput:
     error: str | None = None  # a recorded failure (network error, unparsable output): the step is invalid
 
 
+def coerce_output(value: object) -> PolicyOutput:
+    """A policy's answer for one lane as a well-typed PolicyOutput, before anything is executed: the one
+    home of this rule (the runner and the session both use it). A step text is a PolicyOutput with that
+    step; anything ill-typed is the policy's bug, kept as an invalid output with the error said."""
+    if isinstance(value, str):
+        return PolicyOutput(step=value)
+    if not isinstance(value, PolicyOutput):
+        return PolicyOutput(
+            step="", error=f"policy returned {type(value).__name__}, not a PolicyOutput or text"
+        )
+    meta = value.meta if isinstance(value.meta, dict) else {}
+    error = value.error if value.error is None or isinstance(value.error, str) else repr(value.error)
+    raw = value.raw if isinstance(value.raw, str) else None
+    if not isinstance(value.step, str):
+        return PolicyOutput(
+            step="", raw=raw, meta=meta, error=error or f"step is {type(value.step).__name__}, not str"
+        )
+    if value.raw is not None and raw is None:
+        return PolicyOutput(
+            step="", meta=meta, error=error or f"policy output's raw is {type(value.raw).__name__}, not str"
+        )
+    return PolicyOutput(step=value.step, raw=raw, meta=meta, error=error)
+
+
 @runtime_checkable
 class Policy(Protocol):
     name: str
 
-    def reset(self, episodes: Sequence[Episode]) -> None: ...
+    def reset(self, episodes: Sequence[EpisodeView]) -> None: ...
 
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]: ...
 

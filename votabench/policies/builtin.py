@@ -11,8 +11,7 @@ import random
 from collections.abc import Sequence
 from typing import Any
 
-from votabench.data.models import Episode
-from votabench.policies.base import AgentInput, PolicyOutput
+from votabench.policies.base import AgentInput, EpisodeView, PolicyOutput
 
 SKILLS: tuple[str, ...] = ("find", "pick up", "put down", "open", "close", "turn on", "turn off", "slice")
 DONE = "done"
@@ -27,11 +26,12 @@ def stable_seed(*parts: object) -> int:
 class ExpertPolicy:
     """Plans from the simulator's true state with :func:`votabench.expert.solve`; re-plans after a failure.
 
-    Needs ``AgentInput.privileged`` (the runner passes ``backend.state``). Says ``done`` when its plan is
-    used up, or when no plan exists (recorded in ``meta``).
+    Privileged: needs the true state and the episode's goal (``AgentInput.privileged``). Says ``done``
+    when its plan is used up, or when no plan exists (recorded in ``meta``).
     """
 
     name = "expert"
+    privileged = True
 
     def __init__(self, replan: str = "on_failure") -> None:
         if replan not in ("on_failure", "always"):
@@ -39,7 +39,7 @@ class ExpertPolicy:
         self.replan = replan
         self._plans: dict[str, tuple[int, list[str]]] = {}  # episode id -> (history length, remaining plan)
 
-    def reset(self, episodes: Sequence[Episode]) -> None:
+    def reset(self, episodes: Sequence[EpisodeView]) -> None:
         for e in episodes:
             self._plans.pop(e.id, None)
 
@@ -47,7 +47,8 @@ class ExpertPolicy:
         return [self._act_one(inp) for inp in inputs]
 
     def _act_one(self, inp: AgentInput) -> PolicyOutput:
-        if inp.privileged is None:
+        priv = inp.privileged
+        if priv is None or priv.state is None:
             return PolicyOutput(step="", error="the expert needs the backend's true state (privileged input)")
         eid, n = inp.episode.id, len(inp.history)
         cached = self._plans.get(eid)
@@ -57,7 +58,7 @@ class ExpertPolicy:
             from votabench.expert import ExpertError, solve
 
             try:
-                plan = solve(inp.privileged, inp.episode)
+                plan = solve(priv.state, priv.episode)
             except ExpertError as e:  # no plan from here: stop rather than wander
                 self._plans[eid] = (n + 1, [])
                 return PolicyOutput(step=DONE, meta={"replanned": True, "no_plan": str(e)})
@@ -72,17 +73,24 @@ class ExpertPolicy:
 
 
 class ReplayPolicy:
-    """Replays each episode's upstream expert plan, then says ``done``."""
+    """Replays each episode's upstream expert plan, then says ``done``. Privileged: the plan comes in
+    ``AgentInput.privileged.episode`` (any backend: it needs no true state)."""
 
     name = "replay"
+    privileged = True
 
-    def reset(self, episodes: Sequence[Episode]) -> None:
+    def reset(self, episodes: Sequence[EpisodeView]) -> None:
         return None
 
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
         out = []
         for inp in inputs:
-            plan, i = inp.episode.expert_plan, len(inp.history)
+            if inp.privileged is None:
+                out.append(
+                    PolicyOutput(step="", error="replay needs the episode's upstream plan (privileged input)")
+                )
+                continue
+            plan, i = inp.privileged.episode.expert_plan, len(inp.history)
             if not plan:
                 out.append(PolicyOutput(step=DONE, meta={"no_upstream_plan": True}))
             else:
@@ -104,7 +112,7 @@ class RandomPolicy:
         self.seed, self.p_done = int(seed), float(p_done)
         self._rngs: dict[str, random.Random] = {}
 
-    def reset(self, episodes: Sequence[Episode]) -> None:
+    def reset(self, episodes: Sequence[EpisodeView]) -> None:
         for e in episodes:
             self._rngs[e.id] = random.Random(stable_seed(self.seed, e.id))
 
@@ -149,7 +157,7 @@ class ScriptedPolicy:
         self.default = _as_list(responses if self.raw else steps)
         self.by_episode = {k: list(v) for k, v in (by_episode or {}).items()}
 
-    def reset(self, episodes: Sequence[Episode]) -> None:
+    def reset(self, episodes: Sequence[EpisodeView]) -> None:
         return None
 
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:

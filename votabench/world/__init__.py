@@ -22,7 +22,7 @@ Modules, in the order data flows through them:
 State queries for renderers and analysis (all on :class:`WorldState`): ``place_object()`` (the static
 object naming the agent's place, -1 at the start), ``visible_objects()``, ``held`` / ``held_object()``,
 ``contents(r)``, ``parent(i)``, ``label(i)``, ``tags(i)`` (open/closed, on/off, heated, cooled, cleaned),
-``type_of(i)``, ``id_of(i)``, ``visible(i)``, ``last_feedback`` and ``n_steps``.
+``type_of(i)``, ``id_of(i)``, ``visible(i)``, ``last_success`` and ``n_steps``.
 
 The backend over all this is :class:`votabench.backends.symbolic.SymbolicBackend`; the expert planner is
 :func:`votabench.expert.solve`.

@@ -305,7 +305,6 @@ def view_of(state: WorldState, last_step: str | None = None, step_index: int | N
             top.append(i)
     items = _group([Item(state.label(i), _tags(state, i), tuple(_group(inner.get(i, [])))) for i in top])
     extra = (f"+{len(items) - MAX_ITEMS} more objects here",) if len(items) > MAX_ITEMS else ()
-    feedback = state.last_feedback
     return View(
         place=None if place < 0 else Item(state.label(place), state.tags(place)),
         visible=tuple(items[:MAX_ITEMS]),
@@ -318,7 +317,7 @@ def view_of(state: WorldState, last_step: str | None = None, step_index: int | N
         ),
         step_index=state.n_steps if step_index is None else step_index,
         last_step=last_step,
-        last_success=None if last_step is None or not feedback else feedback.startswith("success"),
+        last_success=None if last_step is None else state.last_success,
         extra=extra,
     )
 

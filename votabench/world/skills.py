@@ -64,7 +64,8 @@ class Outcome:
     category: str = "ok"
     reason: str = ""
     exception: bool = False
-    dropped: bool = False  # a put that fell back to dropping the object (reported as success)
+    dropped: bool = False  # put down dropped the held object (no receptacle found first, or the fallback)
+    put_fallback: str | None = None  # the failed put's message when the fallback dropped the object
 
 
 # The reference strips these with str.replace (every occurrence), in this order.
@@ -310,7 +311,14 @@ def _put(state: WorldState, step: ParsedStep) -> Outcome:
     if state.rules.drop_fallback and len(message) > 16:
         _drop(state)  # holding, so the drop succeeds with "" and the step reports success
         return Outcome(
-            True, "", "put down", R, "ok", f"put failed ({reason}); the object was dropped here", dropped=True
+            True,
+            "",
+            "put down",
+            R,
+            "ok",
+            f"put failed ({reason}); the object was dropped here",
+            dropped=True,
+            put_fallback=message,
         )
     return Outcome(False, message, "put down", R, category, reason)
 

@@ -90,7 +90,7 @@ class WorldState:
         "cur_receptacle",
         "heated",
         "held",
-        "last_feedback",
+        "last_success",
         "layout",
         "loc",
         "n_steps",
@@ -112,7 +112,7 @@ class WorldState:
         self.held = -1
         self.cur_receptacle: str | None = None  # raw word of the last `find` (reference put-down target)
         self.sliced_pref = False  # set by any `slice` step: find / pick up then prefer slices
-        self.last_feedback = ""  # the reference repeats it after an exception
+        self.last_success: bool | None = None  # outcome of the last step() (the rendered mark); None before
         self.n_steps = 0  # skill steps executed through step() (the backend's count, not the session's)
 
     # ------------------------------------------------------------------ snapshot
@@ -129,7 +129,7 @@ class WorldState:
             self.held,
             self.cur_receptacle,
             self.sliced_pref,
-            self.last_feedback,
+            self.last_success,
             self.n_steps,
         )
 
@@ -148,7 +148,7 @@ class WorldState:
             self.held,
             self.cur_receptacle,
             self.sliced_pref,
-            self.last_feedback,
+            self.last_success,
             self.n_steps,
         ) = snap
         self.loc = list(loc)
