@@ -71,3 +71,45 @@ def test_step_before_reset_is_a_clear_error():
 def test_bad_observation_mode():
     with pytest.raises(ValueError, match="observation must be"):
         AI2ThorBackend(observation="video")
+
+
+class _Event:
+    def __init__(self, metadata):
+        self.metadata, self.frame = metadata, None
+
+
+class _FakeController:
+    """Just enough of AI2-THOR's answers for the typed StepResult mapping: one faucet, no sink basin."""
+
+    def __init__(self):
+        faucet = {
+            "objectId": "Faucet|+01.00|+01.00|+01.00",
+            "objectType": "Faucet",
+            "name": "Faucet_1",
+            "toggleable": True,
+            "position": {"x": 1.0, "y": 1.0, "z": 1.0},
+            "distance": 0.5,
+            "visible": True,
+        }
+        self.last_event = _Event({"objects": [faucet], "inventoryObjects": [], "lastActionSuccess": True})
+
+    def step(self, action):
+        return self.last_event
+
+
+def test_step_results_are_typed_outcomes(episode):
+    from votabench.backends.ai2thor import _Episode
+    from votabench.backends.base import GoalReport
+
+    be = AI2ThorBackend(controller=_FakeController(), observation="none")
+    be._ep = _Episode(episode=episode, object_words=("faucet",))  # as reset() leaves it
+    r = be.step("jump")
+    assert r.outcome == "invalid" and r.raised and "Unsupported step" in r.message and r.category is None
+    assert r.observation.feedback == ""  # the session builds the feedback
+    r = be.step("turn on the faucet")  # no sink basin in view: ALFRED raises
+    assert r.outcome == "raised" and r.message == "No closest SinkBasin found!"
+    r = be.step("put down the apple")  # nothing found first, nothing held: a failed drop
+    assert r.outcome == "failed" and r.message == "Robot is not holding any object" and not r.dropped
+    report = be.goal_report()
+    assert isinstance(report, GoalReport) and report.satisfied == be.goal_satisfied() is False
+    assert report.failures

@@ -113,3 +113,69 @@ def test_non_text_outputs_are_invalid_not_crashes(episode):
     s.step(episode.expert_plan[0])
     r = s.step(None)
     assert r.record.kind == "invalid" and "NoneType" in r.record.policy_error
+
+
+# ------------------------------------------------------------------ the one feedback rule (issue 12.2)
+def _result(outcome, message="", reason=""):
+    from votabench.backends.base import Observation, StepResult
+
+    return StepResult(outcome, message, Observation("goal", "", ("apple",), 1), reason=reason)
+
+
+@pytest.mark.parametrize(
+    "outcome, message, raised, previous, rules, expected",
+    [
+        ("success", "", False, "failed because X", "reference", "success "),
+        ("failed", "Cannot find Apple", False, "success ", "reference", "failed because Cannot find Apple"),
+        ("invalid", "Unsupported step 'jump'", True, "success ", "reference", "success "),  # stale
+        ("raised", "No closest SinkBasin found!", True, "failed because Y", "reference", "failed because Y"),
+        ("invalid", "Unsupported step 'jump'", True, "", "reference", ""),  # the first output: nothing yet
+        (
+            "invalid",
+            "Unsupported step 'jump'",
+            True,
+            None,
+            "reference",
+            "failed because Unsupported step 'jump'",
+        ),
+        (
+            "raised",
+            "No closest SinkBasin found!",
+            True,
+            "success ",
+            "reference:exception_feedback=error",
+            "failed because No closest SinkBasin found!",
+        ),
+        ("success", "", True, None, "reference:exception_feedback=error", "failed because why"),  # unusable
+    ],
+)
+def test_step_feedback_is_the_one_feedback_rule(outcome, message, raised, previous, rules, expected):
+    from votabench.session import step_feedback
+    from votabench.world.rules import Rules
+
+    r = _result(outcome, message, reason="why")
+    assert step_feedback(r, raised=raised, previous=previous, rules=Rules.resolve(rules)) == expected
+
+
+def test_the_backend_gives_facts_and_the_session_the_feedback(episode):
+    # The backend's own observation has no feedback; the session's has the rule's, stale included.
+    s = new_session(episode)
+    first = s.step(episode.expert_plan[0])
+    raw = s.backend.step("jump")
+    assert raw.outcome == "invalid" and raw.observation.feedback == ""
+    bad = s.step("jump")
+    assert bad.observation.feedback == bad.record.feedback == first.record.feedback == "success "
+    assert bad.record.category == "invalid" and bad.record.message.startswith("Unsupported step")
+
+
+def test_one_output_coercion_for_runner_and_session():
+    from votabench.policies.base import coerce_output
+
+    assert coerce_output("find apple") == PolicyOutput(step="find apple")
+    assert "NoneType" in coerce_output(None).error and coerce_output(None).step == ""
+    out = coerce_output(PolicyOutput(step=7, raw="x"))  # type: ignore[arg-type]
+    assert (out.step, out.raw, out.error) == ("", "x", "step is int, not str")
+    out = coerce_output(PolicyOutput(step="find apple", meta="m", error=ValueError("e")))  # type: ignore[arg-type]
+    assert (out.step, out.meta, out.error) == ("find apple", {}, "ValueError('e')")
+    out = coerce_output(PolicyOutput(step="find apple", raw=b"x"))  # type: ignore[arg-type]
+    assert (out.step, out.raw, out.error) == ("", None, "policy output's raw is bytes, not str")

@@ -327,9 +327,9 @@ class AI2ThorBackend:
             message = self._put(ithor_name(ep.cur_receptacle))
             if len(message) > 16:  # the reference's fallback: a long failure message means drop
                 info["put_fallback"] = message
-                dropped = self._drop()
-                info["dropped"] = not dropped
-                return dropped
+                drop_message = self._drop()
+                info["dropped"] = not drop_message
+                return drop_message
             return message
         if text.startswith("open "):
             return self._open(ithor_name(_strip_verb(text, "open")))
