@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
-from votabench.data.models import Episode
+from votabench.data.models import Episode, Split
 
 if TYPE_CHECKING:
     from votabench.backends.base import Observation
@@ -25,13 +25,13 @@ class EpisodeView:
     """The episode as a non-privileged policy may know it: what the benchmark's prompt could show."""
 
     id: str  # "<trial_id>#<repeat_idx>": a key for per-episode state and seeds
-    split: str
+    split: Split
     task_type: str  # the ALFRED task type, e.g. "pick_heat_then_place_in_recep"
     type_label: str  # the paper's column label, e.g. "Heat & Place"
     scene: int
     room_type: str
     instruction: str
-    instruction_source: str  # "human" | "template"
+    instruction_source: Literal["human", "template"]
 
     @classmethod
     def of(cls, episode: Episode | EpisodeView) -> EpisodeView:
