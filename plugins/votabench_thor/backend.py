@@ -8,9 +8,9 @@ positions, run the trial's ``init_action``. Steps run the reference's skills
 
 Like the symbolic backend, ``step`` executes one skill text and never raises on bad text; the session
 (:class:`votabench.session.EpisodeSession`) detects ``done``, applies the 25-output limit and the stale
-feedback after an exception. ``StepResult.info`` uses the symbolic backend's keys (``category``,
-``reason``, ``skill``, ``target``, ``exception``, ``first_step_exception``, ``dropped``); a failure that
-AI2-THOR decided has category ``simulator`` and THOR's ``errorMessage`` in ``reason``.
+feedback after an exception, and builds the feedback string. ``StepResult`` is the core's typed contract
+(:mod:`votabench.backends.base`); a failure that AI2-THOR decided has category ``simulator`` and THOR's
+``errorMessage`` in ``reason``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from votabench.backends.base import Observation, StepResult
+from votabench.backends.base import GoalReport, Observation, StepOutcome, StepResult
 from votabench.world.facts import prompt_object_words
 from votabench.world.rules import Rules
 from votabench_thor.controller import ControllerFactory, ThorSession, thor_controller_factory
@@ -87,23 +87,30 @@ class AI2ThorBackend:
         self._steps += 1
         self._history.append(skill_text)
         out = self.skills.execute(skill_text)
-        feedback = "success " if out.success else f"failed because {out.message}"
-        info = {
-            "category": out.category,
-            "reason": out.reason,
-            "skill": out.skill,
-            "target": out.target,
-            "exception": out.exception,
-            "first_step_exception": out.exception and self._steps == 1,
-            "dropped": out.dropped,
-        }
-        return StepResult(out.success, out.message, feedback, self._observation(feedback), info)
+        outcome: StepOutcome = (
+            "success"
+            if out.success
+            else ("invalid" if out.category == "invalid" else "raised")
+            if out.exception
+            else "failed"
+        )
+        return StepResult(
+            outcome=outcome,
+            message=out.message,
+            observation=self._observation(""),  # the session sets the feedback
+            reason=out.reason,
+            category=out.category,  # type: ignore[arg-type]  # skills' categories are base.Category
+            skill=out.skill,
+            target=out.target,
+            dropped=out.dropped,
+            put_fallback=out.put_fallback,
+        )
 
     def goal_satisfied(self) -> bool:
-        return bool(self.goal_report()["success"])
+        return self.goal_report().satisfied
 
-    def goal_report(self) -> dict[str, Any]:
-        """The goal conditions on the current THOR state: ``{"success", "conditions", "failed"}``."""
+    def goal_report(self) -> GoalReport:
+        """The goal conditions on the current THOR state."""
         return goal_report(self._require(), self.session.metadata, self.session.marks.as_dict())
 
     def describe(self) -> str:

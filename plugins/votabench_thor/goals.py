@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Set
 from typing import TYPE_CHECKING, Any
 
+from votabench.backends.base import GoalCondition, GoalReport
 from votabench.world.goals import Goal, goal_flags, goal_for
 
 if TYPE_CHECKING:
@@ -79,14 +80,7 @@ def thor_goal(
     return goal_for(episode, view), view
 
 
-def goal_report(
-    episode: Episode, metadata: Mapping[str, Any], marks: Mapping[str, Set[str]]
-) -> dict[str, Any]:
-    """``{"success", "conditions": [{"condition", "ok"}], "failed": [...]}``, as the symbolic backend's."""
+def goal_report(episode: Episode, metadata: Mapping[str, Any], marks: Mapping[str, Set[str]]) -> GoalReport:
+    """Which goal conditions hold, in the core's one shape (as the symbolic backend reports them)."""
     goal, view = thor_goal(episode, metadata, marks)
-    conds = goal.report(view)
-    return {
-        "success": all(c["ok"] for c in conds),
-        "conditions": conds,
-        "failed": [c["condition"] for c in conds if not c["ok"]],
-    }
+    return GoalReport(tuple(GoalCondition(c.surface(), c.verify(view)) for c in goal.conditions))

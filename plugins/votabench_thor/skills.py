@@ -244,7 +244,7 @@ class ThorSkills:
             out = self._drop_outcome("put down", R, dropped=True)
             if out.success:
                 reason = f"put failed ({failed.reason}); the object was dropped here"
-                return Outcome(True, "", "put down", R, "ok", reason, dropped=True)
+                return Outcome(True, "", "put down", R, "ok", reason, dropped=True, put_fallback=message)
             return out
         return failed
 

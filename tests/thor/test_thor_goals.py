@@ -61,8 +61,8 @@ def test_a_plan_that_skips_the_heating_fails_on_both_for_the_same_conditions(tmp
     for step in plan:
         sym.step(step), thor.step(step)
     assert not sym.goal_satisfied() and not thor.goal_satisfied()
-    assert thor.goal_report()["failed"] == sym.goal_report()["failed"]
-    assert [c for c in thor.goal_report()["failed"] if "heated" in c] == thor.goal_report()["failed"]
+    assert thor.goal_report().failures == sym.goal_report().failures
+    assert [c for c in thor.goal_report().failures if "heated" in c] == list(thor.goal_report().failures)
 
 
 def test_the_goal_is_the_core_goal_rebuilt_over_the_current_metadata(tmp_path):
@@ -103,11 +103,11 @@ def test_substring_matching_and_direct_containment():
     }
     ep = _episode("pick_and_place_simple", object="Knife", parent="CounterTop")
     rep = goal_report(ep, md, {})
-    assert rep["success"]  # the butter knife counts as a knife (§E.1)
+    assert rep.satisfied  # the butter knife counts as a knife (§E.1)
     md["objects"][0]["receptacleObjectIds"] = ["Plate|1"]  # the knife on the plate: THOR lists it directly
-    assert not goal_report(ep, md, {})["success"]
+    assert not goal_report(ep, md, {}).satisfied
     md["objects"][0]["receptacleObjectIds"] = ["Plate|1", "Knife|1"]  # a THOR that lists nested contents
-    assert goal_report(ep, md, {})["success"]
+    assert goal_report(ep, md, {}).satisfied
 
 
 def test_sticky_sets_and_the_same_object():
@@ -121,8 +121,8 @@ def test_sticky_sets_and_the_same_object():
     }
     ep = _episode("pick_cool_then_place_in_recep", object="Apple", parent="CounterTop")
     rep = goal_report(ep, md, {"cooled": {"Apple|2"}})
-    assert [c["ok"] for c in rep["conditions"]] == [True, True, False]  # in, cooled, not the same one
-    assert goal_report(ep, md, {"cooled": {"Apple|1"}})["success"]
+    assert [c.satisfied for c in rep.conditions] == [True, True, False]  # in, cooled, not the same one
+    assert goal_report(ep, md, {"cooled": {"Apple|1"}}).satisfied
     with pytest.raises(ValueError, match="unknown sticky sets"):
         ThorGoalView(md, {"frozen": set()})
 
@@ -134,12 +134,12 @@ def test_movable_receptacle_held_in_hand_has_no_parent():
         _o("Watch|1", pickupable=True),
     ]
     ep = _episode("pick_and_place_with_movable_recep", object="Watch", mrecep="Bowl", parent="DiningTable")
-    assert goal_report(ep, {"objects": objs}, {})["success"]
+    assert goal_report(ep, {"objects": objs}, {}).satisfied
     goal, _ = thor_goal(ep, {"objects": objs}, {})
     assert any(isinstance(c, StackedIn) for c in goal.conditions)
     held = {"objects": objs, "inventoryObjects": [{"objectId": "Bowl|1", "objectType": "Bowl"}]}
     rep = goal_report(ep, held, {})
-    assert rep["failed"] == ["one bowl holds a watch and is in a dining table"]
+    assert list(rep.failures) == ["one bowl holds a watch and is in a dining table"]
 
 
 def test_lamp_must_be_on_and_visible_and_the_object_held():
@@ -147,12 +147,12 @@ def test_lamp_must_be_on_and_visible_and_the_object_held():
     objs = [lamp, _o("Book|1", pickupable=True)]
     ep = _episode("look_at_obj_in_light", object="Book", toggle="DeskLamp")
     held = [{"objectId": "Book|1", "objectType": "Book"}]
-    assert goal_report(ep, {"objects": objs, "inventoryObjects": held}, {})["failed"] == [
+    assert list(goal_report(ep, {"objects": objs, "inventoryObjects": held}, {}).failures) == [
         "a desk lamp is on and visible"
     ]
     lamp["visible"] = True
-    assert goal_report(ep, {"objects": objs, "inventoryObjects": held}, {})["success"]
-    assert not goal_report(ep, {"objects": objs, "inventoryObjects": []}, {})["success"]
+    assert goal_report(ep, {"objects": objs, "inventoryObjects": held}, {}).satisfied
+    assert not goal_report(ep, {"objects": objs, "inventoryObjects": []}, {}).satisfied
     goal, view = thor_goal(ep, {"objects": objs}, {})
     (lamps,) = [c for c in goal.conditions if isinstance(c, LampOnVisible)]
     assert [view.ids[i] for i in lamps.lamps] == ["DeskLamp|1"]

@@ -35,6 +35,14 @@ def sent(fake, since=0):
 
 
 # -------------------------------------------------------------------------------------------- restore
+def feedback(r) -> str:
+    """The feedback the session shows after this result (the backend builds none)."""
+    from votabench.session import step_feedback
+    from votabench.world.rules import Rules
+
+    return step_feedback(r, raised=r.raised, previous=None, rules=Rules.resolve("reference"))
+
+
 def test_reset_restores_the_trial_and_takes_the_object_list_before_the_restore(kitchen):
     backend, fake, _ = kitchen
     names = sent(fake)
@@ -74,7 +82,7 @@ def test_find_teleports_in_front_of_the_fridge_facing_it(kitchen):
     backend, fake, _ = kitchen
     start = len(fake.actions)
     (r,) = run(backend, "find a fridge")
-    assert r.success and r.message == "" and r.feedback == "success "
+    assert r.success and r.message == "" and feedback(r) == "success "
     (tp,) = [a for a in fake.actions[start:] if a["action"] == "TeleportFull"]
     assert tp["y"] == 0.9
     dx, dz = 2.0 - tp["x"], 0.0 - tp["z"]
@@ -97,19 +105,19 @@ def test_find_does_not_move_when_the_target_is_visible_and_close(kitchen):
 def test_find_unknown_object_and_cannot_move(kitchen):
     backend, fake, _ = kitchen
     (r,) = run(backend, "find a banana")
-    assert (r.success, r.message, r.feedback) == (
+    assert (r.success, r.message, feedback(r)) == (
         False,
         "Cannot find Banana",
         "failed because Cannot find Banana",
     )
-    assert r.info["category"] == "unknown_object"
+    assert r.category == "unknown_object"
     # `find` strips only "find a ", "find an " and "find " (§C.3): "the" stays part of the name
     assert run(backend, "find the fridge")[0].message == "Cannot find TheFridge"
     fake.blocked = set(fake.scenes["FloorPlan1"].reachable)  # something now stands on every position
     start = len(fake.actions)
     (r,) = run(backend, "find a fridge")
-    assert r.message == "Cannot move to Fridge" and r.info["category"] == "simulator"
-    assert "not a reachable position" in r.info["reason"]
+    assert r.message == "Cannot move to Fridge" and r.category == "simulator"
+    assert "not a reachable position" in r.reason
     assert 10 <= sent(fake, start).count("TeleportFull") <= 20  # the door test skips some of the 20
 
 
@@ -123,12 +131,12 @@ def test_pick_up_messages(kitchen):
     assert sent(fake, start) == ["PickupObject"]  # attempted anyway (§D.2)
     r1, r2, r3 = run(backend, "open the fridge", "pick up the egg", "pick up the fridge")
     assert r1.success and r2.success and obj(backend, "Egg")["isPickedUp"]
-    assert r3.message == "Cannot find Fridge to pick up" and r3.info["category"] == "affordance"
+    assert r3.message == "Cannot find Fridge to pick up" and r3.category == "affordance"
     run(backend, "find a counter top")
     (r,) = run(backend, "pick up the apple")
-    assert r.message == "Robot is currently holding Egg" and r.info["category"] == "dependency"
+    assert r.message == "Robot is currently holding Egg" and r.category == "dependency"
     (r,) = run(backend, "pick up the banana")
-    assert r.message == "Cannot find Banana to pick up" and r.info["category"] == "unknown_object"
+    assert r.message == "Cannot find Banana to pick up" and r.category == "unknown_object"
 
 
 def test_pick_up_something_out_of_reach_on_the_floor(kitchen):
@@ -138,7 +146,7 @@ def test_pick_up_something_out_of_reach_on_the_floor(kitchen):
     run(backend, "find a fridge")
     (r,) = run(backend, "pick up the knife")
     assert r.message == "Robot is not holding any object"  # THOR refused; no receptacle to name
-    assert "not visible" in r.info["reason"]
+    assert "not visible" in r.reason
 
 
 # ------------------------------------------------------------------------------------------- put down
@@ -152,14 +160,14 @@ def test_put_down_into_the_last_found_receptacle_keeps_it_through_open(kitchen):
         "open the fridge",
         "put down the X",  # the named object is ignored: the held one goes in
     )
-    assert all(r.success for r in rs) and not rs[-1].info["dropped"]
+    assert all(r.success for r in rs) and not rs[-1].dropped
     assert "Apple|+00.00|+00.90|+02.00" in obj(backend, "Fridge")["receptacleObjectIds"]
 
 
 def test_put_down_without_a_find_right_before_drops_where_the_agent_stands(kitchen):
     backend, _, _ = kitchen
     rs = run(backend, "find a counter top", "pick up the apple", "put down the apple")
-    assert rs[-1].success and rs[-1].info["dropped"]
+    assert rs[-1].success and rs[-1].dropped
     apple = obj(backend, "Apple")
     assert apple["parentReceptacles"] is None and apple["position"]["y"] == 0.0
 
@@ -169,8 +177,8 @@ def test_failed_put_with_a_long_name_is_dropped_and_reported_as_success(kitchen)
     run(backend, "find a counter top", "pick up the apple", "find a fridge")
     start = len(fake.actions)
     (r,) = run(backend, "put down the apple")  # the fridge is closed: THOR rejects every PutObject
-    assert (r.success, r.message, r.feedback) == (True, "", "success ")
-    assert r.info["dropped"] and "is closed" in r.info["reason"]
+    assert (r.success, r.message, feedback(r)) == (True, "", "success ")
+    assert r.dropped and "is closed" in r.reason
     # 2 x 7 x 2 retries: one fridge, no 5-part instance, so one PutObject per perturbation in round 1
     # and none in round 2 (it excludes the fridge just tried); the perturbations come before each.
     expected: list[str] = []
@@ -202,13 +210,13 @@ def test_put_after_a_failed_find_names_the_missing_receptacle(kitchen):
     r1, r2 = run(backend, "find a cup", "put down the apple")  # no cup: "Cannot find Cup" (15 characters)
     assert r1.message == "Cannot find Cup" and (r2.success, r2.message) == (False, "Cannot find Cup")
     r1, r2 = run(backend, "find a banana", "put down the apple")  # 18 characters: dropped, "success"
-    assert r2.success and r2.info["dropped"]
+    assert r2.success and r2.dropped
 
 
 def test_put_into_the_sink_goes_to_its_basin(kitchen):
     backend, _, _ = kitchen
     rs = run(backend, "find a counter top", "pick up the apple", "find a sink", "put down the apple")
-    assert all(r.success for r in rs) and not rs[-1].info["dropped"]
+    assert all(r.success for r in rs) and not rs[-1].dropped
     assert obj(backend, "Apple")["parentReceptacles"] == ["Sink|+00.00|+00.90|-02.00|SinkBasin"]
 
 
@@ -231,7 +239,7 @@ def test_put_with_an_empty_hand(kitchen):
     run(backend, "find a fridge", "open the fridge")
     (r,) = run(backend, "put down the apple")
     assert (r.success, r.message) == (False, "Robot is not holding any object")
-    assert r.info["category"] == "dependency"
+    assert r.category == "dependency"
 
 
 # ----------------------------------------------------------------------------------------- open/close
@@ -243,7 +251,7 @@ def test_open_close_messages_and_retries(kitchen):
     assert run(backend, "open the fridge")[0].success and obj(backend, "Fridge")["isOpen"]
     start = len(fake.actions)
     (r,) = run(backend, "open the fridge")  # already open: THOR refuses all 4 tries
-    assert r.message == "Open action failed" and "already open" in r.info["reason"]
+    assert r.message == "Open action failed" and "already open" in r.reason
     expected: list[str] = []
     for moves in OPEN_RETRY_MOVES:
         expected += ["OpenObject", *moves]
@@ -292,7 +300,7 @@ def test_microwave_heats_its_contents_when_turned_on(kitchen):
     assert backend.session.marks.heated == {"Apple|+00.00|+00.90|+02.00"}
     assert run(backend, "turn off the microwave")[0].message == "Turn off action failed"
     (r,) = run(backend, "turn on the apple")
-    assert r.message == "Cannot find Apple to turn on" and r.info["category"] == "affordance"
+    assert r.message == "Cannot find Apple to turn on" and r.category == "affordance"
     assert run(backend, "turn off the banana")[0].message == "Cannot find Banana to turn off"
 
 
@@ -316,10 +324,10 @@ def test_faucet_cleans_the_basin_contents_and_washes_them(kitchen):
 def test_faucet_without_a_visible_basin_is_the_reference_exception(tmp_path):
     backend, _, episode = mini_backend(tmp_path, basin=False)
     (r,) = run(backend, "turn on the faucet")  # not in view from the start: THOR refuses first
-    assert r.message == "Turn on action failed" and not r.info["exception"]
+    assert r.message == "Turn on action failed" and not r.raised
     run(backend, "find a faucet")
     (r,) = run(backend, "turn on the faucet")
-    assert r.message == "No closest SinkBasin found!" and r.info["exception"]
+    assert r.message == "No closest SinkBasin found!" and r.raised
     assert obj(backend, "Faucet")["isToggled"] and backend.session.marks.cleaned == set()
     # the session repeats the previous feedback after the reference's exception (§B.3)
     session = EpisodeSession(backend, episode)
@@ -349,7 +357,7 @@ def test_the_knife_rule_is_checked_before_thor(tmp_path):
     run(backend, "find a counter top")
     start = len(fake.actions)
     (r,) = run(backend, "slice the tomato")
-    assert r.message == "Slice action failed" and r.info["reason"] == "slicing needs a knife in hand"
+    assert r.message == "Slice action failed" and r.reason == "slicing needs a knife in hand"
     assert "SliceObject" not in sent(fake, start)
     assert all(r.success for r in run(backend, "pick up the knife", "slice the tomato"))
 
@@ -358,7 +366,7 @@ def test_a_thor_that_needs_a_knife_refuses(tmp_path):
     backend, _, _ = mini_backend(tmp_path, slice_requires_knife=True)
     run(backend, "find a counter top")
     (r,) = run(backend, "slice the apple")
-    assert r.message == "Slice action failed" and "knife" in r.info["reason"]
+    assert r.message == "Slice action failed" and "knife" in r.reason
     assert all(r.success for r in run(backend, "pick up the knife", "slice the apple"))
 
 
@@ -368,7 +376,7 @@ def test_unsupported_steps_are_the_reference_assertion(kitchen):
     run(backend, "find a counter top")
     (r,) = run(backend, "dance with the apple")
     assert r.message.startswith("Unsupported step 'dance with the apple'")
-    assert r.info["category"] == "invalid" and r.info["exception"]
+    assert r.category == "invalid" and r.raised
     (r,) = run(backend, "put down the apple")  # the invalid step reset cur_receptacle: put down drops
     assert r.message == "Robot is not holding any object"
 
@@ -376,7 +384,7 @@ def test_unsupported_steps_are_the_reference_assertion(kitchen):
 def test_first_step_exception_and_observations(tmp_path):
     backend, _, _ = mini_backend(tmp_path)
     (r,) = run(backend, "")
-    assert r.info["first_step_exception"] and r.observation.step_index == 1
+    assert r.raised and r.outcome == "invalid" and r.observation.step_index == 1
     image_backend, _, _ = mini_backend(tmp_path / "img")
     image_backend.observation_mode = "both"
     r = image_backend.step("find a counter top")
