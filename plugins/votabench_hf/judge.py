@@ -48,7 +48,7 @@ class HFJudge:
         prompts = [
             self.lm.render(
                 build_judge_prompt(r.episode.instruction, r.history, r.step, r.feedback, r.state_text,
-                                   template=self.template),
+                                   template=self.template, world="text" if im is None else "image"),
                 im,
             )
             for r, im in zip(requests, images, strict=True)

@@ -64,6 +64,7 @@ class OpenAIJudge:
             req.feedback,
             req.state_text,
             template=self.template,
+            world="image" if (req.image is not None and self.send_image) else "text",
         )
 
     def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:

@@ -22,17 +22,6 @@ from votabench_treesearch.tree import Candidate, Node, PathStep, SearchResult, n
 
 _REASONING = re.compile(r"Reasoning:\s*(.*?)(?=\n\s*Action:|\Z)", re.S | re.I)
 
-# Our wording of the paper's state-prediction prompt: current state and step in, both states out.
-STATE_PROMPT = (
-    "You are shown the current state of a household scene and a step the robot is about to take. "
-    "First describe the current state, then predict the state after the step has been executed.\n\n"
-    "{observation}"
-    "### Step: {step}\n\n"
-    "Answer in the format:\n"
-    "Current State: <the current state>\n"
-    "Next State: <the state after the step>"
-)
-
 
 @dataclass
 class EpisodeRows:
@@ -49,14 +38,16 @@ def reasoning_of(cand: Candidate) -> str:
     return " ".join(m.group(1).split()) if m else ""
 
 
-def response_text(cand: Candidate) -> str | None:
+def response_text(cand: Candidate, reasoning: bool = True) -> str | None:
     """The candidate as a Reasoning/Action/Object answer whose Action/Object are the step it executed.
 
     Rebuilt from the step (not the raw text), so the row never disagrees with what was executed; an
     unparsable output keeps its raw text (a useful rejected answer); None when there is nothing to show.
+    ``reasoning=False`` (a prompt that asks for no reasoning line): ``Action:`` / ``Object:`` only.
     """
     if cand.step.strip():
-        return format_response(reasoning_of(cand), cand.step)
+        text = format_response(reasoning_of(cand), cand.step)
+        return text if reasoning else text.split("\n", 1)[1]
     raw = (cand.raw or "").strip()
     return raw or None
 
@@ -64,21 +55,37 @@ def response_text(cand: Candidate) -> str | None:
 def sft_prompt(node: Node, episode: Any) -> str:
     """The SFT-mode planner prompt at ``node``: exactly what an SFT-mode policy is shown there.
 
-    The state reaches the model as the node's image (``observation="image"``), as in the paper; the
-    planner prompts carry no state text, so a text-only collection teaches from the history alone.
+    With ``observation="image"`` the state reaches the model as the node's image, as in the paper;
+    with ``text`` (or ``both``) the text-world template shows the observation text instead (the same
+    choice :class:`~votabench.policies.prompts.PromptBuilder` makes for a policy).
     """
     from votabench.policies.prompts import build_prompt
 
     obs = node.observation
     return build_prompt(
-        "sft", obs.instruction or episode.instruction, list(node.history), list(obs.object_words)
+        "sft",
+        obs.instruction or episode.instruction,
+        list(node.history),
+        list(obs.object_words),
+        visible=obs.visible_text,
+    )
+
+
+def sft_reasoning(node: Node) -> bool:
+    """Whether the SFT template at ``node`` asks for a reasoning line (the text-world one does not)."""
+    from votabench.policies.prompts import builtin_template, wants_reasoning
+
+    return wants_reasoning(
+        builtin_template("sft", "text" if node.observation.visible_text is not None else "image")
     )
 
 
 def state_prompt(node: Node, step: str) -> str:
-    obs = node.observation
-    seen = f"### Observation: {obs.visible_text}\n\n" if obs.visible_text else ""
-    return STATE_PROMPT.format(observation=seen, step=step)
+    """The state-prediction prompt: the chosen step and, in the text world, the current state's text."""
+    from votabench.policies.prompts import build_state_prompt
+
+    text = node.observation.visible_text
+    return build_state_prompt(step, node.state_text if text is not None else None)
 
 
 def state_answer(current: str, nxt: str) -> str:
@@ -124,14 +131,15 @@ def build_rows(result: SearchResult, cfg: SearchConfig, judge_name: str, policy_
             rows.images[rel] = _png(img)
             images = [rel]
         prompt = user_turn(sft_prompt(node, ep), n_images=len(images))
-        chosen_text = response_text(chosen)
+        reasoning = sft_reasoning(node)
+        chosen_text = response_text(chosen, reasoning)
         assert chosen_text is not None  # a path step executed, so it has a step text
         meta = {**common, "node": node.id, "chosen_step": chosen.step, "chosen_score": chosen.r_total}
         rows.sft.append(sft_row(ep.id, t, prompt, chosen_text, images=images, **common, node=node.id))
 
         seen_answers = {chosen_text}
         for c in _rejected_actions(ps, cfg):
-            text = response_text(c)
+            text = response_text(c, reasoning)
             if text is None or text in seen_answers:
                 continue
             seen_answers.add(text)

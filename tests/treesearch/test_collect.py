@@ -128,8 +128,17 @@ def test_sft_prompt_is_the_planner_prompt(collection: Path) -> None:
     obs = b.reset(ep, 0)
     from votabench.policies.base import HistoryItem
 
-    hist = [HistoryItem(step=s, feedback=b.step(s).feedback) for s in path[: row["step"]]]
-    assert message_text(row["messages"][:-1]) == build_prompt("sft", ep.instruction, hist, obs.object_words)
+    hist = []
+    for s in path[: row["step"]]:
+        res = b.step(s)
+        hist.append(HistoryItem(step=s, feedback=res.feedback))
+        obs = res.observation
+    # The default text observation: the text-world SFT prompt, with the observation text of the node.
+    expected = build_prompt("sft", ep.instruction, hist, obs.object_words, visible=obs.visible_text)
+    assert message_text(row["messages"][:-1]) == expected
+    assert f"### Observation: {obs.visible_text}" in expected
+    # Its answer format has no reasoning line, and neither have the rows' answers.
+    assert message_text(row["messages"][-1:]).startswith("Action: ")
 
 
 def test_llamafactory_export(collection: Path) -> None:

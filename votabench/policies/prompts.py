@@ -8,6 +8,14 @@ holding the latest image and this text. Modes:
 * ``icl``: the same with 5 worked example plans, made by the project's expert on train episodes.
 * ``sft``: the short format of the paper's appendix (``### Goal``, ``### Previous Steps``, lists, format).
 
+Each mode has two built-in wordings, one per *world*: ``image`` (the scene is the image, as the
+reference shows it) and ``text`` (the observation text stands where a VLM sees the image). A builder
+with no explicit template picks the world per input: ``text`` whenever the observation carries text
+(``--observation text`` or ``both``), ``image`` otherwise, and records which in ``prompt_template``.
+The text-world ``sft`` template is compact on purpose (goal, the last :data:`RECENT_STEPS` outputs, the
+observation, and an ``Action:`` / ``Object:`` answer without a reasoning line): it is the format of the
+small models trained from scratch on collected rows (docs/method.md), where every token costs compute.
+
 Templates are text files with placeholders, replaced by name (any other text, braces included, is kept):
 
 ``{goal}``      the episode's instruction
@@ -16,8 +24,10 @@ Templates are text files with placeholders, replaced by name (any other text, br
 ``{objects}``   the scene's Object List as a Python list, e.g. ``['apple', 'bowl']``
 ``{examples}``  the worked example plans (used by the ``icl`` template)
 ``{step_number}``  the 1-based number of the step being planned
-``{visible}``   the observation's text of what is visible (``--observation text|both``; not used by the
-                built-in templates, which, like the reference, show the scene as an image only)
+``{visible}``   the observation's text of what is visible (``--observation text|both``; used by the
+                text-world built-in templates, where the image-world ones show the scene as an image)
+``{recent}``    the last :data:`RECENT_STEPS` outputs, one per line: ``#{i} {step}: {feedback}``
+                (``none`` before the first step; used by the compact text-world ``sft`` template)
 
 Pass ``template=PATH`` (``--policy-arg template=PATH``) to use another wording; ``mode`` still decides the
 history line format and whether example plans are built. Judge templates use ``{goal}``, ``{history}``,
@@ -55,17 +65,23 @@ ACTIONS: tuple[str, ...] = (
 )
 
 Mode = Literal["zero-shot", "icl", "sft"]
+World = Literal["image", "text"]
+WORLDS: tuple[World, ...] = ("image", "text")
 MODES: tuple[Mode, ...] = ("zero-shot", "icl", "sft")
 _MODE_ALIASES = {
     **dict.fromkeys(("zero-shot", "zero_shot", "zeroshot", "zs"), "zero-shot"),
     **dict.fromkeys(("icl", "few-shot", "5-shot"), "icl"),
     "sft": "sft",
 }
-_TEMPLATE_FILES = {"zero-shot": "zero_shot.txt", "icl": "icl.txt", "sft": "sft.txt", "judge": "judge.txt"}
-PLANNER_PLACEHOLDERS = ("goal", "history", "actions", "objects", "examples", "step_number", "visible")
+_TEMPLATE_FILES = {"zero-shot": "zero_shot", "icl": "icl", "sft": "sft", "judge": "judge", "state": "state"}
+PLANNER_PLACEHOLDERS = (
+    "goal", "history", "actions", "objects", "examples", "step_number", "visible", "recent",
+)  # fmt: skip
 JUDGE_PLACEHOLDERS = ("goal", "history", "step", "result", "state", "examples")
+STATE_PLACEHOLDERS = ("state", "step")
 NO_HISTORY = "(no steps yet)"
 N_ICL_EXAMPLES = 5
+RECENT_STEPS = 4  # outputs shown by ``{recent}``: the text-world state says the rest (what is held, where)
 
 
 class PromptError(VotabenchError, ValueError):
@@ -80,12 +96,25 @@ def normalize_mode(mode: str) -> Mode:
 
 
 # ------------------------------------------------------------------------------------------ templates
-def builtin_template(name: str) -> str:
-    """The text of a shipped template: ``zero-shot``, ``icl``, ``sft`` or ``judge``."""
-    key = name if name == "judge" else normalize_mode(name)
-    return (
-        resources.files("votabench.policies").joinpath("templates", _TEMPLATE_FILES[key]).read_text("utf-8")
-    )
+def check_world(world: str) -> World:
+    if world not in WORLDS:
+        raise PromptError(f"unknown prompt world {world!r}; use one of {', '.join(WORLDS)}")
+    return world  # type: ignore[return-value]
+
+
+def template_name(name: str, world: str = "image") -> str:
+    """The name a built-in template is recorded under: ``sft`` (image world), ``sft-text`` (text world)."""
+    key = name if name in ("judge", "state") else normalize_mode(name)
+    return key if check_world(world) == "image" else f"{key}-text"
+
+
+@cache
+def builtin_template(name: str, world: str = "image") -> str:
+    """The text of a shipped template: ``zero-shot``, ``icl``, ``sft``, ``judge`` or ``state`` (the
+    collector's state-prediction prompt), in the ``image`` or the ``text`` world."""
+    key = name if name in ("judge", "state") else normalize_mode(name)
+    file = _TEMPLATE_FILES[key] + ("_text" if check_world(world) == "text" else "") + ".txt"
+    return resources.files("votabench.policies").joinpath("templates", file).read_text("utf-8")
 
 
 def load_template(template: str | Path, placeholders: Sequence[str] = PLANNER_PLACEHOLDERS) -> str:
@@ -141,6 +170,13 @@ def format_history(history: Sequence[HistoryItem], mode: str = "zero-shot", empt
     if not lines:
         return (NO_HISTORY if m != "sft" else "") if empty is None else empty
     return "\n".join(lines)
+
+
+def format_recent(history: Sequence[HistoryItem], n: int = RECENT_STEPS) -> str:
+    """The last ``n`` outputs, ``#{i} {step}: {feedback}`` per line (``i`` counts from the episode start)."""
+    start = max(0, len(history) - n)
+    lines = [f"#{i + 1} {h.step}: {h.feedback.strip()}" for i, h in enumerate(history[start:], start)]
+    return "\n".join(lines) if lines else "none"
 
 
 @dataclass(frozen=True)
@@ -212,17 +248,22 @@ def build_prompt(
     template: str | None = None,
     examples: Sequence[ExamplePlan] | None = None,
     visible: str | None = None,
+    world: str | None = None,
 ) -> str:
     """The text prompt for the next step (the image, if any, goes in the same user message).
 
-    ``template`` is a template's TEXT (see :func:`load_template`); default: the mode's built-in one.
+    ``template`` is a template's TEXT (see :func:`load_template`); default: the mode's built-in one of
+    ``world``, which defaults to ``text`` when ``visible`` is given and ``image`` otherwise.
     ``examples`` are the ICL plans; default: :func:`icl_examples` when the template uses ``{examples}``.
     """
     m = normalize_mode(mode)
-    text = template if template is not None else builtin_template(m)
+    if template is None:
+        template = builtin_template(m, world or ("text" if visible is not None else "image"))
+    text = template
     values = {
         "goal": episode_instruction.strip(),
         "history": format_history(history, m),
+        "recent": format_recent(history),
         "actions": format_list(ACTIONS),
         "objects": format_list(object_words),
         "step_number": str(len(history) + 1),
@@ -234,37 +275,65 @@ def build_prompt(
 
 
 class PromptBuilder:
-    """A policy's prompt settings, resolved once: mode, template text and (for ICL) the example plans."""
+    """A policy's prompt settings, resolved once: mode, template text and (for ICL) the example plans.
 
-    def __init__(self, mode: str = "icl", template: str | Path | None = None, icl_seed: int = 0) -> None:
+    With no ``template``, the world is ``world`` if given, else chosen per input: ``text`` when the
+    observation has text (``--observation text|both``), ``image`` otherwise. ``describe()`` reports the
+    template of the latest call (a run's inputs all come from one observation mode).
+    """
+
+    def __init__(
+        self,
+        mode: str = "icl",
+        template: str | Path | None = None,
+        icl_seed: int = 0,
+        world: str | None = None,
+    ) -> None:
         self.mode: Mode = normalize_mode(mode)
-        self.template = load_template(template) if template is not None else builtin_template(self.mode)
+        self.world: World | None = None if world is None else check_world(world)
+        self.custom = template is not None
+        self.template = (
+            load_template(template) if template is not None else builtin_template(self.mode, world or "image")
+        )
         self.icl_seed = icl_seed
         self._examples: tuple[ExamplePlan, ...] | None = None
         self.hash = template_hash(self.template)
+        self.template_name = "custom" if self.custom else template_name(self.mode, world or "image")
+        self._last: tuple[str, str] = (self.template_name, self.hash)
+
+    def template_for(self, inp: AgentInput) -> tuple[str, str]:
+        """(name, text) of the template that ``inp`` gets."""
+        if self.custom:
+            return self.template_name, self.template
+        world = self.world or ("text" if inp.observation.visible_text is not None else "image")
+        return template_name(self.mode, world), builtin_template(self.mode, world)
 
     @property
     def examples(self) -> tuple[ExamplePlan, ...]:
         if self._examples is None:
-            self._examples = (
-                icl_examples(N_ICL_EXAMPLES, self.icl_seed) if "{examples}" in self.template else ()
+            uses = "{examples}" in self.template or (
+                not self.custom and "{examples}" in builtin_template(self.mode, "text")
             )
+            self._examples = icl_examples(N_ICL_EXAMPLES, self.icl_seed) if uses else ()
         return self._examples
 
     def __call__(self, inp: AgentInput) -> str:
+        name, text = self.template_for(inp)
+        self._last = (name, self.hash if self.custom else template_hash(text))
         return build_prompt(
             self.mode,
             inp.observation.instruction or inp.episode.instruction,
             inp.history,
             inp.observation.object_words,
-            template=self.template,
-            examples=self.examples,
+            template=text,
+            examples=self.examples if "{examples}" in text else (),
             visible=inp.observation.visible_text,
         )
 
     def describe(self) -> dict[str, str]:
-        """What to record in a run's metadata."""
-        return {"prompt_mode": self.mode, "prompt_template_sha256": self.hash}
+        """What to record in a run's metadata: the mode, and the name and hash of the template last used."""
+        name, sha = self._last
+        return {"prompt_mode": self.mode, "prompt_template": name, "prompt_template_sha256": sha}
 
 
 # ------------------------------------------------------------------------------------------ retries
@@ -299,9 +368,13 @@ def build_judge_prompt(
     *,
     template: str | None = None,
     examples: str = "",
+    world: str = "image",
 ) -> str:
-    """The goal-progress rating prompt (1-5) for one candidate step; the resulting image goes beside it."""
-    text = template if template is not None else builtin_template("judge")
+    """The goal-progress rating prompt (1-5) for one candidate step; the resulting image goes beside it.
+
+    ``world="text"`` picks the built-in wording for a judge that reads the state text instead of an image.
+    """
+    text = template if template is not None else builtin_template("judge", world)
     values = {
         "goal": goal.strip(),
         "history": format_history(history, "zero-shot"),
@@ -311,3 +384,17 @@ def build_judge_prompt(
         "examples": f"\n{examples.strip()}\n" if examples.strip() else "",
     }
     return fill(text, values)
+
+
+# ------------------------------------------------------------------------------------------ state
+def build_state_prompt(step: str, state: str | None = None, *, template: str | None = None) -> str:
+    """The collector's state-prediction prompt: the step to take and, in the text world, the current
+    state's text (``state``); in the image world the image of the state goes beside it instead."""
+    world = "text" if state is not None else "image"
+    text = template if template is not None else builtin_template("state", world)
+    return fill(text, {"step": step, "state": (state or "").strip()})
+
+
+def wants_reasoning(template: str) -> bool:
+    """Whether a planner template asks for a ``Reasoning:`` line (training answers then carry one)."""
+    return "Reasoning:" in template
