@@ -21,6 +21,9 @@ def register(app: typer.Typer) -> None:
         ),
         out: Path = typer.Option(..., "--out", help="directory to write the checkpoint to"),
         seed: int = typer.Option(0, help="seed of the random weights"),
+        size: str = typer.Option(
+            "tiny", help="tiny (tests), small (~1 M), medium (~3.5 M) or large (~10 M parameters)"
+        ),
         answer: str | None = typer.Option(
             None, help="fix the greedy answer to this text (\\n for newlines), for end-to-end smoke runs"
         ),
@@ -33,8 +36,10 @@ def register(app: typer.Typer) -> None:
                 f"`votabench tiny-model` needs the [hf] extra (pip install 'votabench[hf]'): {e}", err=True
             )
             raise typer.Exit(2) from None
+        if size not in tiny.SIZES:
+            raise typer.BadParameter(f"unknown size {size!r}; use one of {', '.join(tiny.SIZES)}")
         build = tiny.build_tiny_text_model if kind is TinyKind.text else tiny.build_tiny_vlm
         fixed = answer.replace("\\n", "\n") if answer is not None else None
-        path = build(out, seed=seed, answer=fixed)
+        path = build(out, seed=seed, answer=fixed, size=size)
         card = (path / "votabench_tiny.json").read_text()
         typer.echo(f"wrote tiny {kind.value} model to {path}\n{card.strip()}")

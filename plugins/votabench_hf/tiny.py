@@ -14,7 +14,14 @@ API (all paths are plain directories that load like any hub checkpoint)::
 
     build_tiny_vlm("out/fixed", answer="Action: find\\nObject: apple")  # greedy answer: always this text
 
-CLI: ``votabench tiny-model text|vlm --out DIR [--seed N] [--answer TEXT]``.
+CLI: ``votabench tiny-model text|vlm --out DIR [--size tiny|small|medium|large] [--seed N] [--answer TEXT]``.
+
+Sizes (:data:`SIZES`): ``tiny`` (the default: 0.14 M parameters, for tests) and, for training from
+scratch (docs/method.md), ``small`` (~1 M), ``medium`` (~3.5 M) and ``large`` (~10 M), all Qwen2 with
+the usual initialisation (std 0.02). The sizes above ``tiny`` use the *benchmark* tokenizer: the same
+byte-level BPE, with a larger vocabulary (:data:`BENCH_VOCAB_SIZE`) trained on the train split's goal
+texts, the simulator's state descriptions and feedback, and both worlds' prompt templates, so that
+nearly every word of a prompt is one token (short sequences, a small softmax).
 
 Both models share one tokenizer: byte-level BPE trained locally with ``tokenizers`` on text made of the
 benchmark's vocabulary (skills, object words, the project's prompt wording, digits, punctuation), so any
@@ -66,6 +73,19 @@ CHAT_TEMPLATE = (
 )
 
 TEXT_VOCAB_SIZE = 1024
+BENCH_VOCAB_SIZE = 3072
+
+# name -> Qwen2 text config: hidden, intermediate, layers, attention heads, key/value heads, vocabulary.
+SIZES: dict[str, dict[str, Any]] = {
+    "tiny": {"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2,
+             "num_attention_heads": 4, "num_key_value_heads": 2, "vocab": "prompts"},
+    "small": {"hidden_size": 128, "intermediate_size": 384, "num_hidden_layers": 4,
+              "num_attention_heads": 4, "num_key_value_heads": 2, "vocab": "benchmark"},
+    "medium": {"hidden_size": 256, "intermediate_size": 688, "num_hidden_layers": 4,
+               "num_attention_heads": 4, "num_key_value_heads": 2, "vocab": "benchmark"},
+    "large": {"hidden_size": 384, "intermediate_size": 1024, "num_hidden_layers": 6,
+              "num_attention_heads": 6, "num_key_value_heads": 2, "vocab": "benchmark"},
+}  # fmt: skip
 # Small images: at most 112x112 pixels -> 8x8 patches of 14 -> 16 merged image tokens.
 IMAGE_MIN_PIXELS = 56 * 56
 IMAGE_MAX_PIXELS = 112 * 112
@@ -100,7 +120,46 @@ def _corpus() -> list[str]:
     return lines
 
 
-def _train_tokenizer(vocab_size: int = TEXT_VOCAB_SIZE) -> Any:
+def _bench_corpus() -> list[str]:
+    """More text for the benchmark tokenizer: train goals, state descriptions and feedback, text templates.
+
+    Only the train split is read (no evaluation text shapes the vocabulary). The states come from the
+    expert's plans on a fixed sample of train episodes, plus one wrong step per episode for failure texts.
+    """
+    from votabench.backends.symbolic import SymbolicBackend
+    from votabench.data import load_episodes
+    from votabench.expert import solve
+    from votabench.policies.prompts import builtin_template
+
+    lines = _corpus()
+    lines += [builtin_template(n, "text") for n in ("zero-shot", "icl", "sft", "judge", "state")]
+    lines += [builtin_template("state")]
+    train = load_episodes("train")
+    # As the prompts hold them: after a field name and a space, so that " Put" is one token like " put".
+    lines += [f"### Goal: {e.instruction}" for e in train]
+    lines += ["user\nassistant\nsystem\n" * 8]
+    backend = SymbolicBackend(observation="text")
+    for e in train[:: max(1, len(train) // 300)]:
+        obs = backend.reset(e, seed=0)
+        lines.append(f"### Observation: {obs.visible_text or ''}")
+        try:
+            plan = solve(backend.state, e) or []
+        except Exception:  # an episode the expert cannot plan still gave its start state
+            plan = []
+        words = obs.object_words or ("apple",)
+        for i, step in enumerate(plan):
+            if i == 1:  # a wrong step for its failure text, then back on the plan
+                snap = backend.snapshot()
+                res = backend.step(f"{SKILLS[len(lines) % 8]} {words[len(lines) % len(words)]}")
+                lines.append(res.feedback)
+                backend.restore(snap)
+            res = backend.step(step)
+            lines.append(f"#{i + 1} {step}: {res.feedback.strip()}")
+            lines.append(f"### Observation: {res.observation.visible_text or ''}")
+    return lines
+
+
+def _train_tokenizer(vocab_size: int = TEXT_VOCAB_SIZE, corpus: list[str] | None = None) -> Any:
     from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors, trainers
 
     tok = Tokenizer(models.BPE())
@@ -113,19 +172,26 @@ def _train_tokenizer(vocab_size: int = TEXT_VOCAB_SIZE) -> Any:
         initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),  # every byte encodes: no unknown tokens
         show_progress=False,
     )
-    tok.train_from_iterator(_corpus() * 4, trainer=trainer)
+    tok.train_from_iterator((corpus or _corpus()) * 4, trainer=trainer)
     return tok
 
 
-def build_tokenizer(answer: str | None = None) -> Any:
+def build_tokenizer(answer: str | None = None, vocab: str = "prompts") -> Any:
     """A ``PreTrainedTokenizerFast`` with the special tokens and chat template, trained from scratch.
 
-    ``answer``: also add it as one (non-special) token, for :func:`fix_answer`.
+    ``answer``: also add it as one (non-special) token, for :func:`fix_answer`. ``vocab``: ``prompts``
+    (1024 tokens from the prompt wording) or ``benchmark`` (:data:`BENCH_VOCAB_SIZE`, see the module).
     """
     from transformers import PreTrainedTokenizerFast
 
+    if vocab not in ("prompts", "benchmark"):
+        raise ValueError(f"vocab must be 'prompts' or 'benchmark', not {vocab!r}")
+    if vocab == "prompts":
+        trained = _train_tokenizer()
+    else:
+        trained = _train_tokenizer(BENCH_VOCAB_SIZE, _bench_corpus())
     fast = PreTrainedTokenizerFast(
-        tokenizer_object=_train_tokenizer(),
+        tokenizer_object=trained,
         pad_token=PAD,
         eos_token=IM_END,
         unk_token=None,
@@ -154,16 +220,22 @@ def _write_generation_config(model: Any, tokenizer: Any) -> None:
     gc.max_new_tokens = 48
 
 
-def _text_config_kwargs(tokenizer: Any, tie: bool = True) -> dict[str, Any]:
+def check_size(size: str) -> dict[str, Any]:
+    if size not in SIZES:
+        from votabench.errors import VotabenchError
+
+        raise VotabenchError(f"unknown model size {size!r}; use one of {', '.join(SIZES)}")
+    return SIZES[size]
+
+
+def _text_config_kwargs(tokenizer: Any, tie: bool = True, size: str = "tiny") -> dict[str, Any]:
+    dims = {k: v for k, v in check_size(size).items() if k != "vocab"}
     return {
         "vocab_size": len(tokenizer),
-        "hidden_size": 64,
-        "intermediate_size": 128,
-        "num_hidden_layers": 2,
-        "num_attention_heads": 4,
-        "num_key_value_heads": 2,
+        **dims,
         "max_position_embeddings": 4096,
-        "initializer_range": 0.3,  # larger than usual: the layers then shape the (random) output
+        # tiny: larger than usual, so that the layers shape the (random) output; trained sizes: the usual
+        "initializer_range": 0.3 if size == "tiny" else 0.02,
         "tie_word_embeddings": tie,
         "pad_token_id": tokenizer.pad_token_id,
         "eos_token_id": tokenizer.convert_tokens_to_ids(IM_END),
@@ -204,39 +276,44 @@ def fix_answer(model: Any, tokenizer: Any, answer: str) -> None:
         head[end_id] = 4.0 * direction(answer_id)
 
 
-def build_tiny_text_model(out_dir: str | Path, seed: int = 0, answer: str | None = None) -> Path:
-    """Save a tiny Qwen2 causal LM and its tokenizer to ``out_dir``; return the path.
+def build_tiny_text_model(
+    out_dir: str | Path, seed: int = 0, answer: str | None = None, size: str = "tiny"
+) -> Path:
+    """Save a randomly initialised Qwen2 causal LM of ``size`` and its tokenizer to ``out_dir``.
 
     ``answer``: fix the model's greedy answer to this text (see :func:`fix_answer`).
     """
     from transformers import Qwen2Config, Qwen2ForCausalLM
 
+    dims = check_size(size)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tokenizer = build_tokenizer(answer)
+    tokenizer = build_tokenizer(answer, vocab=dims["vocab"])
     _seed(seed)
-    model = Qwen2ForCausalLM(Qwen2Config(**_text_config_kwargs(tokenizer, tie=answer is None)))
+    model = Qwen2ForCausalLM(Qwen2Config(**_text_config_kwargs(tokenizer, tie=answer is None, size=size)))
     if answer is not None:
         fix_answer(model, tokenizer, answer)
     _write_generation_config(model, tokenizer)
     model.save_pretrained(out)
     tokenizer.save_pretrained(out)
-    _write_card(out, "text", model, answer)
+    _write_card(out, "text", model, answer, size=size, seed=seed)
     return out
 
 
-def build_tiny_vlm(out_dir: str | Path, seed: int = 0, answer: str | None = None) -> Path:
+def build_tiny_vlm(out_dir: str | Path, seed: int = 0, answer: str | None = None, size: str = "tiny") -> Path:
     """Save a tiny Qwen2-VL model and its processor (tokenizer + PIL image processor) to ``out_dir``.
 
-    ``answer``: fix the model's greedy answer to this text (see :func:`fix_answer`).
+    ``answer``: fix the model's greedy answer to this text (see :func:`fix_answer`). ``size`` sets the
+    language model's dimensions; the vision tower stays tiny.
     """
     from transformers import Qwen2VLConfig, Qwen2VLForConditionalGeneration, Qwen2VLImageProcessorPil
 
+    dims = check_size(size)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tokenizer = build_tokenizer(answer)
+    tokenizer = build_tokenizer(answer, vocab=dims["vocab"])
     ids = {t: tokenizer.convert_tokens_to_ids(t) for t in SPECIAL_TOKENS}
-    text = _text_config_kwargs(tokenizer, tie=answer is None)
+    text = _text_config_kwargs(tokenizer, tie=answer is None, size=size)
     head_dim = text["hidden_size"] // text["num_attention_heads"]
     # mrope splits each head's rotary half-dimension over (time, height, width).
     half = head_dim // 2
@@ -286,12 +363,15 @@ def build_tiny_vlm(out_dir: str | Path, seed: int = 0, answer: str | None = None
         json.dumps({"processor_class": "Qwen2VLProcessor"}, indent=2) + "\n"
     )
     (out / "chat_template.jinja").write_text(CHAT_TEMPLATE)
-    _write_card(out, "vlm", model, answer)
+    _write_card(out, "vlm", model, answer, size=size, seed=seed)
     return out
 
 
-def _write_card(out: Path, kind: str, model: Any, answer: str | None = None) -> None:
+def _write_card(
+    out: Path, kind: str, model: Any, answer: str | None = None, size: str = "tiny", seed: int = 0
+) -> None:
     n = sum(p.numel() for p in model.parameters())
     card = {"votabench_tiny_model": kind, "parameters": n, "architecture": type(model).__name__,
-            "fixed_answer": answer}  # fmt: skip
+            "fixed_answer": answer, "size": size, "seed": seed,
+            "vocab_size": model.config.get_text_config().vocab_size}  # fmt: skip
     (out / "votabench_tiny.json").write_text(json.dumps(card, indent=2) + "\n")
