@@ -124,16 +124,29 @@ class HFPolicy:
 
     def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
         """``k`` candidates at ``temperature`` from one ``generate`` (``num_return_sequences=k``)."""
-        prompts, images, _ = self._render([inp])
+        return self.sample_batch([inp], k, temperature)[0]
+
+    def sample_batch(
+        self, inputs: Sequence[AgentInput], k: int, temperature: float
+    ) -> list[list[PolicyOutput]]:
+        """``k`` candidates for each input, all prompts in one ``generate`` (``batch_size`` prompts per
+        call); the tree-search collector batches nodes and episodes through this."""
+        if not inputs:
+            return []
+        prompts, images, _ = self._render(inputs)
         gen = self._generate(prompts, images, float(temperature), int(k))
-        outs = []
-        for j, raw in enumerate(gen.texts[0]):
-            p = parse_response(raw, inp.observation.object_words)
-            meta = {**self.prompts.describe(), "sample_index": j, "temperature": temperature,
-                    "new_tokens": gen.new_tokens[0][j], "action": p.action, "object": p.object,
-                    "reasoning": p.reasoning}  # fmt: skip
-            outs.append(PolicyOutput(step=p.step, raw=raw, meta=meta, error=p.error))
-        return outs
+        described = self.prompts.describe()
+        result = []
+        for i, inp in enumerate(inputs):
+            outs = []
+            for j, raw in enumerate(gen.texts[i]):
+                p = parse_response(raw, inp.observation.object_words)
+                meta = {**described, "sample_index": j, "temperature": temperature,
+                        "new_tokens": gen.new_tokens[i][j], "action": p.action, "object": p.object,
+                        "reasoning": p.reasoning}  # fmt: skip
+                outs.append(PolicyOutput(step=p.step, raw=raw, meta=meta, error=p.error))
+            result.append(outs)
+        return result
 
     def close(self) -> None:
         return None

@@ -53,6 +53,12 @@ def collect_cmd(
     ] = None,
     episodes: Annotated[list[str] | None, typer.Option("--episode", help="Episode ids; repeatable.")] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes (episodes in parallel).")] = 1,
+    episode_batch: Annotated[
+        int,
+        typer.Option(
+            min=1, help="Episodes searched at once in one process, their sampling batched (local models)."
+        ),
+    ] = 1,
     resume: Annotated[
         bool, typer.Option(help="Continue a collection in --out, skipping recorded episodes.")
     ] = False,
@@ -141,6 +147,7 @@ def collect_cmd(
         judge_args=judge_args,
         config=cfg,
         workers=workers,
+        episode_batch=episode_batch,
     )
     try:
         summary = _run_with_progress(console, collector, eps, out, split, resume)

@@ -45,6 +45,7 @@ class Parts:
     policy_name: str
     judge_name: str
     renderer: Any = None
+    observation: str = "text"  # what the search backend renders (more backends of a batch do the same)
 
 
 _NO_IMAGE = {"text": "text", "image": "none", "both": "text", "none": "none"}
@@ -98,6 +99,7 @@ def build_parts(spec: PartsSpec, cfg: SearchConfig) -> Parts:
         getattr(policy, "name", spec.policy),
         getattr(judge, "name", spec.judge),
         renderer,
+        observation,
     )
 
 
@@ -109,33 +111,134 @@ class EpisodeOutcome:
     record: dict[str, Any]
 
 
+def _reset_parts(parts: Parts, episode: Episode) -> None:
+    if hasattr(parts.policy, "reset"):
+        parts.policy.reset([episode])
+    if callable(getattr(parts.judge, "reset", None)):  # optional for judges: per-episode caches
+        parts.judge.reset([episode])
+
+
+def _error_outcome(episode: Episode, e: BaseException, t0: float) -> EpisodeOutcome:
+    return EpisodeOutcome(
+        EpisodeRows(),
+        {
+            "episode_id": episode.id,
+            "task_type": episode.task_type,
+            "status": "error",
+            "error": f"{type(e).__name__}: {e}",
+            "traceback": "".join(traceback.format_exception(e, limit=8)),
+            "stats": {"total_s": time.perf_counter() - t0},
+            "n_sft": 0,
+            "n_action": 0,
+            "n_state": 0,
+            "path": [],
+        },
+    )
+
+
 def run_episode(parts: Parts, episode: Episode, cfg: SearchConfig) -> EpisodeOutcome:
     """Search one episode and build its rows; an exception becomes a recorded error."""
     t0 = time.perf_counter()
     try:
-        if hasattr(parts.policy, "reset"):
-            parts.policy.reset([episode])
-        if callable(getattr(parts.judge, "reset", None)):  # optional for judges: per-episode caches
-            parts.judge.reset([episode])
+        _reset_parts(parts, episode)
         result = search_episode(parts.backend, episode, parts.policy, parts.judge, cfg, parts.renderer)
         rows = build_rows(result, cfg, parts.judge_name, parts.policy_name)
     except Exception as e:
-        return EpisodeOutcome(
-            EpisodeRows(),
-            {
-                "episode_id": episode.id,
-                "task_type": episode.task_type,
-                "status": "error",
-                "error": f"{type(e).__name__}: {e}",
-                "traceback": traceback.format_exc(limit=8),
-                "stats": {"total_s": time.perf_counter() - t0},
-                "n_sft": 0,
-                "n_action": 0,
-                "n_state": 0,
-                "path": [],
-            },
-        )
+        return _error_outcome(episode, e, t0)
     return EpisodeOutcome(rows, _record(result, rows))
+
+
+def sample_batch(policy: Any, inputs: Sequence[Any], k: int, temperature: float) -> list[Any]:
+    """``k`` samples per input: one ``policy.sample_batch`` call where the policy has one (a local
+    model then generates for every input in one batch), else one ``sample`` per input."""
+    batched = getattr(policy, "sample_batch", None)
+    if callable(batched):
+        outs = list(batched(list(inputs), k, temperature))
+        if len(outs) != len(inputs):
+            raise RuntimeError(f"sample_batch gave {len(outs)} answers for {len(inputs)} inputs")
+        return outs
+    return [policy.sample(inp, k, temperature) for inp in inputs]
+
+
+@dataclass
+class _Active:
+    episode: Episode
+    backend: Any
+    steps: Any  # the episode's search generator
+    request: Any  # its pending SampleRequest
+    t0: float
+
+
+def run_batched(
+    parts: Parts, episodes: Iterable[Episode], cfg: SearchConfig, width: int, make_backend: Callable[[], Any]
+) -> Iterable[EpisodeOutcome]:
+    """Search up to ``width`` episodes at once in this process, batching their sampling requests.
+
+    Each round, every active episode's pending request (all nodes of its current level) goes into one
+    :func:`sample_batch` call; the episodes then go on to their next request or finish, and new ones
+    start in their place. Outcomes come out as episodes finish (not in input order). The policy time of
+    a round is shared among the episodes in proportion to their inputs.
+    """
+    from votabench_treesearch.tree import search_steps
+
+    queue = iter(episodes)
+    free = [parts.backend] + [make_backend() for _ in range(width - 1)]
+    active: list[_Active] = []
+    done: list[EpisodeOutcome] = []
+
+    def advance(a: _Active, answer: Any) -> None:
+        try:
+            a.request = next(a.steps) if answer is None else a.steps.send(answer)
+            return
+        except StopIteration as stop:
+            try:
+                rows = build_rows(stop.value, cfg, parts.judge_name, parts.policy_name)
+                done.append(EpisodeOutcome(rows, _record(stop.value, rows)))
+            except Exception as e:
+                done.append(_error_outcome(a.episode, e, a.t0))
+        except Exception as e:
+            done.append(_error_outcome(a.episode, e, a.t0))
+        active.remove(a)
+        free.append(a.backend)
+
+    while True:
+        while free:
+            ep = next(queue, None)
+            if ep is None:
+                break
+            a = _Active(ep, free.pop(), None, None, time.perf_counter())
+            active.append(a)
+            try:
+                _reset_parts(parts, ep)
+                a.steps = search_steps(a.backend, ep, parts.judge, cfg, parts.renderer, level_batch=True)
+            except Exception as e:
+                active.remove(a)
+                free.append(a.backend)
+                done.append(_error_outcome(ep, e, a.t0))
+                continue
+            advance(a, None)
+        yield from done
+        done.clear()
+        if not active:
+            return
+        round_ = list(active)
+        inputs = [inp for a in round_ for inp in a.request.inputs]
+        t0 = time.perf_counter()
+        try:
+            outs = sample_batch(parts.policy, inputs, cfg.k, cfg.temperature)
+        except Exception as e:  # the policy broke: the episodes of this round fail, the run goes on
+            for a in round_:
+                done.append(_error_outcome(a.episode, e, a.t0))
+                active.remove(a)
+                free.append(a.backend)
+            continue
+        dt = time.perf_counter() - t0
+        i = 0
+        for a in round_:
+            n = len(a.request.inputs)
+            a.request.stats.policy_s += dt * n / max(1, len(inputs))
+            answer, i = outs[i : i + n], i + n
+            advance(a, answer)
 
 
 def _record(result: SearchResult, rows: EpisodeRows) -> dict[str, Any]:
@@ -183,9 +286,19 @@ class TreeSearchCollector:
         backend_args: dict[str, Any] | None = None,
         config: SearchConfig | dict[str, Any] | None = None,
         workers: int = 1,
+        episode_batch: int = 1,
     ) -> None:
         if workers < 1:
             raise ValueError(f"workers={workers!r} must be >= 1")
+        if episode_batch < 1:
+            raise ValueError(f"episode_batch={episode_batch!r} must be >= 1")
+        if episode_batch > 1 and workers > 1:
+            from votabench_treesearch.config import SearchConfigError
+
+            raise SearchConfigError(
+                "--episode-batch > 1 batches episodes in one process: use it with --workers 1"
+            )
+        self.episode_batch = episode_batch
         self.config = config if isinstance(config, SearchConfig) else SearchConfig.from_dict(config or {})
         self.spec = PartsSpec(
             policy, judge, backend, dict(policy_args or {}), dict(judge_args or {}), dict(backend_args or {})
@@ -205,6 +318,7 @@ class TreeSearchCollector:
             "config": self.config.to_dict(),
             "votabench_version": __version__,
             "workers": self.workers,
+            "episode_batch": self.episode_batch,
         }
 
     def collect(
@@ -252,6 +366,16 @@ class TreeSearchCollector:
             return
         if self.workers == 1:
             parts = build_parts(self.spec, self.config)
+            if self.episode_batch > 1:
+                from votabench import registry
+
+                spec, obs = self.spec, parts.observation
+
+                def make_backend() -> Any:
+                    return registry.backends.create(spec.backend, **{"observation": obs, **spec.backend_args})
+
+                yield from run_batched(parts, todo, self.config, self.episode_batch, make_backend)
+                return
             for ep in todo:
                 yield run_episode(parts, ep, self.config)
             return

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -150,6 +150,23 @@ class _Clock:
 Renderer = Callable[[Episode, Any], Any]  # (episode, snapshot) -> image of that state
 
 
+@dataclass
+class SampleRequest:
+    """What a search asks its driver for: ``k`` samples at ``temperature`` for each input (one per node).
+
+    The driver answers with one list of outputs per input, and adds the time it took to
+    ``stats.policy_s`` (its share of a batch shared with other episodes' requests).
+    """
+
+    inputs: list[AgentInput]
+    k: int
+    temperature: float
+    stats: SearchStats
+
+
+SearchSteps = Generator[SampleRequest, "list[Sequence[PolicyOutput]]", SearchResult]
+
+
 def search_episode(
     backend: Backend,
     episode: Episode,
@@ -162,6 +179,35 @@ def search_episode(
 
     With ``renderer``, each expanded node's observation gets the image of its state just before the
     policy sees it (the backend itself then renders nothing: candidates need no images).
+    """
+    steps = search_steps(backend, episode, judge, cfg, renderer, level_batch=False)
+    try:
+        req = next(steps)
+        while True:
+            t0 = time.perf_counter()
+            outs = [policy.sample(inp, req.k, req.temperature) for inp in req.inputs]
+            req.stats.policy_s += time.perf_counter() - t0
+            req = steps.send(outs)
+    except StopIteration as stop:
+        return stop.value  # type: ignore[no-any-return]
+
+
+def search_steps(
+    backend: Backend,
+    episode: Episode,
+    judge: Judge,
+    cfg: SearchConfig,
+    renderer: Renderer | None = None,
+    *,
+    level_batch: bool = True,
+) -> SearchSteps:
+    """The search of one episode as a generator: it yields a :class:`SampleRequest` whenever it needs
+    the policy, and returns the :class:`SearchResult`. A driver can so batch many episodes' requests.
+
+    ``level_batch``: ask for every node of a level in one request (the nodes after a goal node of the
+    level are then sampled for nothing); otherwise one request per node, as a one-episode search does.
+    The search itself (order, budgets, scores, rows) is the same either way for the same samples.
+    The backend is used only between requests, so one backend must serve one search at a time.
     """
     t_start = time.perf_counter()
     stats = SearchStats()
@@ -196,20 +242,31 @@ def search_episode(
         level: list[Node] = []  # nodes expanded at this level, in order
         pending: list[tuple[Candidate, JudgeRequest]] = []
         stop: str | None = None
-        for node in frontier:
+        queue: list[tuple[Node, Sequence[PolicyOutput]]] = []
+        todo = frontier[: max(0, cfg.max_nodes - stats.nodes)] if level_batch else []
+        if todo and time.perf_counter() <= deadline:
+            inputs = [_node_input(backend, episode, node, renderer, clock) for node in todo]
+            outs = yield SampleRequest(inputs, cfg.k, cfg.temperature, stats)
+            queue = list(zip(todo, outs, strict=True))
+        for i, node in enumerate(frontier):
             if stats.nodes >= cfg.max_nodes:
                 stop = "budget-nodes"
                 break
             if time.perf_counter() > deadline:
                 stop = "budget-time"
                 break
+            if level_batch and i >= len(queue):
+                stop = "budget-time"  # the deadline passed before the level was sampled
+                break
             stats.nodes += 1
             level.append(node)
             expanded.append(node)
-            if renderer is not None and node.observation.image is None:
-                image = clock.timed("env_s", renderer, episode, node.snapshot)
-                node.observation = dataclasses.replace(node.observation, image=image)
-            goal_node = _expand(backend, episode, policy, node, cfg, clock, stats, pending)
+            if level_batch:
+                outputs = queue[i][1]
+            else:
+                inp = _node_input(backend, episode, node, renderer, clock, live=True)
+                (outputs,) = yield SampleRequest([inp], cfg.k, cfg.temperature, stats)
+            goal_node = _expand(backend, episode, outputs, node, cfg, clock, stats, pending)
             if goal_node is not None:
                 _score(judge, pending, cfg, stats, clock)
                 path = _backtrack(node, goal_node)
@@ -270,6 +327,33 @@ def search_episode(
     return SearchResult(episode=episode, status=status, path=path, stats=stats, root=root, nodes=expanded)
 
 
+def _node_input(
+    backend: Backend,
+    episode: Episode,
+    node: Node,
+    renderer: Renderer | None,
+    clock: _Clock,
+    live: bool = False,
+) -> AgentInput:
+    """What the policy sees at ``node`` (its image rendered first, where asked).
+
+    ``live``: the privileged state is the backend's own object, valid until the next restore (the
+    one-node-at-a-time search); otherwise a copy, since a level's inputs are all built before sampling.
+    """
+    if renderer is not None and node.observation.image is None:
+        image = clock.timed("env_s", renderer, episode, node.snapshot)
+        node.observation = dataclasses.replace(node.observation, image=image)
+    clock.timed("env_s", backend.restore, node.snapshot)
+    privileged = getattr(backend, "state", None) if live else clock.timed("env_s", _true_state_copy, backend)
+    return AgentInput(
+        lane=0,
+        episode=episode,
+        observation=node.observation,
+        history=list(node.history),
+        privileged=privileged,
+    )
+
+
 def _merge_worlds(children: list[Candidate], seen: set[Any]) -> list[Candidate]:
     """Keep one child per new world: the best-scored (the first among equals); drop known worlds."""
     best: dict[Any, Candidate] = {}
@@ -290,24 +374,16 @@ def _selectable(c: Candidate, cfg: SearchConfig) -> bool:
 def _expand(
     backend: Backend,
     episode: Episode,
-    policy: SamplingPolicy,
+    outputs: Sequence[PolicyOutput],
     node: Node,
     cfg: SearchConfig,
     clock: _Clock,
     stats: SearchStats,
     pending: list[tuple[Candidate, JudgeRequest]],
 ) -> Candidate | None:
-    """Sample and execute the node's candidates; queue judge requests; return a successful `done`."""
+    """Execute the node's sampled candidates; queue judge requests; return a successful `done`."""
     clock.timed("env_s", backend.restore, node.snapshot)
     before = clock.timed("env_s", _true_state_copy, backend)  # the oracle judge's "before"
-    inp = AgentInput(
-        lane=0,
-        episode=episode,
-        observation=node.observation,
-        history=list(node.history),
-        privileged=getattr(backend, "state", None),
-    )
-    outputs: Sequence[PolicyOutput] = clock.timed("policy_s", policy.sample, inp, cfg.k, cfg.temperature)
     stats.samples += len(outputs)
     by_key: dict[str, Candidate] = {}
     words = tuple(node.observation.object_words)
