@@ -1,0 +1,610 @@
+"""Does world modeling make a better planner here? The D²PO method end to end, small, on CPU.
+
+    python benchmarks/method/run_method.py --preset smoke --out /tmp/method-smoke
+    python benchmarks/method/run_method.py --preset full --out /work/method-runs/full
+
+Every stage is one public ``votabench`` API call, the one behind a command (``tiny-model``,
+``collect``, ``train``, ``eval``, ``submit``, ``leaderboard verify``), run in this process: torch and
+transformers are imported once, not once per stage (on this shared 2-core machine an import alone
+takes up to 25 s of wall time). The equivalent command line of each stage is recorded in
+``stages.json``, so any stage can be rerun by hand. Stages (per seed where it says so):
+
+1. ``splits``: train episodes split by trial into SFT / on-policy / held-out (dev) slices.
+2. ``collect-sft``: tree search with the ``noisy-expert`` sampler and the ``oracle`` judge (shared).
+3. ``model`` (per seed): a Qwen2 of the preset's size, initialised randomly from the seed.
+4. ``sft`` (per seed): SFT from scratch -> checkpoint S.
+5. ``collect-pref`` (per seed): on-policy tree search with S itself as the sampler (K, T of the
+   paper), batched over episodes, on train episodes not used in 2.
+6. ``dpo``, ``d2po-l<λ>``, ``sft-cont`` (per seed): from S with the same pairs, steps, learning rate
+   and batch size; DPO on action pairs (λ = 0), D²PO on action + state pairs, SFT-continued on the
+   chosen answers.
+7. ``eval-dev`` (per seed and model): the held-out train slice; D²PO's λ is picked there (one λ for all
+   seeds, by mean SR), never on seen/unseen.
+8. ``eval`` (per seed and model): seen and unseen through ``votabench eval --policy hf``.
+9. ``submit`` (per seed and model): a leaderboard submission, checked by ``leaderboard verify``.
+10. ``aggregate``: ``results.json``, ``table.md``, ``plot.png``.
+
+Resumable: a stage whose outputs exist and are complete is skipped; an interrupted collection or
+evaluation resumes where it stopped (``--resume``). Stage times are recorded in ``stages.json`` and
+copied into ``results.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import stats  # noqa: E402
+
+METHOD_LABELS = {"S": "SFT (S)", "sft-cont": "SFT-continued", "dpo": "DPO", "d2po": "D²PO"}
+
+
+# ------------------------------------------------------------------------------------------ config
+def load_preset(name: str, path: Path = HERE / "presets.json") -> dict[str, Any]:
+    presets = json.loads(path.read_text())
+    if name not in presets or name.startswith("_"):
+        names = ", ".join(k for k in presets if not k.startswith("_"))
+        raise SystemExit(f"error: unknown preset {name!r}; use one of {names}")
+    return presets[name]
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    tmp.replace(path)
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+# ------------------------------------------------------------------------------------------ pipeline
+class Pipeline:
+    def __init__(self, preset: dict[str, Any], out: Path, name: str) -> None:
+        self.p = preset
+        self.name = name
+        self.out = out
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.stages_path = out / "stages.json"
+        self.stages: dict[str, Any] = _read_json(self.stages_path) or {}
+        self.seeds: list[int] = list(preset["seeds"])
+        os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+        for var in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "VOTABENCH_OFFLINE"):
+            os.environ.setdefault(var, "1")
+        import torch
+
+        torch.set_num_threads(int(preset["threads"]))  # fp32 on 1-2 shared cores: more threads only contend
+
+    def stage(self, key: str, done: bool, work: Any, cli: Sequence[Sequence[Any]] = ()) -> None:
+        """Run ``work()`` unless ``done``; record status, seconds and the equivalent command lines."""
+        if done:
+            rec = self.stages.get(key) or {}
+            if rec.get("status") != "done":
+                self.stages[key] = {**rec, "status": "done", "note": "outputs found complete"}
+                _write_json(self.stages_path, self.stages)
+            print(f"[skip] {key}", flush=True)
+            return
+        print(f"[run ] {key}", flush=True)
+        t0 = time.perf_counter()
+        cmds = [" ".join(map(str, c)) for c in cli]
+        try:
+            work()
+        except BaseException as e:
+            self.stages[key] = {"status": "failed", "seconds": round(time.perf_counter() - t0, 1),
+                                "error": f"{type(e).__name__}: {e}", "commands": cmds}  # fmt: skip
+            _write_json(self.stages_path, self.stages)
+            raise
+        seconds = time.perf_counter() - t0
+        self.stages[key] = {"status": "done", "seconds": round(seconds, 1), "commands": cmds}
+        _write_json(self.stages_path, self.stages)
+        print(f"[done] {key} in {seconds:.1f} s", flush=True)
+
+    def vb(self, *args: Any) -> list[str]:
+        return ["votabench", *map(str, args)]
+
+    # -------------------------------------------------------------------------------- stage 1
+    def splits(self) -> dict[str, list[str]]:
+        path = self.out / "splits.json"
+        data = _read_json(path)
+        if data is None:
+            from votabench.data import load_episodes
+
+            cfg = self.p["split"]
+            train = load_episodes("train")
+            by_trial: dict[str, list[str]] = {}
+            for e in train:
+                by_trial.setdefault(e.id.split("#")[0], []).append(e.id)
+            trials = sorted(by_trial)
+            random.Random(cfg["seed"]).shuffle(trials)
+            n_sft, n_pref, n_dev = cfg["sft_trials"], cfg["pref_trials"], cfg["dev_trials"]
+            # dev comes from the end of the shuffled list: its size never moves the other slices.
+            parts = {
+                "sft": trials[:n_sft],
+                "pref": trials[n_sft : n_sft + n_pref],
+                "dev": trials[len(trials) - n_dev :],
+            }
+            assert n_sft + n_pref + n_dev <= len(trials), "the slices overlap"
+            data = {k: [i for t in v for i in by_trial[t]] for k, v in parts.items()}
+            dev_max = cfg.get("dev_episodes")
+            if dev_max:
+                data["dev"] = data["dev"][:dev_max]
+            _write_json(path, data)
+            for k, v in data.items():
+                (self.out / f"{k}-episodes.txt").write_text("\n".join(v) + "\n")
+        self.stages.setdefault("splits", {"status": "done", "sizes": {k: len(v) for k, v in data.items()}})
+        _write_json(self.stages_path, self.stages)
+        return data
+
+    # -------------------------------------------------------------------------------- helpers
+    @staticmethod
+    def collect_done(out: Path, n: int) -> bool:
+        s = _read_json(out / "collect" / "summary.json")
+        return bool(s) and s.get("n_episodes") == n
+
+    @staticmethod
+    def train_done(out: Path) -> bool:
+        return (out / "votabench_train.json").is_file()
+
+    @staticmethod
+    def eval_done(out: Path) -> bool:
+        s = _read_json(out / "summary.json")
+        return bool(s) and bool(s.get("complete"))
+
+    def collect(
+        self, key: str, ids: list[str], out: Path, cfg: dict[str, Any], policy_args: dict[str, Any]
+    ) -> None:
+        """Tree search over ``ids`` (train) into ``out``, resuming a partial collection."""
+        cli = self.vb("collect", "--policy", cfg["policy"], "--judge", "oracle", "--split", "train",
+                      "--out", out, "--resume", "--k", cfg["k"], "--temperature", cfg["temperature"],
+                      "--max-nodes", cfg["max_nodes"], "--max-seconds", cfg["max_seconds"],
+                      "--episode-batch", cfg.get("episode_batch", 1), "--seed", 0)  # fmt: skip
+        if cfg.get("max_frontier"):
+            cli += ["--max-frontier", str(cfg["max_frontier"])]
+        cli += [x for k, v in policy_args.items() for x in ("--policy-arg", f"{k}={v}")]
+        cli += [f"--episode {' --episode '.join(ids[:3])} ... ({len(ids)} ids: {self.out}/*-episodes.txt)"]
+
+        def work() -> None:
+            from votabench_treesearch.config import SearchConfig
+            from votabench_treesearch.search import TreeSearchCollector
+
+            from votabench.data import load_episodes
+
+            search = SearchConfig(k=cfg["k"], temperature=cfg["temperature"], max_nodes=cfg["max_nodes"],
+                                  max_seconds=cfg["max_seconds"], max_frontier=cfg.get("max_frontier"),
+                                  seed=0, observation="text")  # fmt: skip
+            col = TreeSearchCollector(cfg["policy"], "oracle", policy_args=policy_args, config=search,
+                                      episode_batch=cfg.get("episode_batch", 1))  # fmt: skip
+            summary = col.collect(load_episodes("train", ids=ids), out, split="train", resume=True)
+            if summary["status"].get("error"):
+                print(
+                    f"  {summary['status']['error']} episode(s) failed: {summary['errors'][:2]}", flush=True
+                )
+
+        self.stage(key, self.collect_done(out, len(ids)), work, [cli])
+
+    def hf_args(self, model: Path) -> dict[str, Any]:
+        ev = self.p["eval"]
+        args: dict[str, Any] = {"model": str(model), "prompt_mode": "sft", "max_tokens": ev["max_tokens"],
+                                "device": "cpu", "dtype": "float32", "parse_retries": 0}  # fmt: skip
+        if ev.get("batch_size"):
+            args["batch_size"] = ev["batch_size"]
+        return args
+
+    def train(self, key: str, method: str, model: Path, data: Path, out: Path, t: dict[str, Any], seed: int,
+              lam: float | None = None) -> None:  # fmt: skip
+        cli = self.vb("train", method, "--model", model, "--data", data, "--out", out,
+                      "--max-steps", t["max_steps"], "--lr", t["lr"], "--batch-size", t["batch_size"],
+                      "--micro-batch-size", t["micro_batch_size"], "--max-length", t["max_length"],
+                      "--seed", seed, "--save-steps", t.get("save_steps", 100000), "--no-progress",
+                      "--logging-steps", t.get("logging_steps", 10))  # fmt: skip
+        opts: dict[str, Any] = {"max_steps": t["max_steps"], "learning_rate": t["lr"],
+                                "batch_size": t["batch_size"], "micro_batch_size": t["micro_batch_size"],
+                                "max_length": t["max_length"], "seed": seed,
+                                "save_steps": t.get("save_steps", 100000),
+                                "logging_steps": t.get("logging_steps", 10),
+                                "show_progress": False}  # fmt: skip
+        if method != "sft":
+            cli += ["--beta", str(t["beta"])]
+            opts["beta"] = t["beta"]
+        if lam is not None:
+            cli += ["--lambda", str(lam)]
+            opts["lam"] = lam
+
+        def work() -> None:
+            from votabench_d2po.api import train
+            from votabench_d2po.config import preset
+
+            if out.exists():  # an interrupted run without its final files: start that stage again
+                shutil.rmtree(out)
+            res = train(method, model, data, out, preset(method).replace(**opts))
+            last = {k: round(v, 4) for k, v in res.metrics.items()}
+            print(f"  data: {res.report.summary()}; last: {last}",
+                  flush=True)  # fmt: skip
+
+        self.stage(key, self.train_done(out), work, [cli])
+
+    # -------------------------------------------------------------------------------- methods
+    def method_keys(self) -> list[str]:
+        return ["S", "sft-cont", "dpo"] + [f"d2po-l{lam:g}" for lam in self.p["lambdas"]]
+
+    def ckpt(self, seed: int, key: str) -> Path:
+        return self.out / f"seed{seed}" / ("S" if key == "S" else key)
+
+    def run(self) -> dict[str, Any]:
+        t_all = time.perf_counter()
+        splits = self.splits()
+        data = self.out / "data"
+        # 2. SFT data, shared by the seeds.
+        sft_data = data / "sft"
+        self.collect("collect-sft", splits["sft"], sft_data, self.p["sft_collect"], {})
+        for seed in self.seeds:
+            self.per_seed_training(seed, splits, sft_data)
+        for seed in self.seeds:
+            self.per_seed_eval(seed, "dev")
+        lam = self.pick_lambda()
+        for seed in self.seeds:
+            for split in self.p["eval"]["splits"]:
+                self.per_seed_eval(seed, split, lam)
+            self.submit(seed, lam)
+        return self.aggregate(lam, time.perf_counter() - t_all)
+
+    def per_seed_training(self, seed: int, splits: dict[str, list[str]], sft_data: Path) -> None:
+        d = self.out / f"seed{seed}"
+        init = d / "init"
+
+        def build() -> None:
+            from votabench_hf.tiny import build_tiny_text_model
+
+            build_tiny_text_model(init, seed=seed, size=self.p["size"])
+
+        cli = self.vb("tiny-model", "text", "--size", self.p["size"], "--seed", seed, "--out", init)
+        self.stage(f"s{seed}/model", (init / "votabench_tiny.json").is_file(), build, [cli])
+        S = self.ckpt(seed, "S")
+        self.train(f"s{seed}/sft", "sft", init, sft_data, S, self.p["sft"], seed)
+        pref = self.out / "data" / f"pref-seed{seed}"
+        cfg = self.p["onpolicy"]
+        pargs = {**self.hf_args(S), "seed": seed} if cfg["policy"] == "hf" else {"seed": seed}
+        if cfg["policy"] == "hf" and cfg.get("batch_size"):
+            pargs["batch_size"] = cfg["batch_size"]
+        self.collect(f"s{seed}/collect-pref", splits["pref"], pref, cfg, pargs)
+        t = self.p["pref"]
+        self.train(f"s{seed}/sft-cont", "sft", S, pref, self.ckpt(seed, "sft-cont"), t, seed)
+        self.train(f"s{seed}/dpo", "dpo", S, pref, self.ckpt(seed, "dpo"), t, seed)
+        for lam in self.p["lambdas"]:
+            key = f"d2po-l{lam:g}"
+            self.train(f"s{seed}/{key}", "d2po", S, pref, self.ckpt(seed, key), t, seed, lam=lam)
+
+    def eval_dir(self, seed: int, key: str, split: str) -> Path:
+        return self.out / f"seed{seed}" / "runs" / f"{key}-{split}"
+
+    def per_seed_eval(self, seed: int, split: str, lam: float | None = None) -> None:
+        ev = self.p["eval"]
+        keys = self.method_keys() if split == "dev" else ["S", "sft-cont", "dpo", f"d2po-l{lam:g}"]
+        for key in keys:
+            out = self.eval_dir(seed, key, split)
+            args = self.hf_args(self.ckpt(seed, key))
+            cli = self.vb("eval", "--policy", "hf", "--observation", "text", "--lanes", ev["lanes"],
+                          "--out", out, "--resume", "--no-progress", "--seed", 0,
+                          "--step-timeout", 0)  # fmt: skip
+            cli += [x for k, v in args.items() for x in ("--policy-arg", f"{k}={v}")]
+            ids, limit = None, None
+            if split == "dev":
+                ids = (self.out / "dev-episodes.txt").read_text().split()
+                cli += ["--split", "train", "--episodes", f"@{self.out / 'dev-episodes.txt'}"]
+            else:
+                limit = ev["splits"][split]
+                cli += ["--split", split] + (["--limit", str(limit)] if limit else [])
+
+            def work(
+                out: Path = out, args: dict[str, Any] = args, ids: Any = ids, limit: Any = limit
+            ) -> None:
+                from votabench.runner import RunConfig, Runner
+
+                cfg = RunConfig(policy="hf", policy_args=args, split="train" if ids else split, episodes=ids,
+                                limit=limit, lanes=ev["lanes"], seed=0, observation="text",
+                                step_timeout=None)  # fmt: skip
+                res = Runner(cfg, out, resume=True, progress=False).run()
+                if res.interrupted:
+                    raise KeyboardInterrupt
+                print(f"  SR {res.summary['sr']:.2f} over {res.summary['n_episodes']} episodes", flush=True)
+
+            self.stage(f"s{seed}/eval-{split}/{key}", self.eval_done(out), work, [cli])
+
+    def pick_lambda(self) -> float:
+        """D²PO's λ with the best mean dev SR over seeds (ties: the first listed, λ = 1 in the presets)."""
+        lams = list(self.p["lambdas"])
+        best, best_sr = lams[0], -1.0
+        for lam in lams:
+            srs = [
+                _read_json(self.eval_dir(s, f"d2po-l{lam:g}", "dev") / "summary.json")["sr"]
+                for s in self.seeds
+            ]
+            sr = sum(srs) / len(srs)
+            if sr > best_sr + 1e-9:
+                best, best_sr = lam, sr
+        self.stages["pick-lambda"] = {"status": "done", "lambda": best, "dev_sr": best_sr}
+        _write_json(self.stages_path, self.stages)
+        return best
+
+    def submit(self, seed: int, lam: float) -> None:
+        """One leaderboard submission per trained model, written and re-executed (``leaderboard verify``)."""
+        subs = self.out / "submissions"
+        subs.mkdir(exist_ok=True)
+        for key in ["S", "sft-cont", "dpo", f"d2po-l{lam:g}"]:
+            method = "d2po" if key.startswith("d2po") else key
+            name = f"method-{self.name}-{self.p['size']}-{method}-s{seed}".lower()
+            path = subs / f"{name}.json"
+            runs = [self.eval_dir(seed, key, split) for split in self.p["eval"]["splits"]]
+            model = f"qwen2-{self.p['size']}-scratch-seed{seed}"
+            base = f"votabench tiny-model text --size {self.p['size']} --seed {seed}"
+            notes = f"benchmarks/method preset {self.name}" + (
+                f", lambda {lam:g}" if method == "d2po" else ""
+            )
+            cli = self.vb("submit", *runs, "--name", name, "--method", f"'{METHOD_LABELS[method]}'",
+                          "--model", model, "--base-model", f"'{base}'", "--notes", f"'{notes}'",
+                          "--out", path, "--force")  # fmt: skip
+            marker = subs / f"{name}.verified"
+
+            def work(runs: list[Path] = runs, name: str = name, path: Path = path, model: str = model,
+                     base: str = base, notes: str = notes, method: str = method,
+                     marker: Path = marker) -> None:  # fmt: skip
+                from votabench.leaderboard.checks import validate
+                from votabench.leaderboard.submit import build_submission, write_submission
+                from votabench.leaderboard.verify import verify
+                from votabench.submission import load_submission
+
+                sub = build_submission(runs, name=name, model=model, method=METHOD_LABELS[method],
+                                       base_model=base, notes=notes)  # fmt: skip
+                report = validate(sub, name)
+                if not report.ok:
+                    raise RuntimeError(f"inconsistent submission {name}: {report.errors}")
+                write_submission(sub, path, force=True)
+                result = verify(load_submission(path))
+                if not result.ok:
+                    raise RuntimeError(f"leaderboard verify failed for {path}: {result.differences[:3]}")
+                marker.write_text(json.dumps(result.recomputed) + "\n")
+
+            self.stage(f"s{seed}/submit/{method}", marker.is_file(), work,
+                       [cli, self.vb("leaderboard", "verify", path)])  # fmt: skip
+
+    # -------------------------------------------------------------------------------- results
+    def aggregate(self, lam: float, wall_s: float) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        methods = {"S": "S", "sft-cont": "sft-cont", "dpo": "dpo", "d2po": f"d2po-l{lam:g}"}
+        rows: list[dict[str, Any]] = []
+        per_ep: dict[tuple[str, str], dict[str, list[tuple[float, float | None]]]] = {}
+        for split in ["dev", *self.p["eval"]["splits"]]:
+            for m, key in methods.items():
+                for seed in self.seeds:
+                    run = self.eval_dir(seed, key, split)
+                    s = _read_json(run / "summary.json")
+                    by_type = {
+                        k: {"n": v["n"], "sr": v["sr"], "pl": v["pl"]} for k, v in s["by_type"].items()
+                    }
+                    rows.append({"method": m, "seed": seed, "split": split, "sr": s["sr"], "pl": s["pl"],
+                                 "n": s["n_episodes"], "by_type": by_type,
+                                 "n_invalid_outputs": s["n_invalid_outputs"]})  # fmt: skip
+                    for eid, sc in stats.episode_scores(run).items():
+                        per_ep.setdefault((m, split), {}).setdefault(eid, []).append(sc)
+        # λ sweep on dev (every λ, every seed): the selection's evidence.
+        sweep = []
+        for lam_i in self.p["lambdas"]:
+            srs = [
+                _read_json(self.eval_dir(s, f"d2po-l{lam_i:g}", "dev") / "summary.json")["sr"]
+                for s in self.seeds
+            ]
+            sweep.append({"lambda": lam_i, "dev_sr_mean": stats.mean_std(srs)[0], "dev_sr_seeds": srs})
+        comparisons = []
+        boot = self.p.get("bootstrap", {})
+        for a, b in (("d2po", "dpo"), ("dpo", "S"), ("d2po", "S"), ("dpo", "sft-cont")):
+            for split in ["dev", *self.p["eval"]["splits"]]:
+                for metric, idx in (("sr", 0), ("pl", 1)):
+                    if metric == "pl" and split == "dev":
+                        continue  # train episodes have no expert length L*
+                    A = {e: [x[idx] for x in v] for e, v in per_ep[(a, split)].items()}
+                    B = {e: [x[idx] for x in v] for e, v in per_ep[(b, split)].items()}
+                    r = stats.paired_bootstrap(A, B, boot.get("n", 2000), boot.get("seed", 0))
+                    comparisons.append({"a": a, "b": b, "split": split, "metric": metric, **r})
+        data_sizes = self.data_sizes()
+        self.stages["aggregate"] = {"status": "done", "seconds": round(time.perf_counter() - t0, 1)}
+        result = {
+            "preset": self.name,
+            "config": self.p,
+            "lambda": lam,
+            "rows": rows,
+            "summary": summary_rows(rows),
+            "comparisons": comparisons,
+            "lambda_sweep": sweep,
+            "data": data_sizes,
+            "stage_times": {k: v.get("seconds") for k, v in self.stages.items() if "seconds" in v},
+            "stages": self.stages,
+            "wall_s_this_invocation": round(wall_s, 1),
+        }
+        _write_json(self.out / "results.json", result)
+        (self.out / "table.md").write_text(markdown(result))
+        plot(result, self.out / "plot.png")
+        _write_json(self.stages_path, self.stages)
+        print(f"wrote {self.out / 'results.json'}, table.md, plot.png", flush=True)
+        return result
+
+    def data_sizes(self) -> dict[str, Any]:
+        """Rows and pairs of each collection, and tokens per row (the seed-0 model's tokenizer)."""
+        out: dict[str, Any] = {}
+        for d in sorted((self.out / "data").iterdir()):
+            s = _read_json(d / "collect" / "summary.json") or {}
+            keys = ("n_episodes", "n_success", "n_sft", "n_action_pairs", "n_state_pairs", "nodes", "wall_s")
+            out[d.name] = {k: s.get(k) for k in keys}
+        out["tokens_per_row"] = token_counts(self.ckpt(self.seeds[0], "S"), self.out / "data")
+        return out
+
+
+def token_counts(model: Path, data: Path) -> dict[str, Any]:
+    """Tokens per training row (prompt + answer through the chat template), by file of each collection."""
+    from transformers import AutoTokenizer
+
+    tok = AutoTokenizer.from_pretrained(model)
+
+    def n_tokens(messages: list[dict[str, Any]]) -> int:
+        msgs = [
+            {"role": m["role"], "content": "".join(p.get("text", "") for p in m["content"])} for m in messages
+        ]
+        return len(tok(tok.apply_chat_template(msgs, tokenize=False)).input_ids)
+
+    out: dict[str, Any] = {}
+    for d in sorted(data.iterdir()):
+        for name in ("sft.jsonl", "action_pairs.jsonl", "state_pairs.jsonl"):
+            path = d / name
+            if not path.is_file():
+                continue
+            counts = []
+            for line in path.read_text().splitlines():
+                row = json.loads(line)
+                if "messages" in row:
+                    counts.append(n_tokens(row["messages"]))
+                else:  # a pair: prompt + the longer answer (what one sequence of the pair costs)
+                    counts.append(max(n_tokens(row["prompt"] + row[k]) for k in ("chosen", "rejected")))
+            if counts:
+                counts.sort()
+                out[f"{d.name}/{name}"] = {"rows": len(counts), "mean": round(sum(counts) / len(counts), 1),
+                                           "median": counts[len(counts) // 2], "max": counts[-1]}  # fmt: skip
+    return out
+
+
+def summary_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean ± std over seeds per method and split, overall and per type."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["method"], r["split"]), []).append(r)
+    out = []
+    for (m, split), rs in groups.items():
+        entry: dict[str, Any] = {"method": m, "split": split, "n_seeds": len(rs)}
+        for metric in ("sr", "pl"):
+            vals = [r[metric] for r in rs if r[metric] is not None]
+            entry[metric] = stats.mean_std(vals) if vals else None
+        entry["by_type"] = {}
+        for label in rs[0]["by_type"]:
+            cell = {}
+            for metric in ("sr", "pl"):
+                vals = [r["by_type"][label][metric] for r in rs if r["by_type"][label][metric] is not None]
+                cell[metric] = stats.mean_std(vals) if vals else None
+            entry["by_type"][label] = cell
+        out.append(entry)
+    return out
+
+
+def _cell(ms: Any) -> str:
+    return "–" if not ms else f"{ms[0]:.2f} ± {ms[1]:.2f}"
+
+
+def markdown(result: dict[str, Any]) -> str:
+    from votabench.data.models import LABEL_ORDER
+    from votabench.metrics import paper_label
+
+    lines = [f"# benchmarks/method, preset `{result['preset']}`: D²PO λ = {result['lambda']:g}", ""]
+    order = ["S", "sft-cont", "dpo", "d2po"]
+    for split in ["seen", "unseen", "dev"]:
+        entries = {e["method"]: e for e in result["summary"] if e["split"] == split}
+        if not entries:
+            continue
+        n_seeds = next(iter(entries.values()))["n_seeds"]
+        lines += [f"## {split} (mean ± std over {n_seeds} seed(s))", ""]
+        head = ["method"] + [
+            f"{paper_label(lab)} {m}" for lab in (*LABEL_ORDER, "Overall") for m in ("SR", "PL")
+        ]
+        lines += ["| " + " | ".join(head) + " |", "|" + "|".join([":---"] + ["---:"] * (len(head) - 1)) + "|"]
+        for m in order:
+            e = entries.get(m)
+            if e is None:
+                continue
+            cells = []
+            for lab in LABEL_ORDER:
+                t = e["by_type"].get(lab) or {}
+                cells += [_cell(t.get("sr")), _cell(t.get("pl"))]
+            cells += [_cell(e["sr"]), _cell(e["pl"])]
+            lines.append("| " + " | ".join([METHOD_LABELS[m], *cells]) + " |")
+        lines.append("")
+    lines += ["## Paired bootstrap over episodes (95% interval of the mean difference, points)", "",
+              "| comparison | split | metric | episodes | difference | 95% interval |",
+              "|:---|:---|:---|---:|---:|:---|"]  # fmt: skip
+    for c in result["comparisons"]:
+        if c["diff"] is None:
+            continue
+        name = f"{METHOD_LABELS[c['a']]} − {METHOD_LABELS[c['b']]}"
+        lines.append(f"| {name} | {c['split']} | {c['metric'].upper()} | {c['n_episodes']} "
+                     f"| {c['diff']:+.2f} | [{c['low']:+.2f}, {c['high']:+.2f}] |")  # fmt: skip
+    lines += ["", "## λ on the held-out train slice (dev SR, mean over seeds)", "",
+              "| λ | dev SR | per seed |", "|---:|---:|:---|"]  # fmt: skip
+    for s in result["lambda_sweep"]:
+        per_seed = ", ".join(f"{x:.2f}" for x in s["dev_sr_seeds"])
+        lines.append(f"| {s['lambda']:g} | {s['dev_sr_mean']:.2f} | {per_seed} |")
+    lines += ["", "## Stage times (s)", "", "| stage | seconds |", "|:---|---:|"]
+    for k, v in result["stage_times"].items():
+        lines.append(f"| {k} | {v} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from votabench.data.models import LABEL_ORDER
+    from votabench.metrics import paper_label
+
+    splits = [s for s in ("seen", "unseen") if any(e["split"] == s for e in result["summary"])]
+    fig, axes = plt.subplots(len(splits), 2, figsize=(14, 3.6 * len(splits)), squeeze=False)
+    order = ["S", "sft-cont", "dpo", "d2po"]
+    groups = [*LABEL_ORDER, "Overall"]
+    width = 0.8 / len(order)
+    for i, split in enumerate(splits):
+        entries = {e["method"]: e for e in result["summary"] if e["split"] == split}
+        for j, metric in enumerate(("sr", "pl")):
+            ax = axes[i][j]
+            for k, m in enumerate(order):
+                e = entries.get(m)
+                if e is None:
+                    continue
+                cells = [(e["by_type"].get(g) or {}).get(metric) for g in LABEL_ORDER] + [e[metric]]
+                means = [c[0] if c else 0.0 for c in cells]
+                stds = [c[1] if c else 0.0 for c in cells]
+                xs = [x + (k - (len(order) - 1) / 2) * width for x in range(len(groups))]
+                ax.bar(xs, means, width, yerr=stds, capsize=2, label=METHOD_LABELS[m])
+            ax.set_xticks(range(len(groups)), [paper_label(g) for g in groups], fontsize=8)
+            ax.set_ylabel(f"{metric.upper()} (%)")
+            ax.set_title(f"{split}: {metric.upper()} (mean ± std over seeds)")
+            ax.set_ylim(0, 100)
+        axes[i][0].legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--preset", default="smoke", help="a preset of presets.json (smoke, full, ...)")
+    ap.add_argument("--config", type=Path, default=HERE / "presets.json", help="presets file")
+    ap.add_argument("--out", type=Path, default=None, help="output directory (default method-runs/PRESET)")
+    args = ap.parse_args(argv)
+    preset = load_preset(args.preset, args.config)
+    out = args.out or Path("method-runs") / args.preset
+    Pipeline(preset, out.resolve(), args.preset).run()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

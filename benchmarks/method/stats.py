@@ -1,0 +1,68 @@
+"""Per-episode scores of runs, mean ± std over seeds, and a paired bootstrap over episodes.
+
+Standard library only. The paired bootstrap here is local to benchmarks/method until the shared one
+(``votabench compare``) lands; then this module should call that instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import statistics
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+
+def episode_scores(run_dir: Path) -> dict[str, tuple[float, float | None]]:
+    """``episode_id -> (success 0/100, PL 0-100 or None)`` of one ``votabench eval`` run directory."""
+    from votabench.metrics import dedupe, episode_pl
+
+    path = Path(run_dir) / "episodes.jsonl"
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    out: dict[str, tuple[float, float | None]] = {}
+    for r in dedupe(records)[0]:
+        pl = episode_pl(r)
+        out[r["episode_id"]] = (100.0 * bool(r.get("success")), None if pl is None else 100.0 * pl)
+    return out
+
+
+def mean_std(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for a single value)."""
+    vals = [float(v) for v in values]
+    if not vals:
+        return math.nan, math.nan
+    return statistics.fmean(vals), (statistics.stdev(vals) if len(vals) > 1 else 0.0)
+
+
+def paired_bootstrap(
+    a: Mapping[str, Sequence[float]],
+    b: Mapping[str, Sequence[float]],
+    n_boot: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> dict[str, Any]:
+    """The mean over episodes of ``mean_seeds(a) - mean_seeds(b)`` and its percentile bootstrap interval.
+
+    ``a`` and ``b`` map an episode id to that episode's scores over seeds (same seeds, same order).
+    Episodes are resampled with replacement (the pairing: one draw takes both methods' scores of an
+    episode); seeds are averaged within an episode first, so seed noise is kept, not resampled.
+    """
+    ids = sorted(set(a) & set(b))
+    if not ids:
+        return {"n_episodes": 0, "diff": None, "low": None, "high": None}
+    d = [statistics.fmean(a[i]) - statistics.fmean(b[i]) for i in ids]
+    rng = random.Random(seed)
+    n = len(d)
+    boots = sorted(statistics.fmean(d[rng.randrange(n)] for _ in range(n)) for _ in range(n_boot))
+    lo_i = math.floor((1 - level) / 2 * n_boot)
+    hi_i = min(n_boot - 1, math.ceil((1 + level) / 2 * n_boot) - 1)
+    return {
+        "n_episodes": n,
+        "diff": statistics.fmean(d),
+        "low": boots[lo_i],
+        "high": boots[hi_i],
+        "level": level,
+        "n_boot": n_boot,
+    }
