@@ -13,7 +13,8 @@ reference shows it) and ``text`` (the observation text stands where a VLM sees t
 with no explicit template picks the world per input: ``text`` whenever the observation carries text
 (``--observation text`` or ``both``), ``image`` otherwise, and records which in ``prompt_template``.
 The text-world ``sft`` template is compact on purpose (goal, the last :data:`RECENT_STEPS` outputs, the
-observation, and an ``Action:`` / ``Object:`` answer without a reasoning line): it is the format of the
+observation, the Object List as plain words, and an ``Action:`` / ``Object:`` answer without a
+reasoning line): it is the format of the
 small models trained from scratch on collected rows (docs/method.md), where every token costs compute.
 
 Templates are text files with placeholders, replaced by name (any other text, braces included, is kept):
@@ -26,6 +27,8 @@ Templates are text files with placeholders, replaced by name (any other text, br
 ``{step_number}``  the 1-based number of the step being planned
 ``{visible}``   the observation's text of what is visible (``--observation text|both``; used by the
                 text-world built-in templates, where the image-world ones show the scene as an image)
+``{object_names}``  the Object List as plain words, ``apple, bowl, butter knife`` (fewer tokens than
+                ``{objects}``; used by the compact text-world ``sft`` template)
 ``{recent}``    the last :data:`RECENT_STEPS` outputs, one per line: ``#{i} {step}: {feedback}``
                 (``none`` before the first step; used by the compact text-world ``sft`` template)
 
@@ -75,7 +78,7 @@ _MODE_ALIASES = {
 }
 _TEMPLATE_FILES = {"zero-shot": "zero_shot", "icl": "icl", "sft": "sft", "judge": "judge", "state": "state"}
 PLANNER_PLACEHOLDERS = (
-    "goal", "history", "actions", "objects", "examples", "step_number", "visible", "recent",
+    "goal", "history", "actions", "objects", "examples", "step_number", "visible", "recent", "object_names",
 )  # fmt: skip
 JUDGE_PLACEHOLDERS = ("goal", "history", "step", "result", "state", "examples")
 STATE_PLACEHOLDERS = ("state", "step")
@@ -266,6 +269,7 @@ def build_prompt(
         "recent": format_recent(history),
         "actions": format_list(ACTIONS),
         "objects": format_list(object_words),
+        "object_names": ", ".join(object_words),
         "step_number": str(len(history) + 1),
         "visible": (visible or "").strip(),
     }
