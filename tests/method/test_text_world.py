@@ -58,13 +58,12 @@ def test_full_text_templates_keep_the_reference_fields() -> None:
 def test_compact_sft_text_prompt_and_its_short_answer() -> None:
     text = build_prompt("sft", "Cool an apple.", HISTORY, OBJECTS, visible=SEEN)
     assert text.startswith("### Goal: Cool an apple.\n### Last Steps:\n#4 find thing3: success\n")
-    assert (
-        f"#7 open fridge: failed because Cannot open\n### Observation: {SEEN}\n### Objects: apple, fridge\n"
-        in text
-    )
+    assert f"#7 open fridge: failed because Cannot open\n### Observation: {SEEN}\nReply" in text
     # Only the last steps: the state text says the rest.
     assert sum(line[1:2].isdigit() for line in text.splitlines() if line.startswith("#")) == RECENT_STEPS
-    assert "Action List" not in text and not wants_reasoning(text)
+    assert "Action List" not in text and "Object List" not in text and not wants_reasoning(text)
+    custom = build_prompt("sft", "g", [], OBJECTS, template="{goal} | {object_names}")
+    assert custom == "g | apple, fridge"
     assert text.rstrip().endswith("Action:\nObject:")
     assert format_recent([]) == "none"
     # The answer the collector writes for it parses as the runner parses answers.

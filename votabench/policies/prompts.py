@@ -13,8 +13,7 @@ reference shows it) and ``text`` (the observation text stands where a VLM sees t
 with no explicit template picks the world per input: ``text`` whenever the observation carries text
 (``--observation text`` or ``both``), ``image`` otherwise, and records which in ``prompt_template``.
 The text-world ``sft`` template is compact on purpose (goal, the last :data:`RECENT_STEPS` outputs, the
-observation, the Object List as plain words, and an ``Action:`` / ``Object:`` answer without a
-reasoning line): it is the format of the
+observation, and an ``Action:`` / ``Object:`` answer without a reasoning line): it is the format of the
 small models trained from scratch on collected rows (docs/method.md), where every token costs compute.
 
 Templates are text files with placeholders, replaced by name (any other text, braces included, is kept):
@@ -28,7 +27,7 @@ Templates are text files with placeholders, replaced by name (any other text, br
 ``{visible}``   the observation's text of what is visible (``--observation text|both``; used by the
                 text-world built-in templates, where the image-world ones show the scene as an image)
 ``{object_names}``  the Object List as plain words, ``apple, bowl, butter knife`` (fewer tokens than
-                ``{objects}``; used by the compact text-world ``sft`` template)
+                ``{objects}``; for user templates)
 ``{recent}``    the last :data:`RECENT_STEPS` outputs, one per line: ``#{i} {step}: {feedback}``
                 (``none`` before the first step; used by the compact text-world ``sft`` template)
 
