@@ -56,6 +56,12 @@ def collect_cmd(
         list[str] | None, typer.Option("--episode", hidden=True, help="Old spelling of --episodes.")
     ] = None,
     workers: Annotated[int, typer.Option(min=1, help="Worker processes (episodes in parallel).")] = 1,
+    episode_batch: Annotated[
+        int,
+        typer.Option(
+            min=1, help="Episodes searched at once in one process, their sampling batched (local models)."
+        ),
+    ] = 1,
     resume: Annotated[
         bool, typer.Option(help="Continue a collection in --out, skipping recorded episodes.")
     ] = False,
@@ -152,6 +158,7 @@ def collect_cmd(
         judge_args=judge_args,
         config=cfg,
         workers=workers,
+        episode_batch=episode_batch,
     )
     from votabench.workers import sigterm_as_sigint
 

@@ -136,7 +136,13 @@ def test_sft_prompt_is_the_planner_prompt(collection: Path) -> None:
         hist.append(
             HistoryItem(step=s, feedback=step_feedback(r, raised=r.raised, previous=prev, rules=b.rules))
         )
-    assert message_text(row["messages"][:-1]) == build_prompt("sft", ep.instruction, hist, obs.object_words)
+        obs = r.observation
+    # The default text observation: the text-world SFT prompt, with the observation text of the node.
+    expected = build_prompt("sft", ep.instruction, hist, obs.object_words, visible=obs.visible_text)
+    assert message_text(row["messages"][:-1]) == expected
+    assert f"### Observation: {obs.visible_text}" in expected
+    # Its answer format has no reasoning line, and neither have the rows' answers.
+    assert message_text(row["messages"][-1:]).startswith("Action: ")
 
 
 def test_llamafactory_export(collection: Path) -> None:

@@ -73,6 +73,7 @@ class SlowPolicy:
     """The noisy expert with a delay per sample call, so that a test can act while a collection runs."""
 
     name = "slow"
+    privileged = True  # it wraps the noisy expert, which reads the true state
 
     def __init__(self, delay: float = 0.01, **kw: object) -> None:
         from votabench_treesearch.builtin import NoisyExpertPolicy
