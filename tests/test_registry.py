@@ -9,7 +9,7 @@ from votabench.registry import RegistryError
 
 
 def test_create_rejects_a_mistyped_option_and_names_the_real_ones():
-    expected = r"does not take these options.*it takes: seed, noise, temperature"
+    expected = r"does not take option\(s\) nosie; it takes: seed, noise, temperature"
     with pytest.raises(RegistryError, match=expected):
         registry.policies.create("noisy-expert", nosie=0.2)
     policy = registry.policies.create("noisy-expert", noise=0.2, seed=3)

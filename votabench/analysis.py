@@ -36,6 +36,7 @@ from typing import Any
 
 from votabench.data.models import LABEL_ORDER
 from votabench.metrics import field_of, is_done_step, is_invalid_step, step_text, type_label
+from votabench.vocab import MAX_OUTPUTS, SKILLS
 from votabench.world.facts import ithor_name
 
 DEPENDENCY = "dependency"
@@ -56,11 +57,9 @@ _BACKEND_CATEGORY = {
     "dependency": DEPENDENCY,
     "redundant": INEFFICIENT,
 }
-MAX_OUTPUTS = 25  # the reference evaluator's limit of planner outputs (``alfred_evaluator_former.py``)
 
-# Skill prefixes in the evaluator's dispatch order (docs/semantics.md §2).
-SKILLS: tuple[str, ...] = ("find", "pick up", "put down", "open", "close", "turn on", "turn off", "slice")
-_STATE_CHANGING = frozenset({"pick up", "put down", "open", "close", "turn on", "turn off", "slice", "drop"})
+# Skill prefixes (SKILLS) in the evaluator's dispatch order (docs/semantics.md §2); all but find change state.
+_STATE_CHANGING = frozenset({*SKILLS, "drop"} - {"find"})
 _LAMPS = frozenset({"DeskLamp", "FloorLamp"})
 # Places that AI2-THOR treats as one spot: a sink, its basin and its faucet; likewise the bathtub.
 _PLACE_GROUP = {"SinkBasin": "Sink", "Faucet": "Sink", "BathtubBasin": "Bathtub"}

@@ -18,12 +18,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from votabench.vocab import OBSERVATION_MODES
+
 ENV_IDS: dict[str, str] = {
     "VoTaBench/Seen-v0": "seen",
     "VoTaBench/Unseen-v0": "unseen",
     "VoTaBench/Train-v0": "train",
 }
-OBSERVATION_MODES = ("text", "image", "both", "none")
 _SAMPLE_CHARSET = string.ascii_letters + string.digits + string.punctuation + " \n"
 
 

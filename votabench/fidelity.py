@@ -15,10 +15,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
+from votabench.vocab import MAX_OUTPUTS
+
 if TYPE_CHECKING:
     from votabench.data.models import Episode
 
-MAX_OUTPUTS = 25
 # What ``--split`` accepts: the valid split is seen and unseen together.
 SPLITS: dict[str, tuple[str, ...]] = {"seen": ("seen",), "unseen": ("unseen",), "valid": ("seen", "unseen")}
 
@@ -181,8 +182,9 @@ def run_fidelity(
                     {
                         "episode": ep.id,
                         "seed": seed,
-                        "policy": "replay (25-output limit)",
-                        "reason": f"the plan has {r['length']} steps, more than the 25-output budget",
+                        "policy": f"replay ({MAX_OUTPUTS}-output limit)",
+                        "reason": f"the plan has {r['length']} steps, "
+                        f"more than the {MAX_OUTPUTS}-output budget",
                     }
                 )
             x = expert_episode(be, ep, seed)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from importlib.metadata import entry_points
 from typing import Generic, TypeVar
 
@@ -37,6 +37,29 @@ def load_object(spec: str) -> object:
         except AttributeError:
             raise RegistryError(f"{module_name!r} has no attribute {attr!r}") from None
     return obj
+
+
+def _parameters(factory: Callable[..., object]) -> list[inspect.Parameter] | None:
+    try:
+        return list(inspect.signature(factory).parameters.values())
+    except (TypeError, ValueError):  # a builtin or C callable: nothing to check against
+        return None
+
+
+def _option_names(factory: Callable[..., object]) -> list[str]:
+    """The keyword options a factory names (``self`` and ``*args``/``**kwargs`` left out)."""
+    params = _parameters(factory) or []
+    return [
+        p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"
+    ]
+
+
+def _unknown_options(factory: Callable[..., object], options: Iterable[str]) -> list[str]:
+    params = _parameters(factory)
+    if params is None or any(p.kind is p.VAR_KEYWORD for p in params):
+        return []
+    known = set(_option_names(factory))
+    return [o for o in options if o not in known]
 
 
 class Registry(Generic[T]):
@@ -111,28 +134,25 @@ class Registry(Generic[T]):
         self._loaded[name] = obj  # type: ignore[assignment]
         return obj  # type: ignore[return-value]
 
+    def accepts(self, name: str, option: str) -> bool:
+        """Whether ``name``'s factory takes the keyword option ``option`` (a ``**kwargs`` takes any)."""
+        return not _unknown_options(self.get(name), (option,))
+
     def check_options(self, name: str, options: dict[str, object]) -> None:
         """Raise a clear error when ``name``'s factory does not take these keyword options.
 
         Lets a command reject a mistyped ``--policy-arg`` before any episode runs (or any worker starts).
+        The one option rule of the project (the runner's check is this one): an option is known when the
+        factory has a keyword parameter of that name or a ``**kwargs``; a factory without a readable
+        signature takes anything. A missing required option is the factory's own error, at creation.
         """
         factory = self.get(name)
-        try:
-            sig = inspect.signature(factory)
-        except (TypeError, ValueError):  # a builtin or C callable: nothing to check against
-            return
-        try:
-            sig.bind(**options)
-        except TypeError as e:
-            takes = [
-                p.name
-                for p in sig.parameters.values()
-                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"
-            ]
+        unknown = _unknown_options(factory, options)
+        if unknown:
             raise RegistryError(
-                f"{self.kind} {name!r} does not take these options ({e}); "
-                f"it takes: {', '.join(takes) or 'none'}"
-            ) from None
+                f"{self.kind} {name!r} does not take option(s) {', '.join(unknown)}; "
+                f"it takes: {', '.join(_option_names(factory)) or 'none'}"
+            )
 
     def create(self, name: str, **kwargs: object) -> T:
         self.check_options(name, kwargs)

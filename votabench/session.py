@@ -32,13 +32,12 @@ from typing import TYPE_CHECKING, Any
 from votabench.policies.base import HistoryItem, PolicyOutput
 from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
 from votabench.redact import scrub
+from votabench.vocab import MAX_OUTPUTS
 from votabench.world.rules import Rules
 
 if TYPE_CHECKING:
     from votabench.backends.base import Backend, Observation
     from votabench.data.models import Episode
-
-MAX_OUTPUTS = 25
 
 
 def _parse_raw(text: str, object_words: tuple[str, ...]) -> tuple[str, str | None, bool]:

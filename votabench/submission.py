@@ -35,6 +35,7 @@ from pydantic import (
 
 from votabench.data.models import LABEL_ORDER
 from votabench.errors import VotabenchError
+from votabench.vocab import MAX_OUTPUTS
 
 SCHEMA_VERSION = 1
 SUPPORTED_SCHEMA_VERSIONS = (SCHEMA_VERSION,)
@@ -51,7 +52,7 @@ MAX_SUBMISSION_BYTES = 4 * 1024 * 1024
 MAX_DEPTH = 32
 MAX_NUMBER_CHARS = 40
 # The evaluator stops after 25 planner outputs (its loop), so a longer sequence cannot be real.
-MAX_OUTPUTS_PER_EPISODE = 25
+MAX_OUTPUTS_PER_EPISODE = MAX_OUTPUTS
 MAX_STEP_CHARS = 500
 MAX_EPISODES_PER_SPLIT = 5000
 

@@ -9,9 +9,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from votabench.errors import VotabenchError
 from votabench.policies.base import JudgeRequest
 from votabench.policies.parsing import extract_score
 from votabench.policies.prompts import JUDGE_PLACEHOLDERS, build_judge_prompt, load_template
+from votabench.vocab import parse_bool
+
+
+def _bool(name: str, value: object) -> bool:
+    try:
+        return parse_bool(value)
+    except ValueError:
+        raise VotabenchError(f"hf judge option {name} must be true or false, got {value!r}") from None
 
 
 class HFJudge:
@@ -33,12 +42,12 @@ class HFJudge:
 
         if model is None:
             raise ModelLoadError("the hf judge needs model=PATH (a checkpoint directory)")
-        self.lm = LocalModel(
-            str(model), device=device, dtype=dtype, trust_remote_code=bool(trust_remote_code)
-        )
+        send_image = _bool("send_image", send_image)
+        trust_remote_code = _bool("trust_remote_code", trust_remote_code)
+        self.lm = LocalModel(str(model), device=device, dtype=dtype, trust_remote_code=trust_remote_code)
         self.max_tokens = int(max_tokens)
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None
-        self.send_image = send_image if isinstance(send_image, bool) else str(send_image).lower() == "true"
+        self.send_image = send_image
         self.last_raw: list[str] = []
 
     def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:

@@ -18,19 +18,14 @@ from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
+from votabench.vocab import parse_bool
 
 FOLLOW_UP_SYSTEM = "You are a helpful assistant."  # the reference's system message for follow-ups
 
 
 def _coerce(name: str, value: Any, kind: type) -> Any:
-    if (
-        kind is bool
-        and isinstance(value, str)
-        and value.lower() in ("1", "true", "yes", "on", "0", "false", "no", "off")
-    ):
-        return value.lower() in ("1", "true", "yes", "on")
     try:
-        return kind(value)
+        return parse_bool(value) if kind is bool else kind(value)
     except (TypeError, ValueError):
         raise VotabenchError(f"hf policy option {name} must be {kind.__name__}, got {value!r}") from None
 

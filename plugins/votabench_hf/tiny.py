@@ -33,7 +33,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from votabench.policies.prompts import ACTIONS
+from votabench.vocab import ACTION_LIST
 
 SPECIAL_TOKENS = (
     "<|endoftext|>",
@@ -47,7 +47,7 @@ SPECIAL_TOKENS = (
 PAD, IM_START, IM_END = "<|endoftext|>", "<|im_start|>", "<|im_end|>"
 VISION_START, VISION_END, IMAGE_PAD, VIDEO_PAD = SPECIAL_TOKENS[3:]
 
-SKILLS = ACTIONS
+SKILLS = ACTION_LIST
 
 # ChatML-style template written for these tiny checkpoints. Image parts become the vision placeholder
 # that Qwen2-VL's processor expands to one token per merged patch.

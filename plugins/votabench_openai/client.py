@@ -33,6 +33,7 @@ import httpx
 
 from votabench.errors import VotabenchError
 from votabench.redact import redact_url, register_secret, scrub, scrub_text
+from votabench.vocab import parse_bool
 
 T = TypeVar("T")
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
@@ -121,11 +122,10 @@ def _as_int(name: str, v: Any) -> int:
 
 
 def _as_bool(name: str, v: Any) -> bool:
-    if isinstance(v, bool):
-        return v
-    if isinstance(v, str) and v.strip().lower() in ("1", "true", "yes", "on", "0", "false", "no", "off"):
-        return v.strip().lower() in ("1", "true", "yes", "on")
-    raise OpenAIConfigError(f"{name} must be true or false, got {v!r}")
+    try:
+        return parse_bool(v)
+    except ValueError:
+        raise OpenAIConfigError(f"{name} must be true or false, got {v!r}") from None
 
 
 class ChatClient:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from votabench.backends.base import Observation, StepResult
+from votabench.vocab import OBSERVATION_MODES
 from votabench.world.facts import prompt_object_words
 from votabench.world.rules import Rules
 from votabench_thor.controller import ControllerFactory, ThorSession, thor_controller_factory
@@ -28,8 +29,6 @@ from votabench_thor.traj import load_traj_data
 
 if TYPE_CHECKING:
     from votabench.data.models import Episode
-
-OBSERVATION_MODES = ("text", "image", "both", "none")
 
 
 class AI2ThorBackend:

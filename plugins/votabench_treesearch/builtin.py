@@ -6,7 +6,6 @@ work with backends that expose one (the symbolic backend). Model policies and ju
 
 from __future__ import annotations
 
-import hashlib
 import random
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -14,8 +13,9 @@ from typing import Any
 
 from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, JudgeRequest, PolicyOutput
+from votabench.vocab import PROMPT_SKILLS, stable_rng
 
-ACTIONS = ("find", "pick up", "put down", "open", "close", "slice", "turn on", "turn off")
+ACTIONS = PROMPT_SKILLS  # the prompt's order: sampled steps draw from it, so the order is part of the data
 
 # Reasoning templates, one family per skill. Wrong steps get the same wording as right ones on purpose:
 # a preference learner must tell the pairs apart by content, not by style.
@@ -83,8 +83,7 @@ def format_response(reasoning: str, step: str) -> str:
 
 def _stable_rng(*parts: object) -> random.Random:
     # sha256, not hash(): the same draws in every process whatever PYTHONHASHSEED is.
-    digest = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
-    return random.Random(int.from_bytes(digest[:8], "big"))
+    return stable_rng(*parts, sep="\x1f", byteorder="big")  # collected data depends on this exact seed
 
 
 def _solve(state: Any, episode: Any) -> list[str] | None:

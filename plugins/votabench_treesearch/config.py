@@ -7,9 +7,10 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from votabench.errors import VotabenchError
+from votabench.vocab import OBSERVATION_MODES, ObservationMode
 
 RejectedFrom = Literal["below-tau", "all"]
-Observation = Literal["text", "image", "both", "none"]
+Observation = ObservationMode
 Render = Literal["nodes", "all"]
 
 
@@ -80,8 +81,8 @@ class SearchConfig:
             bad("judge_batch", "must be >= 1")
         if self.rejected_from not in ("below-tau", "all"):
             bad("rejected_from", "must be 'below-tau' or 'all'")
-        if self.observation not in ("text", "image", "both", "none"):
-            bad("observation", "must be one of text, image, both, none")
+        if self.observation not in OBSERVATION_MODES:
+            bad("observation", f"must be one of {', '.join(OBSERVATION_MODES)}")
         if self.render not in ("nodes", "all"):
             bad("render", "must be 'nodes' or 'all'")
 

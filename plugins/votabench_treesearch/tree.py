@@ -17,6 +17,7 @@ from typing import Any
 from votabench.backends.base import Backend, Observation
 from votabench.data.models import Episode
 from votabench.policies.base import AgentInput, HistoryItem, Judge, JudgeRequest, PolicyOutput, SamplingPolicy
+from votabench.session import looks_like_response
 from votabench_treesearch.builtin import Transition
 from votabench_treesearch.config import SearchConfig
 
@@ -34,7 +35,7 @@ def normalize_step(step: str) -> str:
 def resolve_step(out: PolicyOutput, object_words: Sequence[str]) -> tuple[str, str | None]:
     """The skill text of a policy output, parsing a raw Reasoning/Action/Object answer as the session does."""
     step = out.step.strip() if isinstance(out.step, str) else ""
-    text = step if "action:" in step.lower() else (out.raw if not step and out.error is None else None)
+    text = step if looks_like_response(step) else (out.raw if not step and out.error is None else None)
     if text:
         from votabench.policies.parsing import parse_response
 

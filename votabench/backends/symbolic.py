@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from votabench.backends.base import Observation, StepResult
+from votabench.vocab import OBSERVATION_MODES
 from votabench.world.describe import describe as _describe
 from votabench.world.goals import Goal, goal_for
 from votabench.world.layout import InitialWorld, build_world
@@ -34,7 +35,6 @@ from votabench.world.state import WorldState
 if TYPE_CHECKING:
     from votabench.data.models import Episode
 
-OBSERVATION_MODES = ("text", "image", "both", "none")
 _CACHE_SIZE = 4096
 
 

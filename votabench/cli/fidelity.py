@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from votabench.vocab import MAX_OUTPUTS
+
 
 def _rate(ok: int, n: int) -> str:
     return f"{100.0 * ok / n:.2f}% ({ok}/{n})" if n else "-"
@@ -83,7 +85,7 @@ def register(app: typer.Typer) -> None:
             f"{report['goal_at_reset']['n']} of {report['goal_at_reset']['checked']}",
         )
         table.add_row(
-            "replay, 25-output limit",
+            f"replay, {MAX_OUTPUTS}-output limit",
             *["" for _ in seed_list],
             _rate(rep["within_limit"]["success"], rep["within_limit"]["n"]),
         )
@@ -93,7 +95,7 @@ def register(app: typer.Typer) -> None:
             _rate(exp["success"], exp["n"]),
         )
         table.add_row(
-            "expert, L* <= 25",
+            f"expert, L* <= {MAX_OUTPUTS}",
             *["" for _ in seed_list],
             _rate(exp["success_lstar_le_25"], exp["n_lstar_le_25"]),
         )

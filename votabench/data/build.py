@@ -36,10 +36,10 @@ from votabench.data.sources import (
 )
 from votabench.errors import DataIntegrityError
 from votabench.io import atomic_write_text
+from votabench.vocab import MAX_OUTPUTS
 from votabench.world.facts import natural_word
 
 FORMAT_VERSION = 2  # 2: build.json carries per-type stats and typed anomaly details
-MAX_STEPS = 25
 EXCLUDED_TASK_TYPE = "pick_two_obj_and_place"
 DEC14_KEYS = {"seen": "valid_seen", "unseen": "valid_unseen", "train": "train"}
 
@@ -313,20 +313,20 @@ def build_episodes(source: Path, report: BuildReport) -> dict[str, list[Episode]
                     raise DataIntegrityError(
                         f"{source / RESOURCE_FILES[split]}: {eid}: expected non-empty 'NL steps' strings"
                     )
-                if len(plan) > MAX_STEPS:
+                if len(plan) > MAX_OUTPUTS:
                     report.anomalies.append(
                         Anomaly(
                             "plan-exceeds-step-limit",
                             f"{split}:{eid}",
-                            f"{len(plan)} steps > {MAX_STEPS} ({TYPE_LABELS[task_type]})",
+                            f"{len(plan)} steps > {MAX_OUTPUTS} ({TYPE_LABELS[task_type]})",
                         )
                     )
-                elif len(plan) == MAX_STEPS:  # solvable only if no output is wasted (done counts too)
+                elif len(plan) == MAX_OUTPUTS:  # solvable only if no output is wasted (done counts too)
                     report.anomalies.append(
                         Anomaly(
                             "plan-at-step-limit",
                             f"{split}:{eid}",
-                            f"{len(plan)} steps = {MAX_STEPS} ({TYPE_LABELS[task_type]})",
+                            f"{len(plan)} steps = {MAX_OUTPUTS} ({TYPE_LABELS[task_type]})",
                         )
                     )
             else:

@@ -6,22 +6,13 @@ They keep per-episode state keyed by episode id, so lanes and ordering never cha
 
 from __future__ import annotations
 
-import hashlib
 import random
 from collections.abc import Sequence
 from typing import Any
 
 from votabench.data.models import Episode
 from votabench.policies.base import AgentInput, PolicyOutput
-
-SKILLS: tuple[str, ...] = ("find", "pick up", "put down", "open", "close", "turn on", "turn off", "slice")
-DONE = "done"
-
-
-def stable_seed(*parts: object) -> int:
-    """A 64-bit seed from ``parts`` that is the same in every process (``hash()`` is salted per process)."""
-    digest = hashlib.sha256("\x1f".join(map(str, parts)).encode()).digest()
-    return int.from_bytes(digest[:8], "little")
+from votabench.vocab import DONE, SKILLS, seed_hash
 
 
 class ExpertPolicy:
@@ -106,12 +97,12 @@ class RandomPolicy:
 
     def reset(self, episodes: Sequence[Episode]) -> None:
         for e in episodes:
-            self._rngs[e.id] = random.Random(stable_seed(self.seed, e.id))
+            self._rngs[e.id] = random.Random(seed_hash(self.seed, e.id))
 
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
         out = []
         for inp in inputs:
-            rng = self._rngs.setdefault(inp.episode.id, random.Random(stable_seed(self.seed, inp.episode.id)))
+            rng = self._rngs.setdefault(inp.episode.id, random.Random(seed_hash(self.seed, inp.episode.id)))
             words = inp.observation.object_words
             if not words or rng.random() < self.p_done:
                 out.append(PolicyOutput(step=DONE))

@@ -36,23 +36,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from votabench.errors import VotabenchError
+from votabench.vocab import ACTION_LIST, seed_hash
 
 if TYPE_CHECKING:
     from votabench.data.models import Episode
     from votabench.policies.base import AgentInput, HistoryItem
 
-# The Action List of the prompt, in the reference's order.
-ACTIONS: tuple[str, ...] = (
-    "find",
-    "pick up",
-    "put down",
-    "open",
-    "close",
-    "slice",
-    "turn on",
-    "turn off",
-    "done",
-)
+ACTIONS = ACTION_LIST  # the prompt's Action List, in the reference planner's order (votabench.vocab)
 
 Mode = Literal["zero-shot", "icl", "sft"]
 MODES: tuple[Mode, ...] = ("zero-shot", "icl", "sft")
@@ -172,7 +162,6 @@ def icl_examples(n: int = N_ICL_EXAMPLES, seed: int = 0) -> tuple[ExamplePlan, .
     from votabench.backends.symbolic import SymbolicBackend
     from votabench.data import TASK_TYPES, load_episodes
     from votabench.expert import solve
-    from votabench.policies.builtin import stable_seed
 
     train = load_episodes("train")
     by_type: dict[str, list[Episode]] = {}
@@ -186,7 +175,7 @@ def icl_examples(n: int = N_ICL_EXAMPLES, seed: int = 0) -> tuple[ExamplePlan, .
         # Human-written goals first: they are what the benchmark's episodes look like.
         candidates = sorted(
             by_type.get(tt, []),
-            key=lambda e: (e.instruction_source != "human", stable_seed("icl", seed, e.id)),
+            key=lambda e: (e.instruction_source != "human", seed_hash("icl", seed, e.id)),
         )
         used = {x.episode_id for x in out}
         for e in candidates[:50]:

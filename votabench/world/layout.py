@@ -40,11 +40,11 @@ sorted or list order, never over sets or ``hash()``: the same world on every mac
 
 from __future__ import annotations
 
-import hashlib
 import random
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
+from votabench import vocab
 from votabench.world import facts
 from votabench.world.builder import Builder, freeze_layout, make_id
 from votabench.world.goal_guard import GoalGuard, settle
@@ -75,8 +75,7 @@ _KITCHEN_ANCHORS = ("CounterTop",)
 
 def stable_rng(*parts: object) -> random.Random:
     """A Random seeded from sha256 of the parts: independent of PYTHONHASHSEED and of the process."""
-    digest = hashlib.sha256(":".join(map(str, parts)).encode()).digest()
-    return random.Random(int.from_bytes(digest[:8], "big"))
+    return vocab.stable_rng(*parts, sep=":", byteorder="big")  # every layout depends on this exact seed
 
 
 # ---------------------------------------------------------------------------------------------- scene

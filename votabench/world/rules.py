@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
+from votabench.vocab import parse_bool
+
 
 @dataclass(frozen=True, slots=True)
 class Rules:
@@ -110,14 +112,11 @@ def _with(base: Rules, pairs: dict[str, Any]) -> Rules:
             if value not in _CHOICES[key]:
                 raise ValueError(f"rule {key}={value!r}: choose one of {', '.join(_CHOICES[key])}")
             out[key] = value
-        elif isinstance(value, bool):
-            out[key] = value
-        elif str(value).lower() in ("1", "true", "yes", "on"):
-            out[key] = True
-        elif str(value).lower() in ("0", "false", "no", "off"):
-            out[key] = False
         else:
-            raise ValueError(f"rule {key}={value!r} must be true or false")
+            try:
+                out[key] = parse_bool(value)
+            except ValueError:
+                raise ValueError(f"rule {key}={value!r} must be true or false") from None
     return replace(base, **out)
 
 

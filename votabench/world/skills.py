@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Protocol
 
+from votabench.vocab import SKILLS
 from votabench.wording import a_an
 from votabench.world import facts
 from votabench.world.state import (
@@ -43,8 +44,6 @@ def _a(obj_type: str) -> str:
     return a_an(facts.natural_word(obj_type))
 
 
-SKILLS = ("find", "pick up", "put down", "open", "close", "turn on", "turn off", "slice")
-ACTION_LIST = (*SKILLS, "done")
 _INF = float("inf")
 
 
@@ -486,7 +485,6 @@ _DISPATCH = {
 }
 
 __all__ = [
-    "ACTION_LIST",
     "SKILLS",
     "Hook",
     "Outcome",
