@@ -13,6 +13,7 @@ from typing import Annotated, Any
 import typer
 
 from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
+from votabench.vocab import MAX_OUTPUTS
 
 
 def register(app: typer.Typer) -> None:
@@ -66,7 +67,7 @@ def collect_cmd(
     temperature: Annotated[float, typer.Option(help="Sampling temperature.")] = 0.8,
     alpha: Annotated[float, typer.Option(help="Weight of the judge's score in r_total.")] = 0.5,
     tau: Annotated[float, typer.Option(help="Expand candidates with r_total >= tau.")] = 3.75,
-    max_depth: Annotated[int, typer.Option(help="Planner outputs per path, done included.")] = 25,
+    max_depth: Annotated[int, typer.Option(help="Planner outputs per path, done included.")] = MAX_OUTPUTS,
     max_nodes: Annotated[int, typer.Option(help="Nodes expanded per episode.")] = 200,
     max_judge_calls: Annotated[int, typer.Option(help="Candidates scored by the judge per episode.")] = 2000,
     max_seconds: Annotated[float, typer.Option(help="Wall time per episode.")] = 120.0,

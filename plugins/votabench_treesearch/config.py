@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from votabench.errors import VotabenchError
-from votabench.vocab import OBSERVATION_MODES, ObservationMode
+from votabench.vocab import MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
 
 RejectedFrom = Literal["below-tau", "all"]
 Observation = ObservationMode
@@ -30,7 +30,7 @@ class SearchConfig:
     temperature: float = 0.8
     alpha: float = 0.5  # r_total = alpha * r_proc + (1 - alpha) * 5 * r_env
     tau: float = 3.75  # candidates with r_total >= tau are expanded
-    max_depth: int = 25  # planner outputs on a path, the final `done` included (the session's limit)
+    max_depth: int = MAX_OUTPUTS  # planner outputs on a path, the final `done` included (the session's limit)
     max_nodes: int = 200  # nodes expanded (sampled at) per episode
     max_judge_calls: int = 2000  # candidates scored by the judge per episode
     max_seconds: float = 120.0  # wall time per episode
@@ -67,8 +67,9 @@ class SearchConfig:
             bad("alpha", "must be in [0, 1]")
         if not 0.0 <= self.tau <= 5.0:
             bad("tau", "must be in [0, 5] (r_total is on the 0-5 scale)")
-        if not 1 <= self.max_depth <= 25:
-            bad("max_depth", "must be in [1, 25] (the benchmark stops after 25 planner outputs)")
+        if not 1 <= self.max_depth <= MAX_OUTPUTS:
+            n = MAX_OUTPUTS
+            bad("max_depth", f"must be in [1, {n}] (the benchmark stops after {n} planner outputs)")
         if self.max_nodes < 1:
             bad("max_nodes", "must be >= 1")
         if self.max_judge_calls < 0:

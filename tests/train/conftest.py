@@ -8,8 +8,10 @@ from pathlib import Path
 import pytest
 from votabench_d2po.format import DataWriter, action_pair, sft_row, state_pair, user_turn
 
+from votabench.vocab import PROMPT_SKILLS
+
 OBJECTS = ("apple", "mug", "fridge", "microwave", "knife", "bowl", "plate", "tomato")
-SKILLS = ("find", "pick up", "put down", "open", "close", "slice", "turn on", "turn off")
+SKILLS = PROMPT_SKILLS
 
 
 def answer(rng: random.Random, good: bool) -> str:
