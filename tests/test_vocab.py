@@ -174,3 +174,21 @@ def test_one_output_coercer():
     for result, n in (("find", 1), (None, 1), (["a"], 2)):
         with pytest.raises(ValueError, match=r"policy\.act returned"):
             coerce_outputs(result, n)
+
+
+def test_the_step_readers_agree_on_every_skill_of_the_vocabulary():
+    """The executor's reference parser, error analysis and the tree-search formatter read each skill of
+    the one list the same way (they differ, on purpose, only on text that is not a plain skill step)."""
+    from votabench_treesearch.builtin import split_step
+
+    from votabench import analysis
+    from votabench.world import skills
+
+    for skill in vocab.SKILLS:
+        text = f"{skill} apple"
+        parsed = skills.parse_step(text)
+        assert parsed is not None and parsed.skill == skill and parsed.name == "Apple"
+        assert analysis.parse_step(text) == (skill, "Apple")
+        assert split_step(text) == (skill, "apple")
+    assert skills.parse_step("dance apple") is None and analysis.parse_step("dance apple")[0] is None
+    assert split_step(vocab.DONE) == (vocab.DONE, "none")
