@@ -34,13 +34,12 @@ from typing import TYPE_CHECKING
 from votabench.policies.base import HistoryItem, PolicyOutput, coerce_output
 from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
 from votabench.redact import scrub
+from votabench.vocab import MAX_OUTPUTS
 from votabench.world.rules import Rules
 
 if TYPE_CHECKING:
     from votabench.backends.base import Backend, GoalReport, Observation, StepResult
     from votabench.data.models import Episode
-
-MAX_OUTPUTS = 25
 
 
 def step_feedback(result: StepResult, *, raised: bool, previous: str | None, rules: Rules) -> str:

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from votabench.policies.prompts import MODES, PLANNER_PLACEHOLDERS, builtin_template
+from votabench.vocab import OBSERVATION_MODES
 from votabench_d2po.format import count_image_parts, message_text
 
 CHECKPOINT_FILE = "votabench.json"
@@ -85,7 +86,7 @@ def _collected_observation(data: Path) -> str | None:
         obs = manifest["config"]["observation"]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    return obs if obs in ("text", "image", "both", "none") else None
+    return obs if obs in OBSERVATION_MODES else None
 
 
 def read_checkpoint_meta(path: str | Path) -> dict[str, Any]:

@@ -9,13 +9,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from votabench.errors import VotabenchError
 from votabench.policies.base import JudgeRequest
 from votabench.policies.parsing import extract_score
 from votabench.policies.prompts import JUDGE_PLACEHOLDERS, build_judge_prompt, load_template
+from votabench.vocab import parse_bool
 
 
-def _flag(value: object) -> bool:
-    return value if isinstance(value, bool) else str(value).strip().lower() in ("1", "true", "yes", "on")
+def _bool(name: str, value: object) -> bool:
+    try:
+        return parse_bool(value)
+    except ValueError:
+        raise VotabenchError(f"hf judge option {name} must be true or false, got {value!r}") from None
 
 
 class HFJudge:
@@ -39,17 +44,18 @@ class HFJudge:
 
         if model is None:
             raise ModelLoadError("the hf judge needs model=PATH (a checkpoint directory)")
+        send_image = _bool("send_image", send_image)
         self.lm = LocalModel(
             str(model),
             device=device,
             dtype=dtype,
-            trust_remote_code=_flag(trust_remote_code),
-            allow_download=_flag(allow_download),
+            trust_remote_code=_bool("trust_remote_code", trust_remote_code),
+            allow_download=_bool("allow_download", allow_download),
             opt_in="--judge-arg allow_download=true",
         )
         self.max_tokens = int(max_tokens)
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None
-        self.send_image = _flag(send_image)
+        self.send_image = send_image
         self.last_raw: list[str] = []
 
     def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:
