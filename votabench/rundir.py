@@ -99,8 +99,12 @@ def _migrate(obj: dict[str, Any]) -> dict[str, Any]:
 
 def _parse(line: bytes) -> tuple[EpisodeRecord | None, ProblemKind, str]:
     try:
-        obj = json.loads(line)
-    except (ValueError, UnicodeDecodeError) as e:
+        text = line.decode("utf-8")
+    except UnicodeDecodeError as e:
+        return None, "corrupt", f"not UTF-8 text (byte {line[e.start]:#04x})"
+    try:
+        obj = json.loads(text)
+    except ValueError as e:
         return None, "corrupt", f"not JSON ({e})"
     if not isinstance(obj, dict) or "episode_id" not in obj:
         return None, "invalid", "not an episode record (no episode_id)"
@@ -129,6 +133,23 @@ def read_manifest(run_dir: Path) -> RunManifest | None:
         raise RunDirError(f"{path} is not a valid run manifest ({e.errors()[0]['msg']})") from None
 
 
+def read_manifest_data(run_dir: Path) -> dict[str, Any]:
+    """The run's manifest as plain JSON, not validated ({} when there is none): for tools that only show
+    what a manifest says (``votabench report``), so a hand-made or older manifest still reads."""
+    path = Path(run_dir) / MANIFEST
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return {}
+    except (ValueError, UnicodeDecodeError) as e:
+        raise RunDirError(f"{path} is not valid JSON ({e})") from None
+    except OSError as e:
+        raise RunDirError(f"{path} cannot be read ({e})") from None
+    if not isinstance(data, dict):
+        raise RunDirError(f"{path} is not a run manifest (a JSON object)")
+    return data
+
+
 def read_summary(run_dir: Path) -> dict[str, Any] | None:
     """The run's ``summary.json`` as written by the runner, or None when there is none."""
     path = Path(run_dir) / SUMMARY
@@ -143,21 +164,26 @@ def read_summary(run_dir: Path) -> dict[str, Any] | None:
     return summary
 
 
-def read_run(run_dir: Path, *, strict: bool = True, require_manifest: bool = True) -> RunContents:
-    """Manifest, episode records (deduplicated, last record of an id wins) and problems of a run
-    directory, under the policy in this module's docstring."""
-    run_dir = Path(run_dir)
+def _check_run_dir(run_dir: Path) -> Path:
     epath = run_dir / EPISODES
     if not run_dir.is_dir():
         raise RunDirError(f"{run_dir} is not a directory (expected a run directory from `votabench eval`)")
     if not epath.is_file():
         raise RunDirError(f"{epath} not found: is {run_dir} a run directory from `votabench eval`?")
+    return epath
+
+
+def read_episodes(run_dir: Path, *, strict: bool = True) -> tuple[list[EpisodeRecord], list[Problem]]:
+    """The episode records (deduplicated, last record of an id wins) and the problems of a run
+    directory's ``episodes.jsonl``, under the policy in this module's docstring; the manifest is not
+    read (:func:`read_run` reads both)."""
+    run_dir = Path(run_dir)
+    epath = _check_run_dir(run_dir)
+    return _read_episodes(epath, strict)
+
+
+def _read_episodes(epath: Path, strict: bool) -> tuple[list[EpisodeRecord], list[Problem]]:
     problems: list[Problem] = []
-    manifest = read_manifest(run_dir)
-    if manifest is None:
-        if require_manifest:
-            raise RunDirError(f"{run_dir / MANIFEST} not found: {run_dir} is not a complete run directory")
-        problems.append(Problem("no_manifest", None, f"no {MANIFEST}"))
     try:
         data = epath.read_bytes()
     except OSError as e:
@@ -185,4 +211,19 @@ def read_run(run_dir: Path, *, strict: bool = True, require_manifest: bool = Tru
         else:
             first_line[rec.episode_id] = lineno
         by_id[rec.episode_id] = rec
-    return RunContents(manifest, list(by_id.values()), problems)
+    return list(by_id.values()), problems
+
+
+def read_run(run_dir: Path, *, strict: bool = True, require_manifest: bool = True) -> RunContents:
+    """Manifest, episode records (deduplicated, last record of an id wins) and problems of a run
+    directory, under the policy in this module's docstring."""
+    run_dir = Path(run_dir)
+    epath = _check_run_dir(run_dir)
+    problems: list[Problem] = []
+    manifest = read_manifest(run_dir)
+    if manifest is None:
+        if require_manifest:
+            raise RunDirError(f"{run_dir / MANIFEST} not found: {run_dir} is not a complete run directory")
+        problems.append(Problem("no_manifest", None, f"no {MANIFEST}"))
+    records, found = _read_episodes(epath, strict)
+    return RunContents(manifest, records, problems + found)

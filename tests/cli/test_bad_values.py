@@ -108,7 +108,7 @@ CASES = [
     ("submit {full} --name ok --label " + HUNDRED + " --out {root}/s2.json", "label:"),
     ("submit {badutf8} --name ok --out {root}/s3.json", "episodes.jsonl:4: not UTF-8"),
     ("submit {small} --name ok --out {root}/s4.json", "the whole split"),
-    ("submit /nonexistent --name ok", "not a run directory"),
+    ("submit /nonexistent --name ok", "is not a directory (expected a run directory"),
     # train (refused before torch loads)
     ("train sft --model /nonexistent --data {root} --out {root}/t1", "/nonexistent does not exist"),
     ("train sft --model {notckpt} --data {root} --out {root}/t2", "no config.json"),

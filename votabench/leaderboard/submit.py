@@ -8,7 +8,6 @@ episodes than selected or than its split) is refused unless ``allow_partial``; t
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -18,6 +17,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from votabench import rundir
 from votabench._version import __version__
 from votabench.records import EpisodeRecord, RunManifest, episodes_digest, scrub_secrets
 from votabench.redact import scrub_text
@@ -88,38 +88,15 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
 
 
 def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
-    """The manifest and the (deduplicated, last-wins) episode records of a run directory."""
-    mpath, epath = run_dir / "manifest.json", run_dir / "episodes.jsonl"
-    if not mpath.is_file() or not epath.is_file():
-        raise SubmissionError(f"{run_dir}: not a run directory (needs manifest.json and episodes.jsonl)")
+    """The manifest and the (deduplicated, last-wins) episode records of a run directory, read strictly
+    through :func:`votabench.rundir.read_run`: a damaged complete line is an error naming ``file:line``
+    (a torn last line is skipped there, so the run reads as partial)."""
     try:
-        manifest = RunManifest.model_validate_json(mpath.read_bytes())
-    except ValidationError as e:
-        raise SubmissionError(
-            f"{mpath}: not a valid run manifest ({e.error_count()} errors: {e.errors()[0]['msg']})"
-        ) from None
-    except OSError as e:
-        raise SubmissionError(f"{mpath}: cannot read ({e.strerror})") from None
-    records: dict[str, EpisodeRecord] = {}
-    try:
-        data = epath.read_bytes()
-    except OSError as e:
-        raise SubmissionError(f"{epath}: cannot read ({e.strerror})") from None
-    for lineno, raw in enumerate(data.split(b"\n"), 1):
-        try:
-            line = raw.decode("utf-8")
-        except UnicodeDecodeError as e:
-            raise SubmissionError(f"{epath}:{lineno}: not UTF-8 text (byte {raw[e.start]:#04x})") from None
-        if not line.strip():
-            continue
-        try:
-            rec = EpisodeRecord.model_validate_json(line)
-        except ValidationError as e:
-            raise SubmissionError(
-                f"{epath}:{lineno}: not a valid episode record ({e.errors()[0]['msg']})"
-            ) from None
-        records[rec.episode_id] = rec
-    return manifest, list(records.values())
+        manifest, records, _ = rundir.read_run(Path(run_dir), strict=True, require_manifest=True)
+    except rundir.RunDirError as e:
+        raise SubmissionError(str(e)) from None
+    assert manifest is not None  # require_manifest
+    return manifest, records
 
 
 @dataclass(frozen=True)
@@ -210,16 +187,10 @@ def _split_result(
 
 
 def _read_summary(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / "summary.json"
-    if not path.is_file():
-        return {}
     try:
-        written = json.loads(path.read_bytes())
-    except (ValueError, OSError) as e:
-        raise SubmissionError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(written, dict):
-        raise SubmissionError(f"{path}: not a run summary (a JSON object)")
-    return written
+        return rundir.read_summary(run_dir) or {}
+    except rundir.RunDirError as e:
+        raise SubmissionError(str(e)) from None
 
 
 def _check_summary_file(run_dir: Path, written: dict[str, Any], summary: dict[str, Any]) -> None:
