@@ -13,10 +13,11 @@ would succeed), and upstream-plan steps that fail during replay (each step succe
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:
     from votabench.data.models import Episode
+    from votabench.records import EpisodeRecord
 
 MAX_OUTPUTS = 25
 # What ``--split`` accepts: the valid split is seen and unseen together.
@@ -42,42 +43,72 @@ def sample_train(n: int) -> list[Episode]:
     return all_train if n < 0 else all_train[:: max(1, len(all_train) // n)][:n]
 
 
-def _first_failed_step(results: list[tuple[str, Any]]) -> str:
-    for k, (step, r) in enumerate(results, 1):
-        if not r.success:
-            return f"step {k} {step!r} failed: {r.message or r.info.get('reason')}"
+def _first_failed_step(rec: EpisodeRecord) -> str:
+    for s in rec.steps:
+        if s.kind != "done" and not s.success:
+            return f"step {s.index + 1} {s.step!r} failed: {s.message}"
     return "every step succeeded"
+
+
+def _execute(backend: Any, episode: Episode, plan: list[str], seed: int, rules: Any) -> _Executed:
+    """Execute ``plan`` in full, then ``done``, through the session (:func:`votabench.replay.replay`),
+    with room for every step; the record, whether the goal held at reset and after the first
+    :data:`MAX_OUTPUTS` outputs (None when the plan is not longer)."""
+    from votabench.replay import replay
+
+    seen: dict[str, bool] = {}
+
+    def at_reset(session: Any) -> None:
+        seen["reset"] = bool(backend.goal_satisfied())
+
+    def after(session: Any, stepped: Any) -> None:
+        if stepped.record.index == MAX_OUTPUTS - 1 and stepped.record.kind != "done":
+            seen["limit"] = bool(backend.goal_satisfied())
+
+    rec = replay(
+        backend,
+        episode,
+        [*plan, "done"],
+        rules=rules,
+        seed=seed,
+        max_outputs=len(plan) + 1,
+        on_reset=at_reset,
+        on_step=after,
+        strict=False,  # a plan whose first step raises ends there, as any episode does
+    )
+    return _Executed(rec, seen["reset"], seen.get("limit"))
+
+
+class _Executed(NamedTuple):
+    record: EpisodeRecord
+    goal_at_reset: bool
+    goal_at_limit: bool | None
+
+
+def _rules_of(backend: Any) -> Any:
+    return getattr(backend, "rules", "reference")
 
 
 def replay_episode(backend: Any, episode: Episode, seed: int) -> dict[str, Any]:
     """Run the upstream plan; goal after the whole plan and after the first 25 outputs, whether the goal
     held at reset, and every plan step that failed."""
-    backend.reset(episode, seed)
-    at_reset = backend.goal_satisfied()
-    results = []
-    ok_25: bool | None = None
-    for k, step in enumerate(episode.expert_plan, 1):
-        results.append((step, backend.step(step)))
-        if k == MAX_OUTPUTS:
-            ok_25 = backend.goal_satisfied()
-    ok = backend.goal_satisfied()
-    if ok_25 is None:  # the plan and its `done` fit in the budget
-        ok_25 = ok
+    x = _execute(backend, episode, list(episode.expert_plan), seed, _rules_of(backend))
+    rec = x.record
+    ok = rec.success
     failed_steps = [
-        {"index": k, "step": step, "message": r.message or r.info.get("reason", "")}
-        for k, (step, r) in enumerate(results, 1)
-        if not r.success
+        {"index": s.index + 1, "step": s.step, "message": s.message}
+        for s in rec.steps
+        if s.kind != "done" and not s.success
     ]
     out: dict[str, Any] = {
         "success": ok,
-        "success_within_limit": ok_25,
+        "success_within_limit": ok if x.goal_at_limit is None else x.goal_at_limit,
         "length": len(episode.expert_plan),
-        "goal_at_reset": at_reset,
+        "goal_at_reset": x.goal_at_reset,
         "failed_steps": failed_steps,
     }
     if not ok:
-        report = backend.goal_report()
-        out["reason"] = f"goal not met ({'; '.join(report['failed'])}); {_first_failed_step(results)}"
+        out["reason"] = f"goal not met ({'; '.join(rec.goal_failures)}); {_first_failed_step(rec)}"
     return out
 
 
@@ -91,13 +122,10 @@ def expert_episode(backend: Any, episode: Episode, seed: int) -> dict[str, Any]:
         plan = solve(backend.state, episode)
     except ExpertError as e:
         return {"success": False, "length": None, "reason": str(e), "goal_at_reset": at_reset}
-    results = [(s, backend.step(s)) for s in plan]
-    ok = backend.goal_satisfied()
-    out: dict[str, Any] = {"success": ok, "length": len(plan), "goal_at_reset": at_reset}
-    if not ok:
-        out["reason"] = (
-            f"goal not met ({'; '.join(backend.goal_report()['failed'])}); {_first_failed_step(results)}"
-        )
+    rec = _execute(backend, episode, plan, seed, _rules_of(backend)).record
+    out: dict[str, Any] = {"success": rec.success, "length": len(plan), "goal_at_reset": at_reset}
+    if not rec.success:
+        out["reason"] = f"goal not met ({'; '.join(rec.goal_failures)}); {_first_failed_step(rec)}"
     return out
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 from votabench.leaderboard.checks import OVERALL
 from votabench.records import EpisodeRecord
+from votabench.replay import ReplayError
 from votabench.submission import EpisodeSteps, Score, SplitResult, Submission
 
 EXACT = 1e-9
@@ -41,35 +42,16 @@ def replay_episode(
 ) -> EpisodeRecord:
     """Feed ``ep``'s outputs to a fresh session (layout ``seed``, default the episode's); the record."""
     from votabench.policies.base import PolicyOutput
-    from votabench.session import EpisodeSession
+    from votabench.replay import replay
 
-    session = EpisodeSession(backend, episode, seed=ep.seed if seed is None else seed, rules=rules)
-    session.reset()
     flagged = set(ep.policy_errors)
-    for i, text in enumerate(ep.steps):
-        if session.finished:
-            raise _SequenceError(
-                f"the sequence has {len(ep.steps)} outputs, but the episode ended after {i} "
-                f"({session.end_reason})"
-            )
-        out = PolicyOutput(step=text, error="recorded policy error" if i in flagged else None)
-        session.step(out)
-    if not session.finished:
-        if ep.end is None:
-            raise _SequenceError(
-                f"the sequence's {len(ep.steps)} outputs end without 'done' or the "
-                f"{session.max_outputs}-output limit"
-            )
-        session.fail(ep.end, f"recorded {ep.end}")
-    elif ep.end is not None:
-        raise _SequenceError(
-            f"the sequence is marked as ended by {ep.end}, but its outputs end it ({session.end_reason})"
-        )
-    return session.record()
-
-
-class _SequenceError(Exception):
-    pass
+    outputs = [
+        PolicyOutput(step=text, error="recorded policy error" if i in flagged else None)
+        for i, text in enumerate(ep.steps)
+    ]
+    return replay(
+        backend, episode, outputs, rules=rules, seed=ep.seed if seed is None else seed, end=ep.end
+    )
 
 
 def _fmt(x: float | None) -> str:
@@ -200,7 +182,7 @@ def verify(
                         f"{split} episode {ep.id}: recorded seed {ep.seed}, the row's seed is {prov.seed}"
                     )
                 rec = replay_episode(backend, episode, ep, prov.rules, seed=prov.seed)
-            except _SequenceError as e:
+            except ReplayError as e:
                 res.differences.append(f"{split} episode {ep.id}: {e}")
                 continue
             except Exception as e:  # a simulator bug must not hide the other episodes' results
