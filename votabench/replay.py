@@ -76,6 +76,8 @@ def replay(
         if on_step is not None:
             on_step(session, stepped)
     if not session.finished:
+        if end is None and not strict:
+            return session.record()  # the record says "interrupted"
         if end is None:
             raise ReplayError(
                 f"the sequence's {len(outputs)} outputs end without 'done' or the "

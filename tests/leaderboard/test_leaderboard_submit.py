@@ -95,7 +95,9 @@ def test_runs_must_share_their_settings(replay_run: Path, tmp_path: Path) -> Non
 def test_inconsistent_or_broken_run_dirs(replay_run: Path, tmp_path: Path) -> None:
     from votabench.leaderboard.submit import build_submission
 
-    with pytest.raises(SubmissionError, match=r"episodes.jsonl not found: is .* a run directory from `votabench eval`"):
+    with pytest.raises(
+        SubmissionError, match=r"episodes.jsonl not found: is .* a run directory from `votabench eval`"
+    ):
         build_submission([tmp_path], name="x")
     edited = tmp_path / "edited"
     shutil.copytree(replay_run, edited)

@@ -49,9 +49,7 @@ def replay_episode(
         PolicyOutput(step=text, error="recorded policy error" if i in flagged else None)
         for i, text in enumerate(ep.steps)
     ]
-    return replay(
-        backend, episode, outputs, rules=rules, seed=ep.seed if seed is None else seed, end=ep.end
-    )
+    return replay(backend, episode, outputs, rules=rules, seed=ep.seed if seed is None else seed, end=ep.end)
 
 
 def _fmt(x: float | None) -> str:
