@@ -35,7 +35,8 @@ from functools import lru_cache
 from typing import Any
 
 from votabench.data.models import LABEL_ORDER
-from votabench.metrics import field_of, is_done_step, is_invalid_step, step_text, type_label
+from votabench.metrics import as_record, is_done_step, is_invalid_step, type_label
+from votabench.records import EpisodeRecord
 from votabench.world.facts import ithor_name
 
 DEPENDENCY = "dependency"
@@ -134,18 +135,6 @@ def _same_place(a: str | None, b: str) -> bool:
 
 _MSG_HOLDING = re.compile(r"^Robot is currently holding (\S+)")
 _MSG_NOT_VISIBLE = re.compile(r"^(\S+) is not visible because it is in (\S+)")
-
-
-def _step_outcome(step: Any) -> tuple[bool, str]:
-    """(success, message) of a step record, from its fields or from its feedback string."""
-    success = field_of(step, "success")
-    message = field_of(step, "message")
-    feedback = str(field_of(step, "feedback", default=""))
-    if success is None:
-        success = feedback.startswith("success")
-    if message is None:
-        message = feedback.removeprefix("failed because ").strip() if not success else ""
-    return bool(success), str(message)
 
 
 # -------------------------------------------------------------------------------------- classifying
@@ -298,40 +287,30 @@ def _classify_success(verb: str | None, obj: str, text: str, tr: _Tracker) -> tu
     return None
 
 
-def _ended_by_limit(record: Any, steps: Sequence[Any]) -> bool:
-    reason = str(field_of(record, "end_reason", "termination", "stop_reason", default="")).lower()
-    if reason:
-        return "limit" in reason or "max" in reason
-    return len(steps) >= MAX_OUTPUTS and not (steps and is_done_step(steps[-1]))
-
-
-def classify_episode(record: Any, facts: AffordanceFacts | None = None) -> EpisodeAnalysis:
+def classify_episode(
+    record: EpisodeRecord | Mapping[str, Any], facts: AffordanceFacts | None = None
+) -> EpisodeAnalysis:
     """Classify every step of one episode (successful ones too: their inefficiencies are listed)."""
     facts = facts or default_facts()
-    steps: Sequence[Any] = field_of(record, "steps", default=()) or ()
-    out = EpisodeAnalysis(
-        episode_id=str(field_of(record, "episode_id", "id", default="?")),
-        type_label=type_label(record),
-        success=bool(field_of(record, "success", default=False)),
-    )
+    rec = as_record(record)
+    steps = rec.steps
+    out = EpisodeAnalysis(episode_id=rec.episode_id, type_label=type_label(rec), success=rec.success)
     tr = _Tracker()
     for i, step in enumerate(steps):
-        text = step_text(step)
+        text = step.step
         if is_done_step(step):
             break
         verb, obj = parse_step(text)
         if is_invalid_step(step):
-            why = field_of(step, "policy_error", "error", default="") if not isinstance(step, str) else ""
+            why = step.policy_error or ""
             if verb is None and text.strip() and not why:  # a well-formed output naming no skill
                 out.errors.append(
                     StepError(i, text, AFFORDANCE, f"'{text.strip()}' is not one of the 8 skills")
                 )
             else:
-                out.errors.append(
-                    StepError(i, text, OTHER, f"invalid output{': ' + str(why) if why else ''}")
-                )
+                out.errors.append(StepError(i, text, OTHER, f"invalid output{': ' + why if why else ''}"))
             continue
-        success, msg = _step_outcome(step) if not isinstance(step, str) else (True, "")
+        success, msg = step.success, step.message
         if verb is None:
             out.errors.append(StepError(i, text, AFFORDANCE, f"'{text.strip()}' is not one of the 8 skills"))
             continue
@@ -346,47 +325,31 @@ def classify_episode(record: Any, facts: AffordanceFacts | None = None) -> Episo
             out.errors.append(StepError(i, text, INEFFICIENT, f"repeated a failing step ({msg})"))
             continue
         tr.failures.add(key)
-        backend_says = _BACKEND_CATEGORY.get(str(field_of(step, "category", default="")))
+        backend_says = _BACKEND_CATEGORY.get(step.category or "")
         if backend_says:  # the backend saw the true state: trust its classification over the message's
-            out.errors.append(
-                StepError(i, text, backend_says, str(field_of(step, "reason", default="")) or msg)
-            )
+            out.errors.append(StepError(i, text, backend_says, step.reason or msg))
         else:
             out.errors.append(StepError(i, text, *_classify_failure(verb, obj, msg, tr, facts)))
     if out.success:
         return out
-    error = field_of(record, "error")
-    if error:
-        out.errors.append(StepError(-1, "", OTHER, f"crashed: {str(error).splitlines()[0][:200]}"))
-    if _ended_by_limit(record, steps):
+    if rec.error:
+        out.errors.append(StepError(-1, "", OTHER, f"crashed: {rec.error.splitlines()[0][:200]}"))
+    if rec.end_reason == "step_limit":
         out.errors.append(
             StepError(-1, "", INEFFICIENT, f"step limit reached ({MAX_OUTPUTS} outputs without done)")
         )
     if not out.errors:
-        goal = field_of(record, "goal_failures", "goal_report", "failed_conditions")
+        goal = rec.goal_failures
         ended_done = bool(steps) and is_done_step(steps[-1])
         why = "done before the goal was met" if ended_done else "goal not met"
-        out.errors.append(StepError(-1, "", OTHER, f"{why}{': ' + _goal_text(goal) if goal else ''}"))
+        out.errors.append(StepError(-1, "", OTHER, f"{why}{': ' + '; '.join(goal) if goal else ''}"))
     return out
 
 
-def _goal_text(goal: Any) -> str:
-    if isinstance(goal, str):
-        return goal
-    if isinstance(goal, Mapping):
-        failed = [
-            str(k)
-            for k, v in goal.items()
-            if v is False or (isinstance(v, Mapping) and not v.get("ok", True))
-        ]
-        return "; ".join(failed) if failed else str(dict(goal))
-    if isinstance(goal, Iterable):
-        return "; ".join(str(g) for g in goal)
-    return str(goal)
-
-
 # ------------------------------------------------------------------------------------------ summary
-def analyze(records: Iterable[Any], facts: AffordanceFacts | None = None) -> dict[str, Any]:
+def analyze(
+    records: Iterable[EpisodeRecord | Mapping[str, Any]], facts: AffordanceFacts | None = None
+) -> dict[str, Any]:
     """The error table of a run: for each kind, how many *failed* episodes show it (one episode may show
     several, as in the paper), how many steps, per type label, and the most common reasons."""
     facts = facts or default_facts()

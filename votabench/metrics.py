@@ -13,9 +13,9 @@ Definitions (docs/metrics.md has the long version):
   compute PL at all (docs/metrics.md). Episodes without an ``L*`` (train split) are left out of PL
   only, and counted in ``n_without_expert_length``.
 
-Records may be dicts (lines of ``episodes.jsonl``) or objects (pydantic ``EpisodeRecord``): fields are
-read by duck typing so that metrics work on runs from any backend and any schema version that keeps the
-field names below.
+Records are :class:`votabench.records.EpisodeRecord` objects, read by their fields; a decoded JSON line is
+turned into one by the run-directory loader (:func:`votabench.rundir.record_from`), which alone migrates
+older record versions.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from votabench.data.models import LABEL_ORDER, TYPE_LABELS
+from votabench.records import EpisodeRecord, StepRecord
 from votabench.wording import plural
 
 if TYPE_CHECKING:
@@ -36,8 +37,8 @@ _MISSING = object()
 
 
 def field_of(obj: Any, *names: str, default: Any = None) -> Any:
-    """The first present, non-None field among ``names`` of a dict or an object (records are read by
-    duck typing: JSON lines and pydantic models alike)."""
+    """The first present, non-None field among ``names`` of a mapping or an object (for summaries and
+    other plain data; records are :class:`EpisodeRecord` and are read by their fields)."""
     for name in names:
         value = obj.get(name, _MISSING) if isinstance(obj, Mapping) else getattr(obj, name, _MISSING)
         if value is not _MISSING and value is not None:
@@ -45,59 +46,39 @@ def field_of(obj: Any, *names: str, default: Any = None) -> Any:
     return default
 
 
+def as_record(record: EpisodeRecord | Mapping[str, Any]) -> EpisodeRecord:
+    """``record`` as an :class:`EpisodeRecord`: a decoded JSON line goes through the run-directory loader's
+    migration and validation (:func:`votabench.rundir.record_from`), never through guessed aliases."""
+    from votabench.rundir import record_from
+
+    return record_from(record)
+
+
 def paper_label(label: str) -> str:
     """``"Examine & Light"`` -> ``"Examine&Light"``, as the paper's table headers write it."""
     return label.replace(" & ", "&")
 
 
-def type_label(record: Any) -> str:
+def type_label(record: EpisodeRecord) -> str:
     """The paper's column label of a record: its ``type_label``, else its ALFRED ``task_type`` mapped."""
-    label = field_of(record, "type_label")
-    if label:
-        return str(label)
-    task_type = str(field_of(record, "task_type", default="unknown"))
-    return TYPE_LABELS.get(task_type, task_type)
+    if record.type_label:
+        return record.type_label
+    return TYPE_LABELS.get(record.task_type, record.task_type)
 
 
-def _steps(record: Any) -> Sequence[Any]:
-    return field_of(record, "steps", default=()) or ()
+def step_text(step: StepRecord) -> str:
+    """The step text the session acted on ('' for an unusable output)."""
+    return step.step
 
 
-def step_text(step: Any) -> str:
-    """The executed step text of a step record (a bare string is its own text)."""
-    if isinstance(step, str):
-        return step
-    return str(field_of(step, "step", "action", "text", default=""))
+def is_done_step(step: StepRecord) -> bool:
+    """A planner output that ended the episode (``done``; never executed)."""
+    return step.kind == "done"
 
 
-def is_done_step(step: Any) -> bool:
-    """Whether a planner output ended the episode: an explicit flag, else the evaluator's substring rule."""
-    if not isinstance(step, str):
-        flag = field_of(step, "done", "is_done")
-        if isinstance(flag, bool):
-            return flag
-        kind = field_of(step, "kind")
-        if kind is not None:
-            return kind == "done"
-    return "done" in step_text(step)
-
-
-def is_invalid_step(step: Any) -> bool:
-    """Whether a planner output was invalid (unparsable, policy error, empty step)."""
-    if isinstance(step, str):
-        return step.strip() == ""
-    if is_done_step(step):
-        return False
-    flag = field_of(step, "invalid", "is_invalid")
-    if isinstance(flag, bool):
-        return flag
-    valid = field_of(step, "valid")
-    if isinstance(valid, bool):
-        return not valid
-    kind = field_of(step, "kind")
-    if kind is not None:
-        return kind == "invalid"
-    return bool(field_of(step, "policy_error")) or step_text(step).strip() == ""
+def is_invalid_step(step: StepRecord) -> bool:
+    """A planner output that was invalid (unparsable, a policy error, no skill)."""
+    return step.kind == "invalid"
 
 
 def _check_pl_length(pl_length: str) -> None:
@@ -105,51 +86,41 @@ def _check_pl_length(pl_length: str) -> None:
         raise ValueError(f"pl_length must be one of {PL_LENGTHS}, not {pl_length!r}")
 
 
-def path_length(record: Any, pl_length: str = "executed") -> int:
-    """L: executed non-``done`` planner outputs (a recorded ``L``/``num_steps`` wins over counting steps);
-    with ``pl_length="outputs"`` (rule flag I.1) every planner output, ``done`` included."""
-    if pl_length == "outputs":
-        recorded = field_of(record, "n_outputs")
-        return int(recorded) if recorded is not None else len(_steps(record))
+def path_length(record: EpisodeRecord, pl_length: str = "executed") -> int:
+    """L: the record's executed non-``done`` planner outputs (``L``); with ``pl_length="outputs"`` (rule
+    flag I.1) every planner output, ``done`` included (``n_outputs``)."""
     _check_pl_length(pl_length)
-    recorded = field_of(record, "L", "num_steps", "path_length")
-    if recorded is not None:
-        return int(recorded)
-    return sum(1 for s in _steps(record) if not is_done_step(s))
+    return record.n_outputs if pl_length == "outputs" else record.L
 
 
-def expert_length(record: Any) -> int | None:
-    value = field_of(record, "expert_length", "L_star")
-    return None if value is None else int(value)
+def expert_length(record: EpisodeRecord) -> int | None:
+    return record.expert_length
 
 
-def episode_pl(record: Any, pl_length: str = "executed") -> float | None:
+def episode_pl(record: EpisodeRecord, pl_length: str = "executed") -> float | None:
     """``success · L*/max(L*, L)`` in [0, 1]; None when the record has no L*."""
-    l_star = expert_length(record)
+    l_star = record.expert_length
     if l_star is None:
         return None
-    if not bool(field_of(record, "success", default=False)):
+    if not record.success:
         return 0.0
     denom = max(l_star, path_length(record, pl_length))
     return 1.0 if denom == 0 else l_star / denom
 
 
-def n_invalid_outputs(record: Any) -> int:
-    recorded = field_of(record, "n_invalid", "n_invalid_outputs")
-    if recorded is not None:
-        return int(recorded)
-    return sum(1 for s in _steps(record) if is_invalid_step(s))
+def n_invalid_outputs(record: EpisodeRecord) -> int:
+    return record.n_invalid
 
 
-def is_dropped_by_reference(record: Any) -> bool:
+def is_dropped_by_reference(record: EpisodeRecord) -> bool:
     """An episode the reference evaluator would leave out of its results (its first step or its parser
     raised); the session marks it ``dropped_by_reference``."""
-    return field_of(record, "dropped_by_reference", default=False) is True
+    return record.dropped_by_reference
 
 
-def is_crashed(record: Any) -> bool:
+def is_crashed(record: EpisodeRecord) -> bool:
     """An episode that ended on an exception (policy, backend or timeout) recorded in ``error``."""
-    return bool(field_of(record, "error"))
+    return bool(record.error)
 
 
 @dataclass
@@ -165,9 +136,9 @@ class _Acc:
     n_dropped: int = 0  # by the reference evaluator
     n_success_kept: int = 0  # successes among the episodes the reference keeps
 
-    def add(self, record: Any) -> None:
+    def add(self, record: EpisodeRecord) -> None:
         self.n += 1
-        success = bool(field_of(record, "success", default=False))
+        success = record.success
         self.n_success += success
         if is_dropped_by_reference(record):
             self.n_dropped += 1
@@ -196,18 +167,21 @@ class _Acc:
         }
 
 
-def dedupe(records: Iterable[Any]) -> tuple[list[Any], int]:
-    """Keep the last record of each episode id (a resumed run may repeat one); also return how many
-    records were dropped."""
-    by_id: dict[str, Any] = {}
+def dedupe(records: Iterable[EpisodeRecord | Mapping[str, Any]]) -> tuple[list[EpisodeRecord], int]:
+    """Keep the last record of each episode id (a resumed run may repeat one), at the position of the
+    first; also return how many records were dropped."""
+    by_id: dict[str, EpisodeRecord] = {}
     total = 0
-    for i, r in enumerate(records):
+    for r in records:
         total += 1
-        by_id[str(field_of(r, "episode_id", "id", default=f"#{i}"))] = r
+        rec = as_record(r)
+        by_id[rec.episode_id] = rec
     return list(by_id.values()), total - len(by_id)
 
 
-def summarize(records: Iterable[Any], pl_length: str = "executed") -> dict[str, Any]:
+def summarize(
+    records: Iterable[EpisodeRecord | Mapping[str, Any]], pl_length: str = "executed"
+) -> dict[str, Any]:
     """SR/PL (percent) overall and per type label, with counts. Every one of the six labels is present
     (``n == 0`` and ``sr``/``pl`` None where the run has none of that type), in the paper's order."""
     recs, n_dup = dedupe(records)

@@ -23,7 +23,7 @@ This module only reads: it never repairs or rewrites a file (the runner's resume
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, NamedTuple
@@ -95,6 +95,15 @@ def _migrate(obj: dict[str, Any]) -> dict[str, Any]:
         obj = step(obj)
         version = obj["schema_version"]
     return obj
+
+
+def record_from(obj: Mapping[str, Any] | EpisodeRecord) -> EpisodeRecord:
+    """An episode record from a decoded JSON object (an older version migrated, as for a line of
+    ``episodes.jsonl``); an :class:`EpisodeRecord` is returned as it is. Raises ``ValueError`` (pydantic's
+    ``ValidationError`` included) when it is not a valid record."""
+    if isinstance(obj, EpisodeRecord):
+        return obj
+    return EpisodeRecord.model_validate(_migrate(dict(obj)))
 
 
 def _parse(line: bytes) -> tuple[EpisodeRecord | None, ProblemKind, str]:

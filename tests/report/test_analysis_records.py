@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from report_records import record, step
+
 from votabench.analysis import (
     AFFORDANCE,
     DEPENDENCY,
@@ -12,25 +14,6 @@ from votabench.analysis import (
     markdown_error_table,
     parse_step,
 )
-
-
-def step(text, ok=True, msg="", kind=None):
-    if kind is None:
-        kind = "done" if "done" in text else "executed"
-    fb = "" if kind == "done" else ("success " if ok else f"failed because {msg}")
-    return {"step": text, "kind": kind, "success": ok and kind != "invalid", "message": msg, "feedback": fb}
-
-
-def record(steps, success=False, **kw):
-    return {
-        "episode_id": kw.pop("episode_id", "e"),
-        "task_type": "pick_and_place_simple",
-        "success": success,
-        "steps": steps,
-        "expert_length": 4,
-        "error": None,
-        **kw,
-    }
 
 
 def cats(rec):

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import pytest
+from report_records import record
 
 from votabench.data.models import LABEL_ORDER
 from votabench.metrics import (
+    as_record,
     counts_line,
     episode_pl,
     markdown_table,
@@ -19,15 +19,9 @@ from votabench.metrics import (
 
 
 def rec(eid, task_type, success, steps, l_star, error=None, **extra):
-    return {
-        "episode_id": eid,
-        "task_type": task_type,
-        "success": success,
-        "steps": [{"step": s} for s in steps],
-        "expert_length": l_star,
-        "error": error,
-        **extra,
-    }
+    return record(
+        steps, success, episode_id=eid, task_type=task_type, expert_length=l_star, error=error, **extra
+    )
 
 
 PICK = "pick_and_place_simple"
@@ -77,55 +71,39 @@ def test_summary_hand_computed():
 
 
 def test_pl_is_full_credit_when_shorter_than_expert():
-    assert episode_pl(rec("x", PICK, True, ["find apple", "done"], 3)) == 1.0
-    assert episode_pl(rec("x", PICK, False, [], 3)) == 0.0
+    assert episode_pl(as_record(rec("x", PICK, True, ["find apple", "done"], 3))) == 1.0
+    assert episode_pl(as_record(rec("x", PICK, False, [], 3))) == 0.0
 
 
 def test_recorded_L_wins_and_done_substring_rule():
     # the evaluator's rule is a case-sensitive substring test: "Done apple" is executed (and counts)
     r = rec("x", PICK, True, ["find apple", "Done apple"], 1)
-    assert path_length(r) == 2
+    assert path_length(as_record(r)) == 2
     r2 = rec("x", PICK, True, ["find apple", "done apple"], 1)
-    assert path_length(r2) == 1
-    r3 = {**r2, "L": 7}
+    assert path_length(as_record(r2)) == 1
+    r3 = as_record({**r2, "L": 7})
     assert path_length(r3) == 7
     assert episode_pl(r3) == pytest.approx(1 / 7)
 
 
-def test_explicit_step_flags_win():
-    r = {
-        "episode_id": "x",
-        "type_label": "Cool & Place",
-        "success": True,
-        "expert_length": 1,
-        "steps": [{"step": "find done box", "done": False, "invalid": False}, {"step": "", "done": True}],
-    }
-    assert path_length(r) == 1
-    s = summarize([r])
-    assert s["by_type"]["Cool & Place"]["sr"] == 100.0
-    assert s["n_invalid_outputs"] == 0
+def test_records_are_read_by_their_fields_and_old_versions_migrated():
+    # L, L* and n_invalid are the record's own fields: names nothing writes are not guessed at
+    r = rec("x", PICK, True, ["find apple", "done"], 2)
+    aliased = {**r, "num_steps": 9, "path_length": 9, "L_star": 1, "n_invalid_outputs": 5}
+    assert summarize([aliased]) == summarize([r])
+    # a version-1 record (before error_kind) goes through the loader's migration; a newer one is refused
+    assert summarize([{**r, "schema_version": 1}]) == summarize([r])
+    with pytest.raises(ValueError, match="newer than this votabench"):
+        summarize([{**r, "schema_version": 99}])
+    with pytest.raises(ValueError):  # not an episode record at all
+        summarize([{"episode_id": "x", "success": True}])
 
 
-@dataclass
-class Step:
-    step: str
-
-
-@dataclass
-class Rec:
-    episode_id: str
-    task_type: str
-    success: bool
-    expert_length: int | None
-    steps: list = field(default_factory=list)
-    error: str | None = None
-
-
-def test_objects_and_missing_expert_length_and_duplicates():
+def test_missing_expert_length_and_duplicates():
     objs = [
-        Rec("a", PICK, True, 2, [Step("s1"), Step("s2"), Step("s3"), Step("s4")]),  # 0.5
-        Rec("t", PICK, True, None, [Step("s1")]),  # no L*: in SR, not in PL
-        Rec("a", PICK, True, 2, [Step("s1"), Step("s2")]),  # resumed duplicate: the last one counts -> 1
+        rec("a", PICK, True, ["s1", "s2", "s3", "s4"], 2),  # 0.5
+        rec("t", PICK, True, ["s1"], None),  # no L*: in SR, not in PL
+        rec("a", PICK, True, ["s1", "s2"], 2),  # resumed duplicate: the last one counts -> 1
     ]
     s = summarize(objs)
     assert s["n_episodes"] == 2

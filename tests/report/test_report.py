@@ -7,10 +7,12 @@ from pathlib import Path
 
 import pytest
 from PIL import Image
+from report_records import record, step
 from typer.testing import CliRunner
 
 from votabench.cli.main import app
 from votabench.data import load_episodes
+from votabench.metrics import as_record
 from votabench.report import ReportError, build_report, load_run, step_outcome_counts
 
 
@@ -88,10 +90,10 @@ def test_missing_run_dir_is_a_clear_error(tmp_path):
 
 def test_step_outcome_counts():
     recs = [
-        {"steps": [_step(0, "find a", True), _step(1, "x", False, "m"), _step(2, "done", True)]},
-        {"steps": [{"step": "", "kind": "invalid", "success": False}]},
+        record([step("find a"), step("x", False, "m"), step("done")], episode_id="a"),
+        record([step("", False, kind="invalid")], episode_id="b"),
     ]
-    assert step_outcome_counts(recs) == {
+    assert step_outcome_counts([as_record(r) for r in recs]) == {
         "success": [1, 0, 0],
         "failed": [0, 1, 0],
         "invalid": [1, 0, 0],
@@ -204,7 +206,10 @@ def test_pick_failures_worst_typical_then_other_types():
         ep("c", "Cool & Place", 2, ["affordance"]),
         ep("d", "Heat & Place", 1, ["dependency"]),
     ]
-    recs = {e["episode_id"]: {"type_label": e["type_label"], "steps": []} for e in eps}
+    recs = {
+        e["episode_id"]: as_record(record([], episode_id=e["episode_id"], type_label=e["type_label"]))
+        for e in eps
+    }
     got = pick_failures(eps, recs, 3)
     assert got[0] == ("worst", "a")
     assert got[1] == ("typical (dependency)", "b")  # median of a, b, d by length, then id

@@ -17,7 +17,7 @@ from votabench.report.trajectories import instruction
 
 
 def pick_failures(
-    ep_analyses: Sequence[dict[str, Any]], records: dict[str, Any], k: int
+    ep_analyses: Sequence[dict[str, Any]], records: dict[str, EpisodeRecord], k: int
 ) -> list[tuple[str, str]]:
     """``k`` failed episodes to show: the worst (most errors, then longest), a typical one (the most
     common set of error kinds, median length), then more of the worst, of other task types first.
@@ -26,7 +26,7 @@ def pick_failures(
         return []
 
     def steps(a: dict[str, Any]) -> int:
-        return len(metrics.field_of(records[a["episode_id"]], "steps", default=()) or ())
+        return len(records[a["episode_id"]].steps)
 
     worst = sorted(ep_analyses, key=lambda a: (-len(a["errors"]), -steps(a), a["episode_id"]))
     chosen: list[tuple[str, str]] = [("worst", worst[0]["episode_id"])]
@@ -44,7 +44,7 @@ def pick_failures(
     if mid is not None and len(chosen) < k:
         chosen.append(("typical (" + ", ".join(common) + ")", mid))
     # more of the worst, first from task types not shown yet
-    types = {metrics.field_of(records[eid], "type_label") for _, eid in chosen}
+    types = {records[eid].type_label for _, eid in chosen}
     for new_type_only in (True, False):
         for a in worst:
             if len(chosen) >= k:

@@ -10,6 +10,7 @@ from typing import Any
 from votabench import analysis as an
 from votabench import metrics
 from votabench.data.models import LABEL_ORDER
+from votabench.records import EpisodeRecord
 from votabench.report.run import ReportError
 
 
@@ -84,24 +85,24 @@ def plot_errors(result: dict[str, Any], path: Path, title: str = "") -> Path:
     return path
 
 
-def step_outcome_counts(records: Sequence[Any]) -> dict[str, list[int]]:
+def step_outcome_counts(records: Sequence[EpisodeRecord]) -> dict[str, list[int]]:
     """Per planner-output index: how many were executed successfully, failed, invalid, or ``done``."""
-    n = max((len(metrics.field_of(r, "steps", default=[]) or []) for r in records), default=0)
+    n = max((len(r.steps) for r in records), default=0)
     out = {k: [0] * n for k in ("success", "failed", "invalid", "done")}
     for r in records:
-        for i, s in enumerate(metrics.field_of(r, "steps", default=[]) or []):
+        for i, s in enumerate(r.steps):
             if metrics.is_done_step(s):
                 out["done"][i] += 1
             elif metrics.is_invalid_step(s):
                 out["invalid"][i] += 1
-            elif bool(metrics.field_of(s, "success", default=False)):
+            elif s.success:
                 out["success"][i] += 1
             else:
                 out["failed"][i] += 1
     return out
 
 
-def plot_step_outcomes(records: Sequence[Any], path: Path, title: str = "") -> Path:
+def plot_step_outcomes(records: Sequence[EpisodeRecord], path: Path, title: str = "") -> Path:
     plt = _pyplot()
     counts = step_outcome_counts(records)
     n = len(counts["success"])
