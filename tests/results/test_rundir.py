@@ -74,7 +74,7 @@ def test_duplicates_keep_the_last_record_at_the_first_position_as_summary_counts
     assert [(p.kind, p.line) for p in problems] == [("duplicate", 7)]
     raw = [json.loads(r) for r in [*rows, json.dumps(changed)]]
     deduped, n_dup = metrics.dedupe(raw)
-    assert n_dup == 1 and [r["episode_id"] for r in deduped] == [r.episode_id for r in records]
+    assert n_dup == 1 and deduped == records  # dedupe reads dicts through the same loader
     assert metrics.summarize(records) == metrics.summarize(raw) | {"n_duplicate_records": 0}
 
 
