@@ -26,14 +26,13 @@ class ReplayError(Exception):
 
 
 def output_of(step: StepRecord) -> PolicyOutput:
-    """The planner output that reproduces a recorded step: its step text, or, for an output whose raw
-    response did not parse, that raw response (the session parses it again, to the same step and error),
-    or an empty output carrying the recorded policy error."""
+    """The planner output that reproduces a recorded step: its step text, raw response and policy meta
+    as recorded, and its policy error (an output with an error executes nothing but the empty step, as
+    when it was recorded)."""
+    meta = dict(step.policy_meta)
     if step.policy_error is None:
-        return PolicyOutput(step=step.step)
-    if step.step and step.raw:
-        return PolicyOutput(step="", raw=step.raw)
-    return PolicyOutput(step="", error=step.policy_error)
+        return PolicyOutput(step=step.step, raw=step.raw, meta=meta)
+    return PolicyOutput(step="", raw=step.raw, meta=meta, error=step.policy_error)
 
 
 def replay(

@@ -296,6 +296,21 @@ def test_bad_options_are_one_line(replay_run: Path, option: str, value: str, wor
     assert words in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
+def test_a_torn_last_line_reads_as_a_partial_run(replay_run: Path, tmp_path: Path) -> None:
+    # the one reader's policy: a line cut by a kill is skipped (the run is then partial), never an error
+    from votabench.leaderboard.submit import build_submission
+
+    run = tmp_path / "run"
+    shutil.copytree(replay_run, run)
+    (run / "summary.json").unlink()  # killed before the summary was written
+    data = (run / "episodes.jsonl").read_bytes()
+    (run / "episodes.jsonl").write_bytes(data[: data.rstrip(b"\n").rfind(b"\n") + 1] + data[-200:-80])
+    with pytest.raises(SubmissionError, match=r"a partial run \(1 selected not recorded; 548 of the 549"):
+        build_submission([run], name="x")
+    sub = build_submission([run], name="x", allow_partial=True)
+    assert sub.partial and sub.splits["seen"].overall.n == 548
+
+
 def test_a_non_utf8_record_is_one_line(replay_run: Path, tmp_path: Path) -> None:
     from votabench.leaderboard.submit import build_submission
 

@@ -78,6 +78,25 @@ def test_load_run_skips_a_truncated_line(tmp_path):
     assert len(run.records) == 4 and run.bad_lines == [5]
 
 
+def test_load_run_reads_through_the_one_reader(tmp_path):
+    # rundir's policy: an old record version is migrated, a newer one is not read (listed as a bad line),
+    # a repeated id keeps its last record at its first position
+    run = _handmade_run(tmp_path)
+    lines = (run / "episodes.jsonl").read_text().splitlines()[:4]
+    first, second = json.loads(lines[0]), json.loads(lines[1])
+    lines[0] = json.dumps({**first, "schema_version": 1})
+    lines[1] = json.dumps({**second, "schema_version": 99})
+    lines.append(json.dumps({**first, "success": False}))
+    (run / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+    got = load_run(run)
+    assert [r.episode_id for r in got.records] == [
+        first["episode_id"],
+        *(json.loads(x)["episode_id"] for x in lines[2:4]),
+    ]
+    assert got.records[0].success is False and got.records[0].schema_version == 2
+    assert got.bad_lines == [2]
+
+
 def test_missing_run_dir_is_a_clear_error(tmp_path):
     with pytest.raises(ReportError, match="not a directory"):
         load_run(tmp_path / "nope")
