@@ -7,10 +7,12 @@ from pathlib import Path
 
 import pytest
 from PIL import Image
+from report_records import record, step
 from typer.testing import CliRunner
 
 from votabench.cli.main import app
 from votabench.data import load_episodes
+from votabench.metrics import as_record
 from votabench.report import ReportError, build_report, load_run, step_outcome_counts
 
 
@@ -76,6 +78,25 @@ def test_load_run_skips_a_truncated_line(tmp_path):
     assert len(run.records) == 4 and run.bad_lines == [5]
 
 
+def test_load_run_reads_through_the_one_reader(tmp_path):
+    # rundir's policy: an old record version is migrated, a newer one is not read (listed as a bad line),
+    # a repeated id keeps its last record at its first position
+    run = _handmade_run(tmp_path)
+    lines = (run / "episodes.jsonl").read_text().splitlines()[:4]
+    first, second = json.loads(lines[0]), json.loads(lines[1])
+    lines[0] = json.dumps({**first, "schema_version": 1})
+    lines[1] = json.dumps({**second, "schema_version": 99})
+    lines.append(json.dumps({**first, "success": False}))
+    (run / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+    got = load_run(run)
+    assert [r.episode_id for r in got.records] == [
+        first["episode_id"],
+        *(json.loads(x)["episode_id"] for x in lines[2:4]),
+    ]
+    assert got.records[0].success is False and got.records[0].schema_version == 2
+    assert got.bad_lines == [2]
+
+
 def test_missing_run_dir_is_a_clear_error(tmp_path):
     with pytest.raises(ReportError, match="not a directory"):
         load_run(tmp_path / "nope")
@@ -88,10 +109,10 @@ def test_missing_run_dir_is_a_clear_error(tmp_path):
 
 def test_step_outcome_counts():
     recs = [
-        {"steps": [_step(0, "find a", True), _step(1, "x", False, "m"), _step(2, "done", True)]},
-        {"steps": [{"step": "", "kind": "invalid", "success": False}]},
+        record([step("find a"), step("x", False, "m"), step("done")], episode_id="a"),
+        record([step("", False, kind="invalid")], episode_id="b"),
     ]
-    assert step_outcome_counts(recs) == {
+    assert step_outcome_counts([as_record(r) for r in recs]) == {
         "success": [1, 0, 0],
         "failed": [0, 1, 0],
         "invalid": [1, 0, 0],
@@ -204,7 +225,10 @@ def test_pick_failures_worst_typical_then_other_types():
         ep("c", "Cool & Place", 2, ["affordance"]),
         ep("d", "Heat & Place", 1, ["dependency"]),
     ]
-    recs = {e["episode_id"]: {"type_label": e["type_label"], "steps": []} for e in eps}
+    recs = {
+        e["episode_id"]: as_record(record([], episode_id=e["episode_id"], type_label=e["type_label"]))
+        for e in eps
+    }
     got = pick_failures(eps, recs, 3)
     assert got[0] == ("worst", "a")
     assert got[1] == ("typical (dependency)", "b")  # median of a, b, d by length, then id
