@@ -141,7 +141,7 @@ def mcnemar_exact(b: int, c: int) -> float:
     if n == 0:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(min(b, c) + 1))
-    return min(1.0, 2 * tail / 2**n)
+    return min(1.0, 2 * tail / (1 << n))  # 1 << n, not 2**n: an int to the type checker, same value
 
 
 def percentile_interval(samples: np.ndarray, level: float = LEVEL) -> tuple[float, float]:
@@ -462,7 +462,9 @@ def plot(result: Mapping[str, Any], path: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), dpi=110, sharey=True)
     for ax, key in zip(axes, ("sr", "pl"), strict=True):
         for k in range(n_diff):
-            xs, ys, err = [], [], [[], []]
+            xs: list[float] = []
+            ys: list[float] = []
+            err: list[list[float]] = [[], []]
             for i, r in enumerate(rows):
                 d = r["differences"][k]
                 if d[key] is None:

@@ -12,11 +12,15 @@ from __future__ import annotations
 import string
 from collections.abc import Mapping
 from numbers import Integral
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+if TYPE_CHECKING:  # the session and the backends load with the env, not at ``import votabench``
+    from votabench.backends.base import Backend, Observation
+    from votabench.session import EpisodeSession
 
 ENV_IDS: dict[str, str] = {
     "VoTaBench/Seen-v0": "seen",
@@ -60,7 +64,9 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
     ``end_reason`` and ``goal_failures``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "ansi"], "render_fps": 2}
+    # A class-level value is gymnasium's documented use of ``metadata``, but its Env annotates it as an
+    # instance attribute, which mypy forbids a ClassVar to override.
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "ansi"], "render_fps": 2}  # type: ignore[misc]
 
     def __init__(
         self,
@@ -91,8 +97,8 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
         if not self.episodes:
             raise ValueError(f"no episodes selected from split {split!r}")
         self._index = {e.id: e for e in self.episodes}
-        self.backend = backends.create(backend, rules=rules, observation=observation)
-        self.session: Any = None
+        self.backend: Backend = backends.create(backend, rules=rules, observation=observation)
+        self.session: EpisodeSession | None = None
         self._last_step = ""
 
         obs_spaces: dict[str, spaces.Space[Any]] = {
@@ -105,6 +111,7 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
             obs_spaces["visible"] = FreeText(1 << 16)
         if observation in ("image", "both"):
             obs_spaces["image"] = spaces.Box(0, 255, self._image_shape(), np.uint8)
+        self._obs_keys = frozenset(obs_spaces)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = FreeText(4096)
 
@@ -119,7 +126,7 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
     # ------------------------------------------------------------------------------------ gymnasium
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, Any], dict]:
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
         super().reset(seed=seed)
         from votabench.session import EpisodeSession
 
@@ -184,8 +191,20 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
             obs = self.session.observation
             return f"{self.backend.describe()}\n{self._last_step}: {obs.feedback if obs else ''}\n"
         from votabench.world.render import render_observation
+        from votabench.world.state import WorldState
 
-        img = render_observation(self.backend.state, self._last_step)
+        # The schematic needs the true world state, which only the symbolic backend has (the Backend
+        # contract does not promise one); any other backend renders its own observation image.
+        state = getattr(self.backend, "state", None)
+        if isinstance(state, WorldState):
+            img = render_observation(state, self._last_step)
+        elif self.session.observation is not None and self.session.observation.image is not None:
+            img = self.session.observation.image
+        else:
+            raise ValueError(
+                f"render_mode 'rgb_array' needs a world state or an image observation; backend "
+                f"{self.backend.name!r} gives neither here (use observation='image' or 'both')"
+            )
         return np.asarray(img.convert("RGB"), dtype=np.uint8)
 
     def close(self) -> None:
@@ -194,16 +213,18 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
             close()
 
     # -------------------------------------------------------------------------------------- helpers
-    def _obs(self, obs: Any) -> dict[str, Any]:
+    def _obs(self, obs: Observation) -> dict[str, Any]:
         out: dict[str, Any] = {
             "instruction": obs.instruction,
             "feedback": obs.feedback,
             "object_list": tuple(obs.object_words),
             "step_index": int(obs.step_index),
         }
-        if "visible" in self.observation_space.spaces:
+        if "visible" in self._obs_keys:
             out["visible"] = obs.visible_text or ""
-        if "image" in self.observation_space.spaces:
+        if "image" in self._obs_keys:
+            if obs.image is None:
+                raise ValueError(f"backend {self.backend.name!r} gave no image for observation mode 'image'")
             out["image"] = np.asarray(obs.image.convert("RGB"), dtype=np.uint8).copy()
         return out
 

@@ -420,7 +420,7 @@ def _exact(state: WorldState, objs: frozenset[int], obj_type: str) -> frozenset[
     return exact or objs
 
 
-def _strategies(episode: Episode, use_knife: bool, any_type: bool = False) -> list[Callable[[_Plan], None]]:
+def _strategies(episode: Episode, use_knife: bool, any_type: bool = False) -> list[Callable[[_Plan], object]]:
     """Candidate plans for the task type; ``any_type`` lets substring matches stand in (a butter knife
     for a ``Knife`` goal) instead of preferring the goal's exact type."""
     g = episode.goal

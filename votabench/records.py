@@ -142,7 +142,8 @@ def json_safe(value: Any) -> Any:
 def safe_text(value: Any) -> str | None:
     """A free-form text field: None stays None, any other value becomes JSON-safe text."""
     if value is None or isinstance(value, str):
-        return json_safe(value)
+        kept: str | None = json_safe(value)  # None stays None, a string stays a (maybe cut) string
+        return kept
     safe = json_safe(value)
     return safe if isinstance(safe, str) else json.dumps(safe, ensure_ascii=False)
 

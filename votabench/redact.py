@@ -58,9 +58,9 @@ def secret_values(extra: Iterable[str | None] = ()) -> list[str]:
     for name, value in os.environ.items():
         if _SECRET_ENV.search(name) and len(value.strip()) >= MIN_SECRET_CHARS:
             found.add(value.strip())
-    for value in extra:
-        if isinstance(value, str) and len(value.strip()) >= MIN_SECRET_CHARS:
-            found.add(value.strip())
+    for extra_value in extra:
+        if isinstance(extra_value, str) and len(extra_value.strip()) >= MIN_SECRET_CHARS:
+            found.add(extra_value.strip())
     out: set[str] = set()
     for v in found:
         out.add(v)
@@ -147,4 +147,5 @@ def scrub_options(args: Mapping[str, Any]) -> dict[str, Any]:
             return [clean(v) for v in value if not looks_like_token(v)]
         return scrub(value, secrets)
 
-    return clean(args)
+    cleaned: dict[str, Any] = clean(args)  # a Mapping cleans to a dict
+    return cleaned

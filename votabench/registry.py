@@ -10,9 +10,13 @@ import importlib
 import inspect
 from collections.abc import Callable
 from importlib.metadata import entry_points
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar, cast
 
 from votabench.errors import OptionError, VotabenchError
+
+if TYPE_CHECKING:  # types only: importing them here would load the backends and policies at import
+    from votabench.backends.base import Backend
+    from votabench.policies.base import Judge, Policy
 
 T = TypeVar("T")
 
@@ -40,7 +44,7 @@ def load_object(spec: str) -> object:
 
 
 class Registry(Generic[T]):
-    """Named factories of one kind (policies, judges, backends, ...)."""
+    """Named factories of one kind (policies, judges, backends, ...); ``T`` is what a factory returns."""
 
     def __init__(self, kind: str, group: str | None = None) -> None:
         self.kind = kind
@@ -108,8 +112,10 @@ class Registry(Generic[T]):
         obj = load_object(spec)
         if not callable(obj):
             raise RegistryError(f"{self.kind} {name!r} ({spec}) is not callable")
-        self._loaded[name] = obj  # type: ignore[assignment]
-        return obj  # type: ignore[return-value]
+        # The one unchecked step: a string target is trusted to build a T (nothing can check it statically).
+        factory = cast("Callable[..., T]", obj)
+        self._loaded[name] = factory
+        return factory
 
     def check_options(self, name: str, options: dict[str, object]) -> None:
         """Raise a clear error when ``name``'s factory does not take these keyword options.
@@ -146,11 +152,13 @@ class Registry(Generic[T]):
             raise OptionError(f"cannot create {self.kind} {name!r}: {e}") from e
 
 
-policies: Registry = Registry("policy", "votabench.policies")
-judges: Registry = Registry("judge", "votabench.judges")
-backends: Registry = Registry("backend", "votabench.backends")
-collectors: Registry = Registry("collector", "votabench.collectors")
-trainers: Registry = Registry("trainer", "votabench.trainers")
+policies: Registry[Policy] = Registry("policy", "votabench.policies")
+judges: Registry[Judge] = Registry("judge", "votabench.judges")
+backends: Registry[Backend] = Registry("backend", "votabench.backends")
+# Collectors and trainers live in plugins only (the core never calls one), so their results are
+# the plugins' own types: callers narrow them (e.g. to votabench_treesearch's TreeSearchCollector).
+collectors: Registry[Any] = Registry("collector", "votabench.collectors")
+trainers: Registry[Any] = Registry("trainer", "votabench.trainers")
 
 # The core's own backend; others (``ai2thor`` from the ``[thor]`` plugin) come from the entry points.
 backends.register("symbolic", "votabench.backends.symbolic:SymbolicBackend")

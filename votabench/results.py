@@ -80,7 +80,9 @@ def _pandas() -> Any:
 
 def _tokens(meta: dict[str, Any]) -> tuple[int | None, int | None]:
     # OpenAI-compatible servers report {"usage": {...}}; the hf policy reports its own counts.
-    usage = meta.get("usage") if isinstance(meta.get("usage"), dict) else {}
+    usage = meta.get("usage")
+    if not isinstance(usage, dict):
+        usage = {}
     prompt = usage.get("prompt_tokens", meta.get("prompt_tokens"))
     completion = usage.get("completion_tokens", meta.get("new_tokens"))
     return (

@@ -19,7 +19,7 @@ import re
 import stat
 from itertools import accumulate
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal, TypeGuard
 
 from pydantic import (
     AfterValidator,
@@ -36,12 +36,17 @@ from pydantic import (
 from votabench.data.models import LABEL_ORDER
 from votabench.errors import VotabenchError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Final = 1  # Final: its type is Literal[1], the field below
 SUPPORTED_SCHEMA_VERSIONS = (SCHEMA_VERSION,)
 
 # Splits a leaderboard row can report: the two evaluation splits of VoTa-Bench.
 LeaderboardSplit = Literal["seen", "unseen"]
-LEADERBOARD_SPLITS: tuple[str, ...] = ("seen", "unseen")
+LEADERBOARD_SPLITS: tuple[LeaderboardSplit, ...] = ("seen", "unseen")
+
+
+def is_leaderboard_split(split: str) -> TypeGuard[LeaderboardSplit]:
+    return split in LEADERBOARD_SPLITS
+
 
 # Refuse bigger files (a full two-split submission with random-length sequences is well under 1 MB; 4 MiB
 # leaves room for verbose model outputs without inviting memory abuse). At most this many bytes are read.
@@ -365,9 +370,9 @@ class Submission(_Strict):
                         f"provenance.data lacks {EPISODES_HASH}{split}, the hash of the {split} episodes "
                         "(verify checks it)"
                     )
-            for split in sorted(hashes - set(self.splits)):
+            for extra in sorted(hashes - set(self.splits)):
                 raise ValueError(
-                    f"provenance.data has {EPISODES_HASH}{split}, but the row has no {split} split"
+                    f"provenance.data has {EPISODES_HASH}{extra}, but the row has no {extra} split"
                 )
         return self
 

@@ -114,3 +114,24 @@ def test_backend_image_observations_follow_the_world():
         prev = cur
     # the frame shows what the state holds: re-rendering the same state gives the same pixels
     assert render_observation(backend.state, text).tobytes() == prev
+
+
+def test_draws_with_the_bitmap_fallback_font(monkeypatch):
+    # Pillow built without FreeType gives the bitmap font, which has no ``size``: it is measured instead.
+    from PIL import ImageFont
+
+    from votabench.world import render
+
+    bitmap = ImageFont.load_default_imagefont()
+    monkeypatch.setattr(render, "default_font", lambda size: bitmap)
+    render._card.cache_clear()  # cards drawn with the real font must not be reused
+    v = View(
+        place=Item("fridge", ("open",)),
+        visible=(Item("apple", ("cooled",), (Item("knife"),)),),
+        held=Item("mug"),
+        last_step="find fridge",
+        extra=("3 more objects",),
+    )
+    img = draw_view(v, (224, 224))
+    render._card.cache_clear()
+    assert img.size == (224, 224) and len(img.getcolors(1 << 16) or ()) > 2

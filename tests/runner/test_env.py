@@ -121,3 +121,57 @@ def test_render_modes():
     env = gym.make("VoTaBench/Seen-v0", render_mode="ansi")
     env.reset(seed=0)
     assert isinstance(env.render(), str)
+
+
+class StatelessBackend:
+    """The symbolic backend seen only through the Backend contract: no ``state`` attribute."""
+
+    name = "stateless"
+
+    def __init__(self, rules: str = "reference", observation: str = "image") -> None:
+        from votabench.backends.symbolic import SymbolicBackend
+
+        self._inner = SymbolicBackend(rules=rules, observation=observation)
+
+    def reset(self, episode, seed=0):
+        return self._inner.reset(episode, seed)
+
+    def step(self, skill_text):
+        return self._inner.step(skill_text)
+
+    def goal_satisfied(self):
+        return self._inner.goal_satisfied()
+
+    def describe(self):
+        return self._inner.describe()
+
+    def snapshot(self):
+        return self._inner.snapshot()
+
+    def restore(self, snap):
+        self._inner.restore(snap)
+
+
+@pytest.fixture
+def stateless_backend():
+    from votabench import registry
+
+    registry.backends.register("stateless-test", StatelessBackend)
+    yield "stateless-test"
+    registry.backends._loaded.pop("stateless-test", None)
+
+
+def test_rgb_render_of_a_backend_without_world_state(stateless_backend):
+    # The Backend contract promises no world state: such a backend renders its own observation image.
+    env = gym.make(
+        "VoTaBench/Seen-v0", backend=stateless_backend, observation="image", render_mode="rgb_array"
+    )
+    obs, _ = env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and np.array_equal(frame, obs["image"])
+    env = gym.make(
+        "VoTaBench/Seen-v0", backend=stateless_backend, observation="text", render_mode="rgb_array"
+    )
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="needs a world state or an image observation"):
+        env.render()

@@ -5,9 +5,12 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 data_app = typer.Typer(
     name="data",
@@ -20,7 +23,7 @@ def register(app: typer.Typer) -> None:
     app.add_typer(data_app, name="data")
 
 
-def _console():  # rich is imported only when a command runs
+def _console() -> Console:  # rich is imported only when a command runs
     from rich.console import Console
 
     return Console()
@@ -128,9 +131,7 @@ def collect_status() -> dict[str, Any]:
 
     files = source_files()
 
-    def check(root: Path | None) -> dict[str, Any] | None:
-        if root is None:
-            return None
+    def check(root: Path) -> dict[str, Any]:
         present = verified = 0
         bad: list[str] = []
         for f in files:
@@ -163,7 +164,7 @@ def collect_status() -> dict[str, Any]:
         "home": str(paths.home()),
         "base_url": base_url(),
         "download": {**check(paths.upstream_dir()), "partial": [str(p) for p in partial_files()]},
-        "source": check(paths.env_source()),
+        "source": check(source) if (source := paths.env_source()) is not None else None,
         "built": {
             "path": str(built),
             "exists": meta is not None,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from pathlib import Path
+from typing import overload
 from urllib.parse import urlsplit
 
 import typer
@@ -39,6 +40,10 @@ def seconds(value: float | None, option: str, *, zero_means: str | None = None) 
     raise typer.BadParameter(f"{value!r} is not {accepted}", param_hint=option)
 
 
+@overload
+def seed(value: int, option: str = ...) -> int: ...
+@overload
+def seed(value: None, option: str = ...) -> None: ...
 def seed(value: int | None, option: str = "--seed") -> int | None:
     if value is not None and value < 0:
         raise typer.BadParameter(f"{value} is negative; seeds are integers >= 0", param_hint=option)

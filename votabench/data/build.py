@@ -13,7 +13,7 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from votabench.data.models import (
     TYPE_LABELS,
@@ -22,6 +22,7 @@ from votabench.data.models import (
     GoalParams,
     ReceptacleInstance,
     Scene,
+    Split,
     room_type,
 )
 from votabench.data.sources import (
@@ -41,7 +42,7 @@ from votabench.world.facts import natural_word
 FORMAT_VERSION = 2  # 2: build.json carries per-type stats and typed anomaly details
 MAX_STEPS = 25
 EXCLUDED_TASK_TYPE = "pick_two_obj_and_place"
-DEC14_KEYS = {"seen": "valid_seen", "unseen": "valid_unseen", "train": "train"}
+DEC14_KEYS: dict[Split, str] = {"seen": "valid_seen", "unseen": "valid_unseen", "train": "train"}
 
 
 @dataclass
@@ -286,6 +287,7 @@ def build_episodes(source: Path, report: BuildReport) -> dict[str, list[Episode]
             seen_ids.add(eid)
             steps: tuple[str, ...] = ()
             plan: tuple[str, ...] = ()
+            source_kind: Literal["human", "template"]
             if split in resources:
                 entries = resources[split].get(trial_id)
                 if not entries or r >= len(entries):

@@ -15,7 +15,7 @@ import threading
 from collections.abc import Callable, Iterable
 from functools import cache
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from votabench.data import paths
 from votabench.data.build import FORMAT_VERSION, build, verify_sources
@@ -28,6 +28,9 @@ from votabench.errors import (
     UnknownEpisodeError,
     VotabenchError,
 )
+
+if TYPE_CHECKING:
+    from pydantic import TypeAdapter
 
 _lock = threading.Lock()
 T = TypeVar("T")
@@ -142,11 +145,18 @@ def _read_built(name: str, parse: Callable[[dict[str, Any]], T]) -> T:
     )
 
 
-@cache
-def _adapter(model: type) -> Any:
-    from pydantic import TypeAdapter
+_ADAPTERS: dict[type, TypeAdapter[Any]] = {}
 
-    return TypeAdapter(list[model])  # type: ignore[valid-type]
+
+def _adapter(model: type[T]) -> TypeAdapter[list[T]]:
+    """One pydantic adapter per model (building one is slow), kept for the process."""
+    adapter = _ADAPTERS.get(model)
+    if adapter is None:
+        from pydantic import TypeAdapter
+
+        # A runtime class as a type argument: fine for pydantic, not expressible to a type checker.
+        adapter = _ADAPTERS[model] = TypeAdapter(list[model])  # type: ignore[valid-type]
+    return adapter
 
 
 def _entries(data: dict[str, Any], key: str, model: type[T]) -> list[T]:

@@ -25,12 +25,14 @@ from votabench.submission import (
     LEADERBOARD_SPLITS,
     MAX_SUBMISSION_BYTES,
     EpisodeSteps,
+    LeaderboardSplit,
     Provenance,
     Score,
     SplitResult,
     Submission,
     SubmissionError,
     _format_errors,
+    is_leaderboard_split,
 )
 
 # Manifest fields that must agree between the runs of one submission.
@@ -250,14 +252,13 @@ def build_submission(
         raise SubmissionError("give at least one run directory")
     runs = [(Path(d), *read_run(Path(d))) for d in run_dirs]
     first_dir, first, _ = runs[0]
-    by_split: dict[str, _Split] = {}
+    by_split: dict[LeaderboardSplit, _Split] = {}
     for run_dir, manifest, records in runs:
-        if manifest.split not in LEADERBOARD_SPLITS:
-            raise SubmissionError(
-                f"{run_dir}: split {manifest.split!r}; the leaderboard has seen and unseen only"
-            )
-        if manifest.split in by_split:
-            raise SubmissionError(f"{run_dir}: a second run of the {manifest.split} split")
+        split = manifest.split
+        if not is_leaderboard_split(split):
+            raise SubmissionError(f"{run_dir}: split {split!r}; the leaderboard has seen and unseen only")
+        if split in by_split:
+            raise SubmissionError(f"{run_dir}: a second run of the {split} split")
         for key in _SHARED:
             a, b = getattr(first, key), getattr(manifest, key)
             if a != b:
@@ -265,9 +266,7 @@ def build_submission(
                     f"{run_dir}: {key} = {b!r}, but {first_dir} has {a!r}; one row, one setting"
                 )
         try:
-            by_split[manifest.split] = _split_result(
-                manifest.split, manifest, records, run_dir, allow_partial
-            )
+            by_split[split] = _split_result(split, manifest, records, run_dir, allow_partial)
         except ValidationError as e:
             raise _schema_error(e) from None
 

@@ -84,7 +84,11 @@ def builtin_template(name: str) -> str:
     """The text of a shipped template: ``zero-shot``, ``icl``, ``sft`` or ``judge``."""
     key = name if name == "judge" else normalize_mode(name)
     return (
-        resources.files("votabench.policies").joinpath("templates", _TEMPLATE_FILES[key]).read_text("utf-8")
+        # joinpath one part at a time: Traversable.joinpath takes several only from Python 3.11.
+        resources.files("votabench.policies")
+        .joinpath("templates")
+        .joinpath(_TEMPLATE_FILES[key])
+        .read_text("utf-8")
     )
 
 

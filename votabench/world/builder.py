@@ -7,8 +7,9 @@ build worlds through :class:`Builder`; :func:`freeze_layout` derives the lookup 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import Any
 
 from votabench.world import facts
 from votabench.world.state import (
@@ -78,8 +79,11 @@ class Builder:
         return cls([], [], [], [], [], [], [], [])
 
     def copy(self) -> Builder:
-        fields = [f for f in self.__dataclass_fields__ if f != "n_base"]
-        return Builder(*(list(getattr(self, f)) for f in fields), n_base=self.n_base)
+        # Every list field copied (a field added later is copied too); n_base is kept by replace.
+        lists: dict[str, Any] = {
+            f: list(getattr(self, f)) for f in self.__dataclass_fields__ if f != "n_base"
+        }
+        return replace(self, **lists)
 
     def add_object(
         self, obj_type: str, obj_id: str, *, static: bool, home: int = -1, loc: int = ABSENT

@@ -108,9 +108,9 @@ def describe(state: WorldState) -> str:
         out.append(f"On the floor: {_list(state, list(v.floor))}.")
     if held >= 0:
         s = f"The {_marked(state, held)} is held"
-        inside = list(v.contents.get(held, ()))
-        if inside:
-            s += f", with {_list(state, inside)} in it"
+        held_inside = list(v.contents.get(held, ()))
+        if held_inside:
+            s += f", with {_list(state, held_inside)} in it"
         out.append(s + ".")
     else:
         out.append("Nothing is held.")

@@ -134,8 +134,8 @@ class _Fitter:
     def _draw_host(self, t: str, avoid: frozenset[int]) -> int:
         lay = self.layout
         if t == "FloorLamp":
-            near = [h for h in self.reachable if lay.types[h] in facts.FLOOR_LAMP_NEAR] or self.reachable
-            return floor_at(lay.home[near[self.rng.randrange(len(near))]]) if near else -1
+            hosts = [h for h in self.reachable if lay.types[h] in facts.FLOOR_LAMP_NEAR] or self.reachable
+            return floor_at(lay.home[hosts[self.rng.randrange(len(hosts))]]) if hosts else -1
         if t == "DeskLamp":
             pool = [h for h in self.reachable if lay.types[h] in facts.DESK_LAMP_HOSTS] or self.reachable
         else:

@@ -16,7 +16,7 @@ import math
 import zlib
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from PIL import Image, ImageDraw, ImageFont
 
@@ -28,6 +28,8 @@ if TYPE_CHECKING:
     from PIL.ImageFont import ImageFont as BitmapFont
 
     from votabench.world.state import WorldState
+
+    Font = FreeTypeFont | BitmapFont
 
 BG = (246, 244, 239)
 INK = (40, 40, 46)
@@ -73,18 +75,26 @@ class View:
 
 # --------------------------------------------------------------------------------------------- fonts
 @lru_cache(maxsize=8)
-def default_font(size: int) -> FreeTypeFont | BitmapFont:
+def default_font(size: int) -> Font:
     try:
         return ImageFont.load_default(size=size)
     except (TypeError, OSError, ImportError):  # Pillow without FreeType: the fixed bitmap font
         return ImageFont.load_default()
 
 
-def _text_w(draw: ImageDraw.ImageDraw, text: str, font: Any) -> float:
+def _px(font: Font) -> float:
+    """The font's pixel height: the bitmap fallback font has no ``size``, so it is measured."""
+    if isinstance(font, ImageFont.FreeTypeFont):
+        return font.size
+    _, top, _, bottom = font.getbbox("Ag")
+    return bottom - top
+
+
+def _text_w(draw: ImageDraw.ImageDraw, text: str, font: Font) -> float:
     return draw.textlength(text, font=font)
 
 
-def fit_text(draw: ImageDraw.ImageDraw, text: str, font: Any, width: float) -> str:
+def fit_text(draw: ImageDraw.ImageDraw, text: str, font: Font, width: float) -> str:
     """``text`` cut with an ellipsis to fit ``width`` pixels: the longest prefix that fits with ``…``.
 
     Found by galloping, then bisection, over the prefix length (a step text can be 4,096 characters:
@@ -123,13 +133,13 @@ def _swatch(label: str) -> tuple[int, int, int]:
 
 # --------------------------------------------------------------------------------------------- draw
 def _draw_tags(
-    draw: ImageDraw.ImageDraw, x: float, y: float, tags: tuple[str, ...], font: Any, right: float
+    draw: ImageDraw.ImageDraw, x: float, y: float, tags: tuple[str, ...], font: Font, right: float
 ) -> None:
     for tag in tags:
         w = _text_w(draw, tag, font) + 8
         if x + w > right:
             break
-        draw.rounded_rectangle((x, y, x + w, y + font.size + 4), radius=4, fill=TAG_COLOURS.get(tag, MUTED))
+        draw.rounded_rectangle((x, y, x + w, y + _px(font) + 4), radius=4, fill=TAG_COLOURS.get(tag, MUTED))
         draw.text((x + 4, y + 1), tag, fill=(255, 255, 255), font=font)
         x += w + 3
 
@@ -153,7 +163,7 @@ def _card(item: Item, w: int, h: int, s: float) -> Image.Image:
     _draw_tags(draw, pad, ty, item.tags, tag_f, w - pad)
     if item.contents:
         inside = "holds: " + ", ".join(c.label for c in item.contents)
-        cy = ty + (tag_f.size + round(7 * s) if item.tags else 0)
+        cy = ty + (_px(tag_f) + round(7 * s) if item.tags else 0)
         draw.text((pad, cy), fit_text(draw, inside, tag_f, w - 2 * pad), fill=MUTED, font=tag_f)
     return img
 
@@ -179,7 +189,7 @@ def draw_view(view: View, size: tuple[int, int] = (448, 448)) -> Image.Image:
         f"{view.step_index}:{view.last_step}" if view.last_step is not None else f"{view.step_index}: start"
     )
     draw.text(
-        (pad, (banner_h - title_f.size) / 2 - 1),
+        (pad, (banner_h - _px(title_f)) / 2 - 1),
         fit_text(draw, banner, title_f, width - 2 * pad),
         fill="white",
         font=title_f,
@@ -209,8 +219,8 @@ def draw_view(view: View, size: tuple[int, int] = (448, 448)) -> Image.Image:
 
     # Visible objects: a grid of cards.
     items = view.visible
-    grid_top = top + pad + head_f.size + round(12 * s)
-    area_w, area_h = width - 4 * pad, bottom - pad - grid_top - (small_f.size + 4 if view.extra else 0)
+    grid_top = top + pad + _px(head_f) + round(12 * s)
+    area_w, area_h = width - 4 * pad, bottom - pad - grid_top - (_px(small_f) + 4 if view.extra else 0)
     cols = 2 if len(items) <= 6 else 3
     rows = max(1, -(-len(items) // cols))
     gap = round(6 * s)
@@ -226,7 +236,7 @@ def draw_view(view: View, size: tuple[int, int] = (448, 448)) -> Image.Image:
         draw.text((2 * pad, grid_top), "nothing visible here", fill=MUTED, font=small_f)
     if view.extra:
         draw.text(
-            (2 * pad, bottom - pad - small_f.size),
+            (2 * pad, bottom - pad - _px(small_f)),
             fit_text(draw, "; ".join(view.extra), small_f, area_w),
             fill=MUTED,
             font=small_f,
@@ -239,10 +249,10 @@ def draw_view(view: View, size: tuple[int, int] = (448, 448)) -> Image.Image:
     )
     draw.text((2 * pad, hy + pad), "holding", fill=MUTED, font=small_f)
     if view.held is None:
-        draw.text((2 * pad, hy + pad + small_f.size + 4), "nothing", fill=MUTED, font=head_f)
+        draw.text((2 * pad, hy + pad + _px(small_f) + 4), "nothing", fill=MUTED, font=head_f)
     else:
         hx = 2 * pad
-        cy = hy + pad + small_f.size + 4
+        cy = hy + pad + _px(small_f) + 4
         sw = round(14 * s)
         draw.ellipse((hx, cy, hx + sw, cy + sw), fill=_swatch(view.held.label))
         label = view.held.label
