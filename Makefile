@@ -1,6 +1,8 @@
-# Developer and CI entry points. `make check` lints, `make test` runs the test suite.
+# Developer and CI entry points. `make check` runs the static checks, `make test` the test suite.
 # PYTHON defaults to the project's .venv when there is one, else the python3 on PATH.
 PYTHON ?= $(if $(wildcard .venv/bin/python),.venv/bin/python,python3)
+# import-linter has no `python -m` entry: its script is the one beside PYTHON (or on PATH).
+LINT_IMPORTS ?= $(if $(findstring /,$(PYTHON)),$(dir $(PYTHON))lint-imports,lint-imports)
 # Per-test wall-clock limit (pytest-timeout): a hung test fails with a traceback instead of hanging CI.
 PYTEST_TIMEOUT ?= 300
 # Extra pytest arguments, e.g. `make test PYTEST_ARGS="tests/data -x"`.
@@ -9,13 +11,17 @@ PYTEST_ARGS ?=
 .PHONY: help check test format
 
 help:
-	@echo "make check   ruff lint + format check"
+	@echo "make check   ruff lint + format check, mypy (strict, the core), lint-imports (layer contracts)"
 	@echo "make test    the test suite (python -m pytest -q, $(PYTEST_TIMEOUT) s per test)"
 	@echo "make format  apply ruff format and safe fixes"
 
+# mypy and lint-imports read their configuration from pyproject.toml. This checkout's own packages
+# (and plugins/) come first on the path, so an installed copy elsewhere is never the one checked.
 check:
 	$(PYTHON) -m ruff check .
 	$(PYTHON) -m ruff format --check .
+	$(PYTHON) -m mypy
+	PYTHONPATH="$(CURDIR):$(CURDIR)/plugins$${PYTHONPATH:+:$$PYTHONPATH}" $(LINT_IMPORTS)
 
 # pytest exits 5 when it collected no tests (e.g. a PYTEST_ARGS selection that matches nothing).
 # That is reported loudly but is not a failure; its closing line still says that no test ran.
