@@ -22,7 +22,7 @@ from votabench.errors import VotabenchError
 try:
     import fcntl
 except ImportError:  # pragma: no cover - Windows
-    fcntl = None  # type: ignore[assignment]
+    fcntl = None  # type: ignore[assignment]  # Windows: no fcntl, the lock is a no-op (module docstring)
 
 LOCK_NAME = ".lock"
 

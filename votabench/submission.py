@@ -427,8 +427,10 @@ def _object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     obj = dict(pairs)
     if len(obj) != len(pairs):  # json would silently keep the last value
         seen: set[str] = set()
-        dup = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
-        raise SubmissionError(f"duplicate key {dup[:80]!r} in one object")
+        for k, _ in pairs:
+            if k in seen:
+                raise SubmissionError(f"duplicate key {k[:80]!r} in one object")
+            seen.add(k)
     return obj
 
 

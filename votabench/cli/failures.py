@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import errno
 import os
-from typing import Any
+from typing import Any, TypeGuard
 
 DEBUG_ENV = "VOTABENCH_DEBUG"
 
@@ -36,7 +36,7 @@ def debug() -> bool:
     return os.environ.get(DEBUG_ENV, "").strip().lower() not in ("", "0", "false", "no")
 
 
-def is_user_os_error(e: BaseException) -> bool:
+def is_user_os_error(e: BaseException) -> TypeGuard[OSError]:
     """An OSError about the user's paths or machine (see ``_OS_WORDS``), not a network or program error."""
     return isinstance(e, OSError) and e.errno in _OS_WORDS
 
@@ -78,8 +78,8 @@ def describe(e: BaseException) -> tuple[str, int] | None:
     if isinstance(e, VotabenchError):
         return str(e), 2
     if is_user_os_error(e):
-        msg = os_message(e)  # type: ignore[arg-type]
-        if e.errno in (errno.EACCES, errno.EPERM, errno.EROFS) and _in_data_home(e.filename):  # type: ignore[attr-defined]
+        msg = os_message(e)
+        if e.errno in (errno.EACCES, errno.EPERM, errno.EROFS) and _in_data_home(e.filename):
             msg += " (votabench keeps its data there: set VOTABENCH_HOME to a writable folder)"
         return msg, 1
     return None
@@ -140,6 +140,7 @@ def run_app(app: Any, argv: list[str] | None = None) -> int:
     except click_error as e:  # bad option values, missing options, unknown commands
         if debug():
             raise
+        # The classes are click's and typer's own copies, found at run time: to mypy e is a BaseException.
         msg = _usage_message(e) if isinstance(e, usage) else one_line(e.format_message())  # type: ignore[attr-defined]
         return fail(msg, int(getattr(e, "exit_code", 2)))
     except abort:

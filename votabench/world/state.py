@@ -345,6 +345,7 @@ class WorldState:
             and other.snapshot() == self.snapshot()
         )
 
+    # Unhashable: equality is by value and the state is mutable. (typeshed types __hash__ as a method.)
     __hash__ = None  # type: ignore[assignment]
 
     def __repr__(self) -> str:
