@@ -106,7 +106,8 @@ def builtin_template(name: str, world: str = "image") -> str:
     collector's state-prediction prompt), in the ``image`` or the ``text`` world."""
     key = name if name in ("judge", "state") else normalize_mode(name)
     file = _TEMPLATE_FILES[key] + ("_text" if check_world(world) == "text" else "") + ".txt"
-    return resources.files("votabench.policies").joinpath("templates", file).read_text("utf-8")
+    # joinpath one part at a time: Traversable.joinpath takes several only from Python 3.11.
+    return resources.files("votabench.policies").joinpath("templates").joinpath(file).read_text("utf-8")
 
 
 def load_template(template: str | Path, placeholders: Sequence[str] = PLANNER_PLACEHOLDERS) -> str:
