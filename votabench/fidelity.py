@@ -168,7 +168,7 @@ def run_fidelity(
         )
         return 1
 
-    exp = {
+    exp: dict[str, Any] = {
         "n": 0,
         "success": 0,
         "n_lstar_le_25": 0,

@@ -12,7 +12,8 @@ from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
 from votabench.policies.base import PolicyOutput
-from votabench.session import MAX_OUTPUTS, EpisodeSession, SessionStep
+from votabench.session import EpisodeSession, SessionStep
+from votabench.vocab import MAX_OUTPUTS
 
 if TYPE_CHECKING:
     from votabench.backends.base import Backend

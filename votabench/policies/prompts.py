@@ -91,7 +91,7 @@ def normalize_mode(mode: str) -> Mode:
 def check_world(world: str) -> World:
     if world not in WORLDS:
         raise PromptError(f"unknown prompt world {world!r}; use one of {', '.join(WORLDS)}")
-    return world  # type: ignore[return-value]
+    return world
 
 
 def template_name(name: str, world: str = "image") -> str:

@@ -61,7 +61,7 @@ def md_escape(text: str) -> str:
 
 
 def _steps_table(record: EpisodeRecord, ea: dict[str, Any] | None) -> str:
-    by_index = {}
+    by_index: dict[int, list[str]] = {}
     for e in (ea or {}).get("errors", []):
         by_index.setdefault(e["index"], []).append(f"{e['category']}: {e['reason']}")
     lines = ["| # | step | feedback | error analysis |", "|---:|:---|:---|:---|"]

@@ -14,7 +14,7 @@ from votabench.records import EpisodeRecord
 from votabench.report.run import ReportError
 
 
-def _pyplot():
+def _pyplot() -> Any:
     try:
         import matplotlib
     except ImportError:
