@@ -1,14 +1,13 @@
 """Per-episode scores of runs, mean ± std over seeds, and a paired bootstrap over episodes.
 
-Standard library only. The paired bootstrap here is local to benchmarks/method until the shared one
-(``votabench compare``) lands; then this module should call that instead.
+The paired bootstrap is the project's own (:func:`votabench.compare.paired_bootstrap_interval`, the one
+behind ``votabench compare``), applied to per-episode means over seeds.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import random
 import statistics
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -52,17 +51,17 @@ def paired_bootstrap(
     ids = sorted(set(a) & set(b))
     if not ids:
         return {"n_episodes": 0, "diff": None, "low": None, "high": None}
-    d = [statistics.fmean(a[i]) - statistics.fmean(b[i]) for i in ids]
-    rng = random.Random(seed)
-    n = len(d)
-    boots = sorted(statistics.fmean(d[rng.randrange(n)] for _ in range(n)) for _ in range(n_boot))
-    lo_i = math.floor((1 - level) / 2 * n_boot)
-    hi_i = min(n_boot - 1, math.ceil((1 + level) / 2 * n_boot) - 1)
+    from votabench.compare import paired_bootstrap_interval
+
+    ma = [statistics.fmean(a[i]) for i in ids]
+    mb = [statistics.fmean(b[i]) for i in ids]
+    # interval of mean(ma) - mean(mb): the shared function gives mean(second) - mean(first)
+    low, high = paired_bootstrap_interval(mb, ma, resamples=n_boot, seed=seed, level=level)
     return {
-        "n_episodes": n,
-        "diff": statistics.fmean(d),
-        "low": boots[lo_i],
-        "high": boots[hi_i],
+        "n_episodes": len(ids),
+        "diff": statistics.fmean(ma) - statistics.fmean(mb),
+        "low": low,
+        "high": high,
         "level": level,
         "n_boot": n_boot,
     }
