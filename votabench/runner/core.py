@@ -1,0 +1,332 @@
+"""The driver: selects episodes, owns the run directory (the one writer), hands episodes to an executor.
+
+Whatever the executor (local lanes, worker processes, Ray actors), records come back here and are
+written here, so manifest, records, resume and summary are the same.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from votabench.data.models import Episode
+from votabench.policies.base import Policy
+from votabench.records import (
+    READABLE_SCHEMA_VERSIONS,
+    SCHEMA_VERSION,
+    EpisodeRecord,
+    RunManifest,
+    data_provenance,
+    episodes_digest,
+    git_commit,
+    package_versions,
+    scrub_secrets,
+)
+from votabench.rundir_lock import LOCK_NAME, check_unlocked, dir_lock
+from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
+from votabench.runner.executors import Job, make_executor
+from votabench.runner.progress import _progress
+from votabench.runner.writer import MANIFEST, RunDir, _check_new_run_dir, _missing_folders, read_resumable
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    summary: dict[str, Any]
+    n_selected: int
+    n_new: int
+    n_skipped: int
+    interrupted: bool
+    elapsed_s: float
+    stop_reason: str | None = None  # why the run stopped early on its own (consecutive infra errors)
+    n_retried: int = 0  # infra-error records of an earlier attempt that this resume ran again
+
+
+class Runner:
+    """Runs a RunConfig into a run directory (or in memory with ``out_dir=None``)."""
+
+    def __init__(
+        self,
+        cfg: RunConfig,
+        out_dir: Path | None = None,
+        *,
+        resume: bool = False,
+        progress: bool = True,
+        policy: Policy | None = None,
+        on_record: Callable[[EpisodeRecord], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.run_dir = RunDir(out_dir) if out_dir is not None else None
+        self.resume = resume
+        self.progress = progress
+        self._policy = policy
+        self.on_record = on_record
+        self.records: list[EpisodeRecord] = []
+        self._resumed: list[EpisodeRecord] = []
+        self._stop = False
+        self._new_manifest: RunManifest | None = None  # a new run's manifest, written once the run starts
+        self._created: list[Path] = []  # folders this run created (removed again if it fails at once)
+        self._wrote_manifest = False
+        self.stop_reason: str | None = None
+        self._infra_streak = 0
+        self._n_retried = 0
+        self.executor_stats: dict[str, Any] = {}  # per-worker throughput of this attempt (manifest)
+        # Workers (processes, Ray actors) build their own policy from its name and options.
+        self._remote = cfg.executor == "ray" or cfg.workers > 1
+        if self._remote and policy is not None:
+            raise RunError("a policy object cannot be shared with worker processes; pass its name instead")
+
+    # ------------------------------------------------------------------------------------- public
+    def run(self) -> RunResult:
+        t0 = time.perf_counter()
+        # Ctrl-C and SIGTERM are handled from here to the summary: whenever they arrive, the run stops
+        # with a consistent directory and a summary marked interrupted.
+        with self._sigint_guard():
+            episodes = select_episodes(self.cfg)
+            if self.run_dir is not None:
+                check_unlocked(self.run_dir.path)  # a second writer is told so before anything else
+            done_ids = self._prepare_dir(episodes)  # a first look, writing nothing
+            todo = [e for e in episodes if e.id not in done_ids]
+            policy, owned = self._policy, False
+            if todo:
+                from votabench.registry import backends
+
+                backends.get(self.cfg.backend)  # an unknown name fails before the run folder exists
+            if todo and policy is None:  # so does a policy that cannot start
+                if self._remote:  # built by each worker; a bad name or option fails here, not N times
+                    policy_factory(self.cfg.policy, self.cfg.policy_args)
+                else:
+                    policy, owned = make_policy(self.cfg.policy, self.cfg.policy_args), True
+            self._created = _missing_folders(self.run_dir.path) if self.run_dir else []
+            interrupted = False
+            try:
+                # Nothing to run (a finished run resumed) writes nothing, so it needs no lock (and a
+                # read-only folder still reports); check_unlocked above refused a live writer.
+                writes = self.run_dir is not None and (bool(todo) or self._new_manifest is not None)
+                locked = dir_lock(self.run_dir.path, "eval") if writes else contextlib.nullcontext()
+                with locked:  # one writer per run directory, from here to the summary
+                    if writes:  # again under the lock: another writer may have run meanwhile
+                        done_ids = self._prepare_dir(episodes)
+                        todo = [e for e in episodes if e.id not in done_ids]
+                    self._open_dir()
+                    try:
+                        if todo and not self._stop:
+                            self._execute(todo, len(episodes), len(done_ids), policy)
+                    except KeyboardInterrupt:
+                        interrupted = True
+                    finally:
+                        if self.run_dir is not None:
+                            self.run_dir.close()
+                    interrupted = interrupted or (self._stop and self.stop_reason is None)
+                    summary = self._summarize(len(episodes), interrupted)
+            except BaseException:
+                self._discard_failed_start()
+                raise
+            finally:
+                close = getattr(policy, "close", None)
+                if owned and callable(close):
+                    close()  # the runner built it, the runner closes it (HTTP clients, model memory)
+        return RunResult(
+            out_dir=self.run_dir.path if self.run_dir else Path("."),
+            summary=summary,
+            n_selected=len(episodes),
+            n_new=len(self.records),
+            n_skipped=len(done_ids),
+            interrupted=interrupted,
+            elapsed_s=time.perf_counter() - t0,
+            stop_reason=self.stop_reason,
+            n_retried=self._n_retried,
+        )
+
+    def stop(self) -> None:
+        """Ask the run to stop after the current runner step (what Ctrl-C does)."""
+        self._stop = True
+
+    # ---------------------------------------------------------------------------------- run folder
+    def _manifest(self, episodes: list[Episode]) -> RunManifest:
+        cfg = self.cfg
+        config = {
+            k: v for k, v in asdict(cfg).items() if k not in ("policy", "policy_args", "backend", "rules")
+        }
+        return RunManifest(
+            policy=cfg.policy,
+            policy_args=scrub_secrets(cfg.policy_args),
+            backend=cfg.backend,
+            rules=cfg.rules,
+            observation=cfg.observation,
+            seed=cfg.seed,
+            split=cfg.split,
+            config=config,
+            episode_ids=[e.id for e in episodes],
+            episodes_sha256=episodes_digest(episodes),
+            data=data_provenance(),
+            packages=package_versions(),
+            git_commit=git_commit(),
+        )
+
+    def _prepare_dir(self, episodes: list[Episode]) -> set[str]:
+        if self.run_dir is None:
+            return set()
+        rd = self.run_dir
+        new = self._manifest(episodes)
+        has_records = rd.episodes_path.exists() and rd.episodes_path.stat().st_size > 0
+        if not has_records:  # a new run, or one that stopped before its first episode: nothing to keep
+            _check_new_run_dir(rd)
+            self._new_manifest = new
+            return set()
+        old = rd.read_manifest()
+        if not self.resume:
+            raise RunError(
+                f"{rd.path} already holds a run; pass --resume to continue it, or choose another --out"
+            )
+        if old is None:
+            raise RunError(
+                f"{rd.path} has episode records but no {MANIFEST}; cannot check it is the same run"
+            )
+        if old.schema_version not in READABLE_SCHEMA_VERSIONS:
+            raise RunError(
+                f"{rd.path} was written with run schema {old.schema_version}; this votabench resumes "
+                f"schema {', '.join(map(str, READABLE_SCHEMA_VERSIONS))}"
+            )
+        keys = ("policy", "policy_args", "backend", "rules", "observation", "seed", "split", "episode_ids")
+        diff = [k for k in keys if getattr(old, k) != getattr(new, k)]
+        for k in ("step_timeout", "episode_timeout"):  # timeouts decide results too (older runs: unchecked)
+            if k in old.config and old.config[k] != new.config.get(k):
+                diff.append(f"{k} (recorded {old.config[k]}, now {new.config.get(k)})")
+        if old.episodes_sha256 != new.episodes_sha256 and "episode_ids" not in diff:
+            diff.append("episode data")
+        if diff:
+            raise RunError(f"cannot resume {rd.path}: {', '.join(diff)} differ from the recorded run")
+        recorded = read_resumable(rd)
+        if any(r.error_kind == "infra" for r in recorded):
+            self._n_retried = rd.set_aside_retryable()  # their episodes run again
+            recorded = [r for r in recorded if r.error_kind != "infra"]
+        if old.schema_version != SCHEMA_VERSION:
+            rd.write_manifest(old.model_copy(update={"schema_version": SCHEMA_VERSION}))
+        wanted = set(new.episode_ids)
+        self._resumed = [r for r in recorded if r.episode_id in wanted]
+        return {r.episode_id for r in self._resumed}
+
+    def _summarize(self, n_selected: int, interrupted: bool) -> dict[str, Any]:
+        from votabench.metrics import summarize
+
+        records: list[Any] = [*self._resumed, *self.records]
+        summary = summarize(records)
+        latest: dict[str, EpisodeRecord] = {r.episode_id: r for r in records}
+        n_infra = sum(r.retryable for r in latest.values())
+        summary["n_selected"] = n_selected
+        summary["n_recorded"] = summary["n_episodes"]
+        summary["n_infra_errors"] = n_infra  # retried by --resume: the run is not complete while any remain
+        summary["complete"] = summary["n_episodes"] == n_selected and n_infra == 0
+        summary["interrupted"] = interrupted
+        if self.stop_reason is not None:
+            summary["stop_reason"] = self.stop_reason
+        if self.run_dir is not None:
+            self.run_dir.write_summary(summary)
+        return summary
+
+    def _open_dir(self) -> None:
+        """Write a new run's manifest (the folders it needs were noted in ``_created`` beforehand)."""
+        if self.run_dir is None or self._new_manifest is None:
+            return
+        self._wrote_manifest = not self.run_dir.manifest_path.exists()
+        self.run_dir.write_manifest(self._new_manifest)
+
+    def _discard_failed_start(self) -> None:
+        """A new run that stopped with an error before its first record leaves no folder behind."""
+        rd = self.run_dir
+        if rd is None or self._new_manifest is None or self.records:
+            return
+        with contextlib.suppress(OSError):
+            if rd.episodes_path.exists() and rd.episodes_path.stat().st_size == 0:
+                rd.episodes_path.unlink()
+            if self._wrote_manifest:
+                rd.manifest_path.unlink(missing_ok=True)
+            if self._created:  # a folder this run made: its lock file goes too (no other run knew it)
+                (rd.path / LOCK_NAME).unlink(missing_ok=True)
+            for d in self._created:  # innermost first; stops at a folder that is not empty
+                d.rmdir()
+
+    def _emit(self, rec: EpisodeRecord, *, streak: bool = True) -> None:
+        if self.run_dir is not None:
+            rec = self.run_dir.append(rec)  # what was written: a stub if the record could not be encoded
+        self.records.append(rec)
+        if streak:
+            self._count_infra(rec)
+        if self.on_record is not None:
+            self.on_record(rec)
+
+    def _count_infra(self, rec: EpisodeRecord) -> None:
+        """Stop early when the last ``max_infra_errors`` episodes all failed on the infrastructure: a dead
+        server would otherwise fail every remaining episode in turn."""
+        if not rec.retryable:
+            self._infra_streak = 0
+            return
+        self._infra_streak += 1
+        n = self.cfg.max_infra_errors
+        if n and self._infra_streak >= n and self.stop_reason is None:
+            self.stop_reason = f"the last {n} episodes all failed on infrastructure errors ({rec.error})"
+            self._stop = True
+
+    @contextlib.contextmanager
+    def _sigint_guard(self) -> Iterator[None]:
+        """Ctrl-C and SIGTERM stop after the current step; a second one stops at once."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum: int, frame: Any) -> None:
+            if self._stop:  # a second Ctrl-C: stop now
+                raise KeyboardInterrupt
+            self._stop = True
+
+        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for sig, old in previous.items():
+                signal.signal(sig, old)
+
+    # ------------------------------------------------------------------------------------- the loop
+
+    # ------------------------------------------------------------------------------------- the loop
+    def _execute(self, todo: list[Episode], n_total: int, n_done: int, policy: Policy | None) -> None:
+        """Hand ``todo`` to the configured executor; its records come back to :meth:`_emit`."""
+        executor = make_executor(self.cfg, policy)
+        with _progress(self.progress, n_total, n_done) as bar:
+
+            def emit(rec: EpisodeRecord) -> None:
+                self._emit(rec)
+                bar(rec)
+
+            def emit_lost(rec: EpisodeRecord) -> None:
+                self._emit(rec, streak=False)
+                bar(rec)
+
+            job = Job(self.cfg, todo, emit, emit_lost, should_stop=lambda: self._stop)
+            try:
+                executor.run(job)
+            finally:
+                self.executor_stats = job.stats
+                self._record_throughput()
+
+    def _record_throughput(self) -> None:
+        """Per-worker throughput of this attempt, in the manifest (``executor``; not compared on resume)."""
+        rd = self.run_dir
+        if rd is None or not self.executor_stats:
+            return
+        manifest = rd.read_manifest()
+        if manifest is not None:
+            data = {**manifest.model_dump(), "executor": self.executor_stats}
+            rd.write_manifest(RunManifest.model_validate(data))
+
+
+def run(cfg: RunConfig, out_dir: Path | None = None, **kwargs: Any) -> RunResult:
+    """Run ``cfg`` (see :class:`Runner`)."""
+    return Runner(cfg, out_dir, **kwargs).run()
