@@ -93,6 +93,23 @@ def collect_cmd(
     ] = None,
     backend: Annotated[str, typer.Option(help="Simulator backend (needs snapshot/restore).")] = "symbolic",
     llamafactory: Annotated[bool, typer.Option(help="Also write LLaMA-Factory dataset files.")] = True,
+    executor: Annotated[
+        str,
+        typer.Option(help="local (this process, or --workers processes) | ray (actors on a Ray cluster)."),
+    ] = "local",
+    ray_address: Annotated[
+        str | None,
+        typer.Option(help="Ray cluster to join (auto, host:port, ray://...); default: start a local Ray."),
+    ] = None,
+    ray_workers: Annotated[
+        int, typer.Option(min=1, help="Ray actors, each with one backend, policy and judge replica.")
+    ] = 2,
+    ray_cpus_per_worker: Annotated[
+        float, typer.Option(min=0, help="CPUs per Ray actor (fractions allowed).")
+    ] = 1.0,
+    ray_gpus_per_worker: Annotated[
+        float, typer.Option(min=0, help="GPUs per Ray actor (fractions allowed, e.g. 0.5: two per GPU).")
+    ] = 0.0,
 ) -> None:
     """Search each episode, write its successful path's rows, and print a summary."""
     from rich.console import Console
@@ -101,6 +118,7 @@ def collect_cmd(
 
     split, seed = check.split(split), check.seed(seed)  # bad values: one line, before any work
     check.out_dir(out)
+    executor = check.executor(executor)
     check.url(base_url, "--base-url")
     check.url(judge_base_url, "--judge-base-url")
     from votabench.data import load_episodes
@@ -152,6 +170,13 @@ def collect_cmd(
         judge_args=judge_args,
         config=cfg,
         workers=workers,
+        executor=executor,
+        ray={
+            "address": ray_address,
+            "workers": ray_workers,
+            "cpus_per_worker": ray_cpus_per_worker,
+            "gpus_per_worker": ray_gpus_per_worker,
+        },
     )
     from votabench.workers import sigterm_as_sigint
 

@@ -204,9 +204,26 @@ class TreeSearchCollector:
         backend_args: dict[str, Any] | None = None,
         config: SearchConfig | dict[str, Any] | None = None,
         workers: int = 1,
+        executor: str = "local",
+        ray: dict[str, Any] | None = None,
     ) -> None:
         if workers < 1:
             raise ValueError(f"workers={workers!r} must be >= 1")
+        if executor not in ("local", "ray"):
+            raise ValueError(f"executor={executor!r} must be one of local, ray")
+        self.executor = executor
+        # Ray options: address (None: a local Ray), workers, cpus_per_worker, gpus_per_worker, in_flight.
+        self.ray = {
+            "address": None,
+            "workers": 2,
+            "cpus_per_worker": 1.0,
+            "gpus_per_worker": 0.0,
+            "in_flight": 2,
+        }
+        unknown = set(ray or {}) - set(self.ray)
+        if unknown:
+            raise ValueError(f"unknown Ray option(s) {sorted(unknown)}; accepted: {', '.join(self.ray)}")
+        self.ray.update(ray or {})
         self.config = config if isinstance(config, SearchConfig) else SearchConfig.from_dict(config or {})
         self.spec = PartsSpec(
             policy, judge, backend, dict(policy_args or {}), dict(judge_args or {}), dict(backend_args or {})
@@ -227,6 +244,7 @@ class TreeSearchCollector:
             "config": self.config.to_dict(),
             "votabench_version": __version__,
             "workers": self.workers,
+            "executor": self.executor,
         }
 
     def collect(
@@ -250,7 +268,8 @@ class TreeSearchCollector:
         registry.policies.check_options(self.spec.policy, self.spec.policy_args)
         registry.judges.check_options(self.spec.judge, self.spec.judge_args)
         # In-process parts are built first too: a rejected option value leaves no folder and no progress bar.
-        parts = build_parts(self.spec, self.config) if self.workers == 1 else None
+        in_process = self.workers == 1 and self.executor == "local"
+        parts = build_parts(self.spec, self.config) if in_process else None
         store = CollectStore(out, self.manifest(split), resume=resume)
         t0 = time.perf_counter()
         interrupted = False
@@ -259,11 +278,19 @@ class TreeSearchCollector:
             todo = [e for e in episodes if e.id not in done]
             if on_start is not None:
                 on_start(len(todo), len(episodes) - len(todo))
-            with self._interrupts(), contextlib.closing(self._outcomes(todo, parts)) as outcomes:
-                for outcome in outcomes:
-                    rec = store.write(outcome.rows, outcome.record)
-                    if on_episode is not None:
-                        on_episode(rec)
+
+            def write(outcome: EpisodeOutcome) -> None:
+                rec = store.write(outcome.rows, outcome.record)
+                if on_episode is not None:
+                    on_episode(rec)
+
+            if self.executor == "ray":
+                with self._interrupts():
+                    self._run_ray(todo, write)
+            else:
+                with self._interrupts(), contextlib.closing(self._outcomes(todo, parts)) as outcomes:
+                    for outcome in outcomes:
+                        write(outcome)
         except KeyboardInterrupt:
             interrupted = True
             raise
@@ -283,7 +310,8 @@ class TreeSearchCollector:
         a KeyboardInterrupt raised at an arbitrary point could leave a future's lock held, and the pool's
         shutdown would then wait forever. One process (workers=1) keeps Python's immediate interrupt."""
         self._stop_asked = False
-        if self.workers == 1 or threading.current_thread() is not threading.main_thread():
+        in_process = self.workers == 1 and self.executor == "local"
+        if in_process or threading.current_thread() is not threading.main_thread():
             yield
             return
 
@@ -298,6 +326,42 @@ class TreeSearchCollector:
         finally:
             for sig, old in previous.items():
                 signal.signal(sig, old)
+
+    def _run_ray(self, todo: list[Episode], write: Callable[[EpisodeOutcome], None]) -> None:
+        """Episodes on Ray actors (one backend, policy and judge replica each); this process writes.
+
+        An actor that dies is replaced and its episode searched again once on another actor, then
+        recorded as an error; Ctrl-C drains the searches in flight (unfinished ones are not recorded,
+        so --resume searches them)."""
+        if not todo:
+            return
+        from votabench.runner.ray_executor import ActorPool, ray_session
+
+        o = self.ray
+        with ray_session(o["address"]) as ray:
+            pool: ActorPool[Episode] = ActorPool(
+                ray,
+                CollectWorker,
+                (self.spec, self.config),
+                workers=o["workers"],
+                cpus=o["cpus_per_worker"],
+                gpus=o["gpus_per_worker"],
+                in_flight=o["in_flight"],
+            )
+
+            def on_result(worker: str, episodes: list[Episode], result: Any) -> None:
+                outcomes, error = result
+                for outcome in outcomes:
+                    write(outcome)
+                if error is not None:
+                    raise StartupError(error)
+
+            def on_lost(ep: Episode, why: str) -> None:
+                write(EpisodeOutcome(EpisodeRows(), {**_crash_record(ep, RuntimeError(why)), "error": why}))
+
+            pool.run(todo, 1, on_result, on_lost, lambda: self._stop_asked)
+        if self._stop_asked:
+            raise KeyboardInterrupt
 
     def _outcomes(self, todo: list[Episode], parts: Any = None) -> Iterator[EpisodeOutcome]:
         if not todo:
@@ -362,6 +426,31 @@ class TreeSearchCollector:
                 for proc in list(procs.values()):
                     proc.terminate()
                 raise
+
+
+class CollectWorker:
+    """A Ray actor (see :meth:`TreeSearchCollector._run_ray`): its parts are built on its first episode."""
+
+    def __init__(self, spec: PartsSpec, cfg: SearchConfig) -> None:
+        self.spec, self.cfg = spec, cfg
+        self.parts: Parts | None = None
+        self._stop = threading.Event()
+
+    def run(self, episodes: list[Episode]) -> tuple[list[EpisodeOutcome], str | None]:
+        out: list[EpisodeOutcome] = []
+        try:
+            if self.parts is None:
+                self.parts = build_parts(self.spec, self.cfg)
+            for ep in episodes:
+                if self._stop.is_set():
+                    break
+                out.append(run_episode(self.parts, ep, self.cfg))
+        except Exception as e:  # a setup problem every episode would meet: stop the collection
+            return out, str(e) if isinstance(e, StartupError) else f"{type(e).__name__}: {e}"
+        return out, None
+
+    def stop(self) -> None:
+        self._stop.set()
 
 
 def _crash_record(ep: Episode, e: BaseException) -> dict[str, Any]:

@@ -88,6 +88,23 @@ def eval_cmd(
         ),
     ] = 20,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    executor: Annotated[
+        str,
+        typer.Option(help="local (this process, or --workers processes) | ray (actors on a Ray cluster)."),
+    ] = "local",
+    ray_address: Annotated[
+        str | None,
+        typer.Option(help="Ray cluster to join (auto, host:port, ray://...); default: start a local Ray."),
+    ] = None,
+    ray_workers: Annotated[
+        int, typer.Option(min=1, help="Ray actors, each with one backend and one policy replica.")
+    ] = 2,
+    ray_cpus_per_worker: Annotated[
+        float, typer.Option(min=0, help="CPUs per Ray actor (fractions allowed).")
+    ] = 1.0,
+    ray_gpus_per_worker: Annotated[
+        float, typer.Option(min=0, help="GPUs per Ray actor (fractions allowed, e.g. 0.5: two per GPU).")
+    ] = 0.0,
 ) -> None:
     """Evaluate a policy on VoTa-Bench and write a run directory (manifest, episodes.jsonl, summary)."""
     from rich.console import Console
@@ -129,6 +146,11 @@ def eval_cmd(
         step_timeout=step_timeout or None,
         episode_timeout=episode_timeout,
         max_infra_errors=max_infra_errors,
+        executor=check.executor(executor),
+        ray_address=ray_address,
+        ray_workers=ray_workers,
+        ray_cpus_per_worker=ray_cpus_per_worker,
+        ray_gpus_per_worker=ray_gpus_per_worker,
     )
     if resume and out is None:
         raise typer.BadParameter("--resume needs --out (the run directory to continue)")

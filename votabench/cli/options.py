@@ -104,3 +104,9 @@ def resume_checkpoint(value: str | None, option: str = "--resume") -> str | None
             param_hint=option,
         )
     return value
+
+
+def executor(value: str, option: str = "--executor") -> str:
+    from votabench.runner.executors import EXECUTORS
+
+    return choice(value, EXECUTORS, option)

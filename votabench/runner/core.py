@@ -30,9 +30,21 @@ from votabench.records import (
 )
 from votabench.rundir_lock import LOCK_NAME, check_unlocked, dir_lock
 from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
-from votabench.runner.executors import Job, make_executor
+from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
 from votabench.runner.progress import _progress
 from votabench.runner.writer import MANIFEST, RunDir, _check_new_run_dir, _missing_folders, read_resumable
+
+
+def make_executor(cfg: RunConfig, policy: Policy | None) -> Executor:
+    """The executor ``cfg`` asks for (``policy``: the driver's own, for the local loop)."""
+    if cfg.executor == "ray":
+        from votabench.runner.ray_executor import RayExecutor
+
+        return RayExecutor()
+    if cfg.workers > 1:
+        return ProcessExecutor()
+    assert policy is not None
+    return LocalExecutor(policy)
 
 
 @dataclass

@@ -3,7 +3,8 @@ stays the one writer of the run directory whatever the executor; executors only 
 
 * ``local``: the lane loop in this process (``workers`` 0 or 1).
 * processes: ``workers`` > 1 local processes, each with its own policy, backends and lanes.
-* ``ray``: actors on a Ray cluster (:mod:`votabench.runner.ray_executor`, imported only when chosen).
+* ``ray``: actors on a Ray cluster (:mod:`votabench.runner.ray_executor`, imported only when chosen;
+  :func:`votabench.runner.core.make_executor` picks one).
 """
 
 from __future__ import annotations
@@ -199,15 +200,3 @@ def _worker_main(
         results.put((worker, f"!{_one_line(e)}"))
     finally:
         results.put((worker, None))
-
-
-def make_executor(cfg: RunConfig, policy: Policy | None) -> Executor:
-    """The executor ``cfg`` asks for (``policy``: the driver's own, for the local loop)."""
-    if cfg.executor == "ray":
-        from votabench.runner.ray_executor import RayExecutor
-
-        return RayExecutor()
-    if cfg.workers > 1:
-        return ProcessExecutor()
-    assert policy is not None
-    return LocalExecutor(policy)
