@@ -6,7 +6,7 @@ options recorded in the manifest (as a worker process does), and runs the same l
 (:func:`votabench.runner.lanes.run_lanes`) over the chunks of episodes it is sent.
 
 * **Back-pressure**: at most ``ray_in_flight`` calls are queued per actor; each call carries up to
-  ``lanes`` episodes and returns their finished records.
+  four times ``lanes`` episodes and returns their finished records.
 * **Faults**: an actor that dies (killed, out of memory, node lost) is replaced; the episodes of its
   calls in flight go back to the queue once, to run on another actor, and when they lose a second actor
   they are recorded as infra errors (``error_kind="infra"``, run again by ``--resume``). No episode is
@@ -36,6 +36,7 @@ from votabench.runner.executors import Job, WorkerStats, lost_record
 from votabench.runner.lanes import run_lanes
 
 T = TypeVar("T")
+CHUNK_LANE_SETS = 4  # episodes per call: up to this many times the lanes
 MAX_ATTEMPTS = 2  # an episode whose actor died is retried once on another actor, then recorded as infra
 
 
@@ -225,8 +226,10 @@ class RayExecutor:
                 gpus=cfg.ray_gpus_per_worker,
                 in_flight=cfg.ray_in_flight,
             )
-            # Chunks small enough that every actor gets work, at most one lane set per call.
-            chunk = max(1, min(cfg.lanes, math.ceil(len(job.todo) / (cfg.ray_workers * cfg.ray_in_flight))))
+            # A call's lanes drain at its end (it returns when its last episode does), so a call carries
+            # several lane sets (CHUNK_LANE_SETS); small enough still that every actor gets work.
+            per_call = math.ceil(len(job.todo) / (cfg.ray_workers * cfg.ray_in_flight))
+            chunk = max(1, min(CHUNK_LANE_SETS * cfg.lanes, per_call))
 
             def on_result(worker: str, episodes: list[Episode], result: Any) -> None:
                 lines, error = result
