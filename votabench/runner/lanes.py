@@ -127,13 +127,19 @@ def run_lanes(
     episodes: Sequence[Episode],
     emit: Callable[[EpisodeRecord], None],
     should_stop: Callable[[], bool] = lambda: False,
+    *,
+    backends: list[Any] | None = None,
+    stats: dict[str, int] | None = None,
 ) -> None:
-    """The lane loop: keep up to ``cfg.lanes`` episodes in flight, one ``policy.act`` per runner step."""
+    """The lane loop: keep up to ``cfg.lanes`` episodes in flight, one ``policy.act`` per runner step.
+
+    A caller that runs several batches in one worker (a Ray actor) passes its own ``backends`` (kept, not
+    rebuilt per batch) and ``stats`` (so only the worker's very first reset counts as a setup check)."""
     pending = list(reversed(episodes))
-    backends: list[Any] = []
+    backends = [] if backends is None else backends
     lanes: list[_Lane | None] = [None] * min(cfg.lanes, len(episodes))
     caller = _Caller()
-    stats: dict[str, int] = {}
+    stats = {} if stats is None else stats
     try:
         while not should_stop():
             started = _fill_lanes(cfg, lanes, pending, backends, emit, stats)

@@ -98,6 +98,12 @@ class ActorPool(Generic[T]):
         self.actors: dict[int, Any] = {}
         self._next = 0
         self.deaths = 0
+        # What a call of a dead (or unreachable) actor raises; ActorUnavailableError is newer than Ray 2.9.
+        self.died_errors: tuple[type[BaseException], ...] = tuple(
+            e
+            for e in (ray.exceptions.RayActorError, getattr(ray.exceptions, "ActorUnavailableError", None))
+            if e is not None
+        )
 
     def _start_actor(self) -> int:
         aid, self._next = self._next, self._next + 1
@@ -135,7 +141,7 @@ class ActorPool(Generic[T]):
                     load[aid] = load.get(aid, 1) - 1
                     try:
                         result = ray.get(ref)
-                    except (ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError) as e:
+                    except self.died_errors as e:
                         self._died(aid, e, load, stopping)
                         for task, attempts in items:
                             if attempts + 1 < MAX_ATTEMPTS:
@@ -184,6 +190,8 @@ class EvalWorker:
     def __init__(self, cfg_dict: dict[str, Any]) -> None:
         self.cfg = RunConfig(**cfg_dict)
         self.policy: Any = None
+        self.backends: list[Any] = []  # one per lane, kept across calls (a simulator starts once)
+        self.stats: dict[str, int] = {}  # only this actor's very first reset is a setup check
         self._stop = threading.Event()
 
     def run(self, episodes: list[Episode]) -> tuple[list[str], str | None]:
@@ -198,6 +206,8 @@ class EvalWorker:
                 episodes,
                 lambda rec: out.append(encode_record(rec)[0]),
                 self._stop.is_set,
+                backends=self.backends,
+                stats=self.stats,
             )
         except BaseException as e:  # a setup problem (the policy or backend cannot start): stop the run
             return out, _one_line(e)
