@@ -452,6 +452,12 @@ class CollectWorker:
     def stop(self) -> None:
         self._stop.set()
 
+    def close(self) -> None:
+        for part in (self.parts.policy, self.parts.judge) if self.parts is not None else ():
+            close = getattr(part, "close", None)
+            if callable(close):
+                close()
+
 
 def _crash_record(ep: Episode, e: BaseException) -> dict[str, Any]:
     return {

@@ -28,6 +28,7 @@ from votabench.rundir import read_run  # noqa: E402
 from votabench.runner import RunConfig, Runner  # noqa: E402
 
 RUNNER_TESTS = Path(__file__).resolve().parents[1] / "runner"  # userpolicies (DieOn, SlowReplay)
+HERE = Path(__file__).resolve().parent  # raypolicies
 RAY_ARGS = ["--executor", "ray", "--ray-workers", "2", "--ray-cpus-per-worker", "0.5"]
 
 
@@ -35,8 +36,8 @@ RAY_ARGS = ["--executor", "ray", "--ray-workers", "2", "--ray-cpus-per-worker", 
 def ray_cluster():
     # The raylet (and so every actor, of this driver or of a driver in a subprocess) inherits this path.
     old = os.environ.get("PYTHONPATH", "")
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(RUNNER_TESTS), old])
-    sys.path.insert(0, str(RUNNER_TESTS))
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(RUNNER_TESTS), str(HERE), old])
+    sys.path[:0] = [str(RUNNER_TESTS), str(HERE)]
     ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.WARNING)
     try:
         yield ray.get_runtime_context().gcs_address
@@ -44,6 +45,7 @@ def ray_cluster():
         ray.shutdown()
         os.environ["PYTHONPATH"] = old
         sys.path.remove(str(RUNNER_TESTS))
+        sys.path.remove(str(HERE))
 
 
 def comparable(rec) -> dict:
@@ -191,6 +193,37 @@ def test_collect_through_ray_writes_the_rows_of_a_local_collection(ray_cluster, 
     assert through_ray == local and any(local.values())
     log = [json.loads(x) for x in (tmp_path / "ray" / "collect" / "episodes.jsonl").read_text().splitlines()]
     assert len(log) == 6 and len({r["episode_id"] for r in log}) == 6
+
+
+def test_every_replica_closes_its_policy_when_the_run_ends(ray_cluster, tmp_path):
+    marker = tmp_path / "closed"
+    cfg = RunConfig(
+        policy="raypolicies:ClosingReplay",
+        policy_args={"marker": str(marker)},
+        split="seen",
+        limit=8,
+        lanes=2,
+        executor="ray",
+        ray_workers=2,
+        ray_cpus_per_worker=0.5,
+    )
+    res = Runner(cfg, tmp_path / "run", progress=False).run()
+    assert res.summary["n_episodes"] == 8
+    closed = {p.suffix for p in tmp_path.glob("closed.*")}
+    workers = json.loads((tmp_path / "run" / "manifest.json").read_text())["executor"]["workers"]
+    assert len(closed) == len(workers) == 2 and f".{os.getpid()}" not in closed
+
+
+def test_bad_ray_options_fail_in_one_line_before_a_folder_exists(tmp_path):
+    out = tmp_path / "run"
+    for bad in (["--executor", "spark"], ["--executor", "ray", "--ray-gpus-per-worker", "-1"]):
+        r = CliRunner().invoke(app, ["eval", "--policy", "expert", "--limit", "1", *bad, "--out", str(out)])
+        assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    with pytest.raises(Exception, match="does not take option"):  # checked on the driver, no actor started
+        Runner(
+            RunConfig(policy="expert", policy_args={"nope": 1}, limit=1, executor="ray"), out, progress=False
+        ).run()
+    assert not out.exists()
 
 
 def test_import_votabench_runner_does_not_import_ray():

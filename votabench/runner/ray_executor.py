@@ -37,6 +37,7 @@ from votabench.runner.lanes import run_lanes
 
 T = TypeVar("T")
 CHUNK_LANE_SETS = 4  # episodes per call: up to this many times the lanes
+CLOSE_TIMEOUT_S = 10.0  # how long a finished run waits for its actors' close() before killing them
 MAX_ATTEMPTS = 2  # an episode whose actor died is retried once on another actor, then recorded as infra
 
 
@@ -72,8 +73,9 @@ def ray_session(address: str | None) -> Iterator[Any]:
 class ActorPool(Generic[T]):
     """``workers`` actors of ``actor_cls(*args)`` that take chunks of tasks (``actor.run(chunk)``).
 
-    ``on_result(worker, chunk, result)`` gets what a call returned; ``on_lost(task, why)`` is told of a
-    task that lost ``MAX_ATTEMPTS`` actors. Actors must have ``run(chunk)`` and ``stop()``.
+        ``on_result(worker, chunk, result)`` gets what a call returned; ``on_lost(task, why)`` is told of a
+        task that lost ``MAX_ATTEMPTS`` actors. Actors must have ``run(chunk)``, ``stop()`` (called outside
+    their one-at-a-time queue) and ``close()`` (called once every call has returned).
     """
 
     def __init__(
@@ -151,6 +153,10 @@ class ActorPool(Generic[T]):
                                 on_lost(task, f"its Ray workers died twice (last: {_one_line(e)})")
                         continue
                     on_result(f"ray-{aid}", [t for t, _ in items], result)
+            # Every call returned: let the actors release their policies (HTTP clients, model memory).
+            closing = [actor.close.remote() for actor in self.actors.values()]
+            with contextlib.suppress(Exception):
+                ray.wait(closing, num_returns=len(closing), timeout=CLOSE_TIMEOUT_S)
         finally:
             for actor in self.actors.values():
                 with contextlib.suppress(Exception):
@@ -215,6 +221,11 @@ class EvalWorker:
 
     def stop(self) -> None:
         self._stop.set()
+
+    def close(self) -> None:
+        close = getattr(self.policy, "close", None)
+        if callable(close):
+            close()
 
 
 class RayExecutor:
