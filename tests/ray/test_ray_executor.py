@@ -94,7 +94,7 @@ def _actor_names() -> set[str]:
 
 
 def test_a_killed_actor_is_replaced_and_every_episode_recorded_once(ray_cluster, tmp_path):
-    cfg = dict(policy="userpolicies:SlowReplay", policy_args={"delay": 0.01}, split="seen", limit=24, lanes=2)
+    cfg = dict(policy="userpolicies:SlowReplay", policy_args={"delay": 0.02}, split="seen", limit=24, lanes=2)
     before = _actor_names()
     killed: list[str] = []
 
