@@ -29,21 +29,27 @@ from rich.table import Table
 from votabench.policies.base import AgentInput, PolicyOutput
 
 
+def _plan(i: AgentInput) -> list[str]:
+    """The upstream plan: from ``privileged`` where the runner hands it only to privileged policies, else
+    from the episode (older runners)."""
+    ep = getattr(i.privileged, "episode", None)
+    return list((ep if hasattr(ep, "expert_plan") else i.episode).expert_plan)
+
+
 class Sleepy:
     """Replays the upstream plan, sleeping ``delay`` seconds per batched call (a model's latency)."""
 
     name = "sleepy"
+    privileged = True  # it reads the plan
 
     def __init__(self, delay: float = 0.02) -> None:
         self.delay = float(delay)
 
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
         time.sleep(self.delay)
-        # The benchmark policy reads the plan off the episode; the runner's privileged-plan rule is not
-        # what is measured here.
         out = []
         for i in inputs:
-            plan, n = i.episode.expert_plan, len(i.history)
+            plan, n = _plan(i), len(i.history)
             out.append(PolicyOutput(step=plan[n] if n < len(plan) else "done"))
         return out
 

@@ -10,10 +10,18 @@ from typing import Any
 from votabench.policies.base import AgentInput, PolicyOutput
 
 
+def _plan(i: AgentInput) -> list[str]:
+    """The upstream plan: from ``privileged`` where the runner hands it only to privileged policies, else
+    from the episode (older runners)."""
+    ep = getattr(i.privileged, "episode", None)
+    return list((ep if hasattr(ep, "expert_plan") else i.episode).expert_plan)
+
+
 class ClosingReplay:
     """Replays the upstream plan; ``close()`` leaves ``MARKER.<pid>`` (a test sees which replicas closed)."""
 
     name = "closing-replay"
+    privileged = True  # it reads the plan
 
     def __init__(self, marker: str) -> None:
         self.marker = marker
@@ -24,7 +32,7 @@ class ClosingReplay:
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
         out = []
         for i in inputs:
-            plan, n = i.episode.expert_plan, len(i.history)
+            plan, n = _plan(i), len(i.history)
             out.append(PolicyOutput(step=plan[n] if n < len(plan) else "done"))
         return out
 
