@@ -75,7 +75,7 @@ _COPIES = {
 
 # runner.py is being split on another branch; its check of the observation mode moves to vocab there
 # (issue 12.1). Strict: once the copy is gone, this entry must go too.
-_PENDING = {"observation modes": ["votabench/runner.py"]}
+_PENDING: dict[str, list[str]] = {}
 
 
 @pytest.mark.parametrize("what", sorted(_COPIES))
