@@ -167,6 +167,7 @@ class OddMeta:
     lone surrogates (a server's ``id``, the raw text) and a ``usage`` nested 300 deep."""
 
     name = "odd-meta"
+    privileged = True  # it replays the plan
 
     def reset(self, episodes: Sequence[Any]) -> None:
         return None
