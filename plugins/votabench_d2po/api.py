@@ -63,53 +63,6 @@ def load_model(path: str | Path, family: str, dtype: str = "float32") -> Any:
     return cls.from_pretrained(path, dtype=getattr(torch, dtype))
 
 
-def _training_args(cfg: TrainConfig, out: Path, accum: int, vision: bool) -> Any:
-    import dataclasses
-
-    import torch
-    from transformers import TrainingArguments
-
-    from votabench_d2po.trainers import MAX_SAVE_INTERVAL
-
-    # transformers 5 renamed gradient_checkpointing to activation_checkpointing (old name: a warning).
-    ckpt = (
-        "activation_checkpointing"
-        if any(f.name == "activation_checkpointing" for f in dataclasses.fields(TrainingArguments))
-        else "gradient_checkpointing"
-    )
-    extra: dict[str, Any] = {ckpt: cfg.gradient_checkpointing}
-    if cfg.bf16 and not torch.cuda.is_available():
-        extra["use_cpu"] = True  # bf16 autocast on CPU; transformers refuses bf16 without a GPU otherwise
-    if cfg.gradient_checkpointing:
-        extra[f"{ckpt}_kwargs"] = {"use_reentrant": False}
-    return TrainingArguments(
-        **extra,
-        output_dir=str(out),
-        per_device_train_batch_size=cfg.micro_batch_size,
-        gradient_accumulation_steps=accum,
-        learning_rate=cfg.learning_rate,
-        num_train_epochs=cfg.epochs,
-        max_steps=cfg.max_steps,
-        lr_scheduler_type=cfg.lr_scheduler,
-        warmup_steps=cfg.warmup_ratio,
-        weight_decay=cfg.weight_decay,
-        max_grad_norm=cfg.max_grad_norm,
-        bf16=cfg.bf16,
-        logging_steps=cfg.logging_steps,
-        save_steps=cfg.save_steps or MAX_SAVE_INTERVAL,  # None: set per run by AutoSaveSteps
-        save_total_limit=cfg.save_total_limit,
-        seed=cfg.seed,
-        data_seed=cfg.seed,
-        report_to=cfg.report_to,
-        remove_unused_columns=False,
-        dataloader_num_workers=cfg.num_workers,
-        dataloader_pin_memory=torch.cuda.is_available(),
-        disable_tqdm=True,  # the rich bar replaces it
-        # A VLM's vision tower is idle on text-only batches; DDP must not wait for its gradients.
-        ddp_find_unused_parameters=vision,
-    )
-
-
 def _apply_lora(model: Any, cfg: TrainConfig) -> Any:
     from peft import LoraConfig, get_peft_model
 
@@ -184,10 +137,11 @@ def build_trainer(
         out.mkdir(parents=True, exist_ok=True)
 
     accum = cfg.accumulation(state.num_processes)
-    args = _training_args(cfg, out, accum, vision)
+    args = cfg.training_args(str(out), accum, vision)
     policy = load_model(model_path, family, cfg.model_dtype)
     vis = VisionInputs(family, processor)
-    common = dict(args=args, train_dataset=examples, config=cfg, source_dir=model_path)
+    # processing_class: the Trainer saves the processor beside the weights, so checkpoints load by path
+    common = dict(args=args, train_dataset=examples, config=cfg, processing_class=processor)
 
     ref_cache = None
     if sft:
@@ -262,7 +216,7 @@ def train(
     from votabench_hf.quiet import quiet_transformers
 
     from votabench_d2po.meta import CHECKPOINT_FILE
-    from votabench_d2po.trainers import StopOnSignal, copy_processor_files
+    from votabench_d2po.trainers import StopOnSignal
 
     state = PartialState()
     main = state.is_main_process and int(os.environ.get("RANK", "0")) == 0  # one writer of run files
@@ -294,10 +248,10 @@ def train(
             merged = trainer.accelerator.unwrap_model(trainer.model).merge_and_unload()
             if main:
                 merged.save_pretrained(out)
+                trainer.processing_class.save_pretrained(out)  # save_model would save the adapters only
         else:
             trainer.save_model(str(out))
     if main:
-        copy_processor_files(Path(model_path), out)
         meta = {**trainer.checkpoint_meta, "global_step": steps[0]}
         (out / CHECKPOINT_FILE).write_text(json.dumps(meta, indent=2, default=str) + "\n")
         rundir.write_run_file(out, _run_info(record, report, ref_cache, steps[0]))

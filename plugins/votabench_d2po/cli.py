@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from votabench_d2po.config import PRESETS, LoraOptions
+from votabench_d2po.options import PRESETS, LoraOptions, help_of
 
 
 def _options(
@@ -175,10 +175,10 @@ def register(app: typer.Typer) -> None:
     }
 
     def make(method: str):
-        defaults = PRESETS[method].make()
+        defaults = PRESETS[method].defaults()
         doc = (
-            f"{PRESETS[method].doc}. Defaults: lr {defaults.learning_rate:g}, {defaults.epochs:g} epoch(s), "
-            f"batch {defaults.batch_size}."
+            f"{PRESETS[method].doc}. Defaults: lr {defaults['learning_rate']:g}, {defaults['epochs']:g} "
+            f"epoch(s), batch {defaults['batch_size']}."
         )
 
         # Options of the preference methods stay accepted (to give a clear error) but leave help they
@@ -189,39 +189,29 @@ def register(app: typer.Typer) -> None:
             model: str = common["model"],
             data: Path = common["data"],
             out: Path = common["out"],
-            max_steps: int | None = typer.Option(
-                None, help="Stop after N optimizer steps (overrides epochs)."
-            ),
-            epochs: float | None = typer.Option(None, help="Epochs over the data."),
-            lr: float | None = typer.Option(None, "--lr", help="Learning rate."),
-            batch_size: int | None = typer.Option(None, help="Examples per optimizer step, all ranks."),
-            micro_batch_size: int | None = typer.Option(None, help="Examples per forward on each rank."),
-            grad_accum: int | None = typer.Option(None, help="Accumulation steps (default: derived)."),
-            max_length: int | None = typer.Option(None, help="Max tokens of prompt + answer."),
-            truncation: str | None = typer.Option(None, help="'skip' (default) or 'prompt_left'."),
-            beta: float | None = typer.Option(None, help="DPO β (preference methods).", hidden=not_pref),
-            lam: float | None = typer.Option(
-                None, "--lambda", help="λ: weight of the state term (d2po).", hidden=not_d2po
-            ),
-            loss_mode: str | None = typer.Option(
-                None, help="'balanced' (default) or 'mixed' (d2po).", hidden=not_d2po
-            ),
+            max_steps: int | None = typer.Option(None, help=help_of("max_steps")),
+            epochs: float | None = typer.Option(None, help=help_of("epochs")),
+            lr: float | None = typer.Option(None, "--lr", help=help_of("learning_rate")),
+            batch_size: int | None = typer.Option(None, help=help_of("batch_size")),
+            micro_batch_size: int | None = typer.Option(None, help=help_of("micro_batch_size")),
+            grad_accum: int | None = typer.Option(None, help=help_of("grad_accum")),
+            max_length: int | None = typer.Option(None, help=help_of("max_length")),
+            truncation: str | None = typer.Option(None, help=help_of("truncation")),
+            beta: float | None = typer.Option(None, help=help_of("beta"), hidden=not_pref),
+            lam: float | None = typer.Option(None, "--lambda", help=help_of("lam"), hidden=not_d2po),
+            loss_mode: str | None = typer.Option(None, help=help_of("loss_mode"), hidden=not_d2po),
             state_per_batch: int | None = typer.Option(
-                None, help="State pairs per micro-batch (d2po).", hidden=not_d2po
+                None, help=help_of("state_per_batch"), hidden=not_d2po
             ),
-            reference: str | None = typer.Option(
-                None, help="'live' (default) or 'precomputed' reference log-probs.", hidden=not_pref
-            ),
-            bf16: bool = typer.Option(False, help="bf16 autocast."),
-            gradient_checkpointing: bool = typer.Option(False, help="Recompute activations in backward."),
-            lora: bool = typer.Option(False, help="Train LoRA adapters (merged into the final model)."),
-            lora_r: int = typer.Option(16, help="LoRA rank."),
-            lora_alpha: int = typer.Option(32, help="LoRA alpha."),
-            seed: int | None = typer.Option(None, help="Seed of init, sampling order and dropout."),
-            logging_steps: int | None = typer.Option(None, help="Log every N steps."),
-            save_steps: int | None = typer.Option(
-                None, help="Checkpoint every N steps (default: about 10 per run, at least every 500)."
-            ),
+            reference: str | None = typer.Option(None, help=help_of("reference"), hidden=not_pref),
+            bf16: bool = typer.Option(False, help=help_of("bf16")),
+            gradient_checkpointing: bool = typer.Option(False, help=help_of("gradient_checkpointing")),
+            lora: bool = typer.Option(False, help=help_of("lora")),
+            lora_r: int = typer.Option(LoraOptions.r, help=help_of("r")),
+            lora_alpha: int = typer.Option(LoraOptions.alpha, help=help_of("alpha")),
+            seed: int | None = typer.Option(None, help=help_of("seed")),
+            logging_steps: int | None = typer.Option(None, help=help_of("logging_steps")),
+            save_steps: int | None = typer.Option(None, help=help_of("save_steps")),
             resume: str | None = typer.Option(
                 None, help="Resume: a checkpoint directory, or 'last' for the newest complete one in --out."
             ),
@@ -229,8 +219,8 @@ def register(app: typer.Typer) -> None:
             allow_download: bool = typer.Option(
                 False, help="Download --model from the Hugging Face hub if it is not a local directory."
             ),
-            strict_data: bool = typer.Option(False, help="Stop at the first bad row instead of skipping it."),
-            report_to: str | None = typer.Option(None, help="'none', 'tensorboard', 'wandb', ..."),
+            strict_data: bool = typer.Option(False, help=help_of("strict_data")),
+            report_to: str | None = typer.Option(None, help=help_of("report_to")),
             no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
         ) -> None:
             from votabench.cli import options as check

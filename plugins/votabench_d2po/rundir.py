@@ -20,12 +20,15 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from dataclasses import asdict
+from dataclasses import asdict, is_dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from votabench.io import atomic_write_text
-from votabench_d2po.config import ConfigError, TrainConfig
+from votabench_d2po.options import ConfigError
+
+if TYPE_CHECKING:
+    from votabench_d2po.config import TrainConfig
 
 RUN_FILE = "votabench_train.json"
 METRICS_FILE = "metrics.jsonl"
@@ -43,6 +46,13 @@ _OUTPUT_FILES = (
     "model.safetensors", "model.safetensors.index.json", "pytorch_model.bin", "adapter_config.json",
     "adapter_model.safetensors",
 )  # fmt: skip
+# The processor files the Trainer saves beside the weights (``processing_class``), so a checkpoint loads
+# with AutoProcessor / AutoTokenizer by path.
+PROCESSOR_FILES = (
+    "tokenizer.json", "tokenizer_config.json", "special_tokens_map.json", "vocab.json", "merges.txt",
+    "tokenizer.model", "added_tokens.json", "chat_template.jinja", "chat_template.json",
+    "preprocessor_config.json", "processor_config.json", "video_preprocessor_config.json",
+)  # fmt: skip
 
 
 class Interrupted(ConfigError):
@@ -59,7 +69,8 @@ def definition(method: str, model: str | Path, data: str | Path, cfg: TrainConfi
         "method": method,
         "base_model": str(Path(model).expanduser().resolve()),
         "data": str(Path(data).expanduser().resolve()),
-        "config": _jsonable(asdict(cfg)),  # FREE_OPTIONS are recorded too, but not compared
+        # votabench's options only (not the whole TrainingArguments); FREE_OPTIONS are recorded, not compared
+        "config": _jsonable({k: asdict(v) if is_dataclass(v) else v for k, v in cfg.options().items()}),
     }
 
 
@@ -205,8 +216,6 @@ def trim_metrics(path: Path, step: int) -> None:
 
 def _clear(out: Path) -> None:
     """Remove a previous run's outputs from ``out`` (never files this trainer does not write)."""
-    from votabench_d2po.trainers import PROCESSOR_FILES
-
     for _, p in checkpoints(out):
         shutil.rmtree(p)
     shutil.rmtree(out / STAGING_DIR, ignore_errors=True)

@@ -2,7 +2,7 @@
 
 ``Trainer`` keeps what it does well (optimizer, schedule, accumulation, accelerate / DeepSpeed / FSDP,
 checkpoints, resume); the subclasses add the loss, the reference, the kind-balanced sampler, per-kind
-metrics and checkpoints that hold the processor files so they load by path.
+metrics and the checkpoint metadata (``votabench.json``).
 """
 
 from __future__ import annotations
@@ -20,35 +20,21 @@ import torch
 import transformers
 from torch.utils.data import DataLoader
 
-from votabench_d2po.config import DPOConfig, TrainConfig
+from votabench_d2po.config import MAX_SAVE_INTERVAL, DPOConfig, TrainConfig
 from votabench_d2po.loss import dpo_loss, forward_logps, pair_weights
 from votabench_d2po.reference import adapter_disabled
 from votabench_d2po.sampler import KindBalancedBatchSampler
 
 KIND_NAMES = ("action", "state")
-# Files a checkpoint needs besides the weights to load with AutoProcessor / AutoTokenizer by path.
-PROCESSOR_FILES = (
-    "tokenizer.json",
-    "tokenizer_config.json",
-    "special_tokens_map.json",
-    "vocab.json",
-    "merges.txt",
-    "tokenizer.model",
-    "chat_template.jinja",
-    "chat_template.json",
-    "preprocessor_config.json",
-    "processor_config.json",
-    "video_preprocessor_config.json",
-)
 
 
 class _Base(transformers.Trainer):
-    """Shared parts: list-of-Example datasets, per-kind metric sums, processor files in checkpoints."""
+    """Shared parts: list-of-Example datasets, per-kind metric sums, checkpoint metadata. The processor
+    (``processing_class``) is saved by ``Trainer`` itself into every checkpoint and the final model."""
 
-    def __init__(self, *args: Any, config: TrainConfig, source_dir: str | Path | None = None, **kwargs: Any):
+    def __init__(self, *args: Any, config: TrainConfig, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.config = config
-        self.source_dir = Path(source_dir) if source_dir else None
         self.loss_is_scaled_for_ga = False  # our loss is a per-micro-batch mean; Trainer divides by GA
         self.checkpoint_meta: dict[str, Any] = {}  # written as votabench.json into every checkpoint
         self._sums: dict[str, float] = defaultdict(float)
@@ -70,11 +56,6 @@ class _Base(transformers.Trainer):
             self._sums.clear()
             self._counts.clear()
         super().log(logs, start_time)
-
-    def _save(self, output_dir: str | None = None, state_dict: dict | None = None) -> None:
-        super()._save(output_dir, state_dict)
-        if self.source_dir is not None and self.args.should_save:
-            copy_processor_files(self.source_dir, Path(output_dir or self.args.output_dir))
 
     def _save_checkpoint(self, model: Any, trial: Any) -> None:
         """Write ``checkpoint-N`` in a staging folder and rename it into place once complete, so a kill
@@ -127,13 +108,6 @@ def is_rank0() -> bool:
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank() == 0
     return int(os.environ.get("RANK", "0")) == 0
-
-
-def copy_processor_files(src: Path, dst: Path) -> None:
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in PROCESSOR_FILES:
-        if (src / name).is_file() and not (dst / name).exists():
-            shutil.copy2(src / name, dst / name)
 
 
 class SFTTrainer(_Base):
@@ -274,8 +248,8 @@ class RichProgress(transformers.TrainerCallback):
             self.progress = None
 
 
-DEFAULT_SAVES = 10  # checkpoints over a run when --save-steps is not given ...
-MAX_SAVE_INTERVAL = 500  # ... but at least every this many steps
+DEFAULT_SAVES = 10  # checkpoints over a run when --save-steps is not given, but at least every
+# MAX_SAVE_INTERVAL steps
 
 
 def default_save_steps(max_steps: int) -> int:

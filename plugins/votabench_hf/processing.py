@@ -43,6 +43,11 @@ class ImageTokenProcessor:
     def batch_decode(self, *args: Any, **kwargs: Any) -> list[str]:
         return self.tokenizer.batch_decode(*args, **kwargs)
 
+    def save_pretrained(self, path: str | Path, **kwargs: Any) -> None:
+        """Both parts, as a processor saves them (the Trainer's ``processing_class`` calls this)."""
+        self.tokenizer.save_pretrained(path, **kwargs)
+        self.image_processor.save_pretrained(path, **kwargs)
+
     def __call__(
         self,
         text: str | list[str],

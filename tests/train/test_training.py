@@ -81,7 +81,7 @@ def test_resume_continues_where_the_checkpoint_stopped(tiny_text, text_data, tmp
 def test_lora_uses_the_adapter_disabled_base_as_reference_and_saves_a_merged_model(
     tiny_text, text_data, tmp_path
 ):
-    from transformers import AutoModelForCausalLM
+    from transformers import AutoModelForCausalLM, AutoTokenizer
 
     lora = LoraOptions(r=4, alpha=8, dropout=0.0)  # with gradient checkpointing, as a 7B on one GPU runs
     cfg = preset("dpo").replace(
@@ -92,6 +92,9 @@ def test_lora_uses_the_adapter_disabled_base_as_reference_and_saves_a_merged_mod
     assert _logs(res, "rewards/margins")[-1] > 0
     merged = AutoModelForCausalLM.from_pretrained(res.out_dir)  # plain model: no PEFT needed to load it
     assert not any("lora" in n for n, _ in merged.named_parameters())
+    # the processor is saved beside the merged weights too (save_model is not what writes them under LoRA)
+    assert AutoTokenizer.from_pretrained(res.out_dir).chat_template
+    assert AutoTokenizer.from_pretrained(res.out_dir / "checkpoint-3").chat_template
     before, after = _weights(tiny_text), _weights(res.out_dir)
     assert any(not torch.equal(before[k], after[k]) for k in before)
 
