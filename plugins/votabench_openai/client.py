@@ -30,9 +30,11 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import httpx
+from pydantic import BaseModel, Field, TypeAdapter, ValidationError, field_validator
 
 from votabench.errors import VotabenchError
 from votabench.redact import redact_url, register_secret, scrub, scrub_text
+from votabench.validate import M, validated
 from votabench.vocab import parse_bool
 
 T = TypeVar("T")
@@ -107,17 +109,43 @@ def user_message(text: str, image: Any = None, image_format: str = "PNG") -> dic
     }
 
 
+class ClientSettings(BaseModel):
+    """The client's numeric settings: strings from the command line (``--policy-arg concurrency=4``) are
+    converted, and a bad value is one line naming it (:func:`votabench.validate.validated`)."""
+
+    concurrency: int = Field(8, ge=1)
+    timeout: float = 60.0
+    max_retries: int = Field(4, ge=0)
+    backoff: float = Field(0.5, ge=0)
+    max_backoff: float = Field(20.0, ge=0)
+    max_response_bytes: int = Field(DEFAULT_MAX_RESPONSE_BYTES, ge=1)
+
+    @field_validator("timeout")
+    @classmethod
+    def _positive(cls, v: float) -> float:
+        if not v > 0:  # also refuses nan
+            raise ValueError(f"timeout must be a positive number of seconds, got {v!r}")
+        return v
+
+
+def _check(model: type[M], **values: Any) -> M:
+    return validated(model, OpenAIConfigError, **values)
+
+
+_FLOAT, _INT = TypeAdapter(float), TypeAdapter(int)
+
+
 def _as_float(name: str, v: Any) -> float:
     try:
-        return float(v)
-    except (TypeError, ValueError):
+        return _FLOAT.validate_python(v)
+    except ValidationError:
         raise OpenAIConfigError(f"{name} must be a number, got {v!r}") from None
 
 
 def _as_int(name: str, v: Any) -> int:
     try:
-        return int(v)
-    except (TypeError, ValueError):
+        return _INT.validate_python(v)
+    except ValidationError:
         raise OpenAIConfigError(f"{name} must be an integer, got {v!r}") from None
 
 
@@ -149,18 +177,22 @@ class ChatClient:
         if not self.base_url.startswith(("http://", "https://")):
             raise OpenAIConfigError(f"base_url must start with http:// or https://, got {self.shown_url!r}")
         self.model = model
-        self.concurrency = _as_int("concurrency", concurrency)
-        if self.concurrency < 1:
-            raise OpenAIConfigError("concurrency must be at least 1")
-        self.timeout = _as_float("timeout", timeout)
-        self.max_retries = _as_int("max_retries", max_retries)
-        self.backoff = _as_float("backoff", backoff)
-        self.max_backoff = _as_float("max_backoff", max_backoff)
-        self.max_response_bytes = _as_int("max_response_bytes", max_response_bytes)
-        if self.max_response_bytes < 1:
-            raise OpenAIConfigError("max_response_bytes must be at least 1")
-        if not (self.timeout > 0):  # also refuses nan
-            raise OpenAIConfigError(f"timeout must be a positive number of seconds, got {timeout!r}")
+        settings = _check(
+            ClientSettings,
+            concurrency=concurrency,
+            timeout=timeout,
+            max_retries=max_retries,
+            backoff=backoff,
+            max_backoff=max_backoff,
+            max_response_bytes=max_response_bytes,
+        )
+        self.concurrency, self.timeout = settings.concurrency, settings.timeout
+        self.max_retries, self.backoff, self.max_backoff = (
+            settings.max_retries,
+            settings.backoff,
+            settings.max_backoff,
+        )
+        self.max_response_bytes = settings.max_response_bytes
         self.api_key_env = api_key_env
         # Read once; held only here and in the Authorization header, and masked in everything written.
         self.__api_key = os.environ.get(api_key_env) or None

@@ -12,8 +12,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from pydantic import BaseModel, field_validator
+
 from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, JudgeRequest, PolicyOutput
+from votabench.validate import validated
 from votabench.vocab import PROMPT_SKILLS, stable_rng
 
 ACTIONS = PROMPT_SKILLS  # the prompt's order: sampled steps draw from it, so the order is part of the data
@@ -137,6 +140,20 @@ class _PlanBook:
         return plan
 
 
+class _NoisyOptions(BaseModel):
+    seed: int = 0
+    noise: float = 0.4
+    temperature: float = 0.8
+
+    @field_validator("noise", mode="before")
+    @classmethod
+    def _noise(cls, v: Any) -> Any:
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        if not number or not 0.0 <= v <= 1.0:  # a string is refused too: no silent "0.5" -> 0.5 here
+            raise ValueError(f"noise={v!r} must be a number in [0, 1]")
+        return v
+
+
 class NoisyExpertPolicy:
     """The expert's next step mixed with plausible wrong ones, each with templated reasoning; seeded.
 
@@ -151,12 +168,10 @@ class NoisyExpertPolicy:
     privileged = True
 
     def __init__(self, seed: int = 0, noise: float = 0.4, temperature: float = 0.8) -> None:
-        number = isinstance(noise, (int, float)) and not isinstance(noise, bool)
-        if not number or not 0.0 <= noise <= 1.0:
-            raise ValueError(f"noisy-expert: noise={noise!r} must be a number in [0, 1]")
-        self.seed = int(seed)
-        self.noise = float(noise)
-        self.temperature = float(temperature)
+        o = validated(
+            _NoisyOptions, ValueError, "noisy-expert: ", seed=seed, noise=noise, temperature=temperature
+        )
+        self.seed, self.noise, self.temperature = o.seed, o.noise, o.temperature
         self._book = _PlanBook()
 
     def reset(self, episodes: Sequence[Any]) -> None:

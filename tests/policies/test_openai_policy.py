@@ -249,6 +249,15 @@ def test_bad_options_are_clear_errors() -> None:
         OpenAIPolicy(model="m", base_url="http://127.0.0.1:1/v1", concurrency=0)
     with pytest.raises(VotabenchError, match="unknown prompt mode"):
         OpenAIPolicy(model="m", base_url="http://127.0.0.1:1/v1", prompt_mode="two-shot")
+    for bad, message in [
+        ({"timeout": "abc"}, "timeout must be a number, got 'abc'"),
+        ({"timeout": float("nan")}, "timeout must be a positive number of seconds, got nan"),
+        ({"max_response_bytes": 0}, "max_response_bytes must be at least 1, got 0"),
+        ({"max_retries": "many"}, "max_retries must be an integer, got 'many'"),
+    ]:
+        with pytest.raises(VotabenchError) as e:
+            OpenAIPolicy(model="m", base_url="http://127.0.0.1:1/v1", preflight=False, **bad)
+        assert str(e.value) == message
 
 
 def test_unreachable_server_is_one_clear_error_at_start() -> None:

@@ -207,3 +207,26 @@ def test_a_pinned_layout_keeps_the_held_object():
     for s in e.expert_plan[2:]:
         be2.step(s)
     assert be2.goal_satisfied()
+
+
+def test_layout_file_errors_are_one_line_naming_the_field():
+    import pytest
+
+    from votabench.errors import DataIntegrityError
+
+    base = {"format": 1, "scene": 1, "places": [], "start": 0, "agent": 0}
+    obj = {"id": "a", "type": "Apple"}
+    cases = [
+        ({"format": 2}, "unsupported layout format 2 (expected 1)"),
+        ({**base, "scene": "x", "objects": []}, "scene must be an integer, got 'x'"),
+        ({**base, "objects": [{**obj}]}, "objects.0.where is required"),
+        ({**base, "objects": [{**obj, "where": "floating"}]}, "object a: bad 'where' 'floating'"),
+        ({**base, "objects": [{**obj, "where": {"in": "zz"}}]}, "object a: 'in' names no object 'zz'"),
+        ({**base, "objects": [{**obj, "where": "held"}] * 2}, "duplicate object ids"),
+        ({**base, "places": [{"x": 0, "z": 0, "object": "b"}], "objects": []}, "place 0: 'object' names no"),
+    ]
+    for d, message in cases:
+        with pytest.raises(DataIntegrityError) as e:
+            world_from_dict(d)
+        assert str(e.value).startswith(f"layout file is malformed: {message}"), str(e.value)
+        assert "\n" not in str(e.value)

@@ -8,10 +8,29 @@ from __future__ import annotations
 
 import random
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
+
+from pydantic import BaseModel, field_validator
 
 from votabench.policies.base import AgentInput, EpisodeView, PolicyOutput
+from votabench.validate import validated
 from votabench.vocab import DONE, SKILLS, seed_hash
+
+
+class _ExpertOptions(BaseModel):
+    replan: Literal["on_failure", "always"] = "on_failure"
+
+
+class _RandomOptions(BaseModel):
+    seed: int = 0
+    p_done: float = 0.04
+
+    @field_validator("p_done")
+    @classmethod
+    def _probability(cls, v: float) -> float:
+        if not 0.0 <= v <= 1.0:
+            raise ValueError("p_done must be in [0, 1]")
+        return v
 
 
 class ExpertPolicy:
@@ -25,9 +44,7 @@ class ExpertPolicy:
     privileged = True
 
     def __init__(self, replan: str = "on_failure") -> None:
-        if replan not in ("on_failure", "always"):
-            raise ValueError("replan must be 'on_failure' or 'always'")
-        self.replan = replan
+        self.replan = validated(_ExpertOptions, ValueError, replan=replan).replan
         self._plans: dict[str, tuple[int, list[str]]] = {}  # episode id -> (history length, remaining plan)
 
     def reset(self, episodes: Sequence[EpisodeView]) -> None:
@@ -98,9 +115,8 @@ class RandomPolicy:
     name = "random"
 
     def __init__(self, seed: int = 0, p_done: float = 0.04) -> None:
-        if not 0.0 <= float(p_done) <= 1.0:
-            raise ValueError("p_done must be in [0, 1]")
-        self.seed, self.p_done = int(seed), float(p_done)
+        o = validated(_RandomOptions, ValueError, seed=seed, p_done=p_done)
+        self.seed, self.p_done = o.seed, o.p_done
         self._rngs: dict[str, random.Random] = {}
 
     def reset(self, episodes: Sequence[EpisodeView]) -> None:
