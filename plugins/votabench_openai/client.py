@@ -13,6 +13,19 @@ Bounds: ``timeout`` is a total deadline per HTTP attempt (connecting, sending an
 answer: a server trickling a byte every 2 s cannot hold a request longer), and an answer is read up to
 ``max_response_bytes`` (1 MiB): a longer one is abandoned unread and the request fails with an error,
 not retried (the same request would get the same answer), so it is never stored nor sent back.
+
+Why not the official ``openai`` SDK (``AsyncOpenAI``; evaluated for issue 12.8, openai 1.x-3.x): it
+would replace the retry loop, but cannot keep three behaviours the tests check against hostile servers.
+(1) No total deadline per attempt: its ``timeout`` is an ``httpx.Timeout`` of per-phase limits (connect,
+read between bytes, write, pool), so a server trickling a byte every 2 s holds a request forever; an
+``asyncio`` deadline around ``create()`` bounds all retries together, not each attempt. (2) No size cap
+before the body is read: a non-streaming ``create()`` reads the whole body inside ``send`` and then parses
+it; a cap can only be forced through a custom transport, whose error the SDK turns into an
+``APIConnectionError`` and retries, where an oversized answer must fail at once, unretried. (3) Its
+backoff is fixed (0.5 s doubling to 8 s) and ``Retry-After`` is honoured up to a built-in limit; our
+``backoff`` / ``max_backoff`` settings would need overriding its private ``_calculate_retry_timeout``.
+Secret scrubbing and the infra-error classification could sit on top of its exceptions, but with (1) and
+(2) missing the hand-written client stays.
 """
 
 from __future__ import annotations
