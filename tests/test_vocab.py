@@ -105,7 +105,7 @@ def test_parse_bool_refuses_anything_else_naming_the_accepted_words(value):
 
 def test_the_parsers_that_read_booleans_agree():
     from votabench_hf.policy import _coerce
-    from votabench_openai.client import OpenAIConfigError, _as_bool
+    from votabench_openai.client import OpenAIConfigError, RequestSettings, check
 
     from votabench.errors import VotabenchError
 
@@ -114,12 +114,13 @@ def test_the_parsers_that_read_booleans_agree():
     with pytest.raises(ValueError, match=r"rule slice_requires_knife='maybe' must be true or false"):
         Rules.resolve("reference:slice_requires_knife=maybe")
     for value in ("yes", " on", "1", True):
-        assert _coerce("send_image", value, bool) is True and _as_bool("stream", value) is True
+        assert _coerce("send_image", value, bool) is True
+        assert check(RequestSettings, send_image=value).send_image is True
     # "maybe" was True for the hf policy (bool("maybe")); now every parser refuses it.
     with pytest.raises(VotabenchError, match="send_image must be bool"):
         _coerce("send_image", "maybe", bool)
-    with pytest.raises(OpenAIConfigError, match="stream must be true or false"):
-        _as_bool("stream", "maybe")
+    with pytest.raises(OpenAIConfigError, match="send_image must be true or false, got 'maybe'"):
+        check(RequestSettings, send_image="maybe")
 
 
 def _old_seed(parts: tuple[object, ...], sep: str, order: str) -> int:

@@ -40,10 +40,10 @@ import threading
 import time
 from collections.abc import Coroutine, Sequence
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import httpx
-from pydantic import BaseModel, Field, TypeAdapter, ValidationError, field_validator
+from pydantic import BaseModel, BeforeValidator, Field, ValidationInfo, field_validator
 
 from votabench.errors import VotabenchError
 from votabench.redact import redact_url, register_secret, scrub, scrub_text
@@ -141,32 +141,28 @@ class ClientSettings(BaseModel):
         return v
 
 
-def _check(model: type[M], **values: Any) -> M:
+def check(model: type[M], **values: Any) -> M:
+    """``model(**values)``, or an :class:`OpenAIConfigError` of one line naming the bad value."""
     return validated(model, OpenAIConfigError, **values)
 
 
-_FLOAT, _INT = TypeAdapter(float), TypeAdapter(int)
-
-
-def _as_float(name: str, v: Any) -> float:
+def _bool(v: Any, info: ValidationInfo) -> bool:
     try:
-        return _FLOAT.validate_python(v)
-    except ValidationError:
-        raise OpenAIConfigError(f"{name} must be a number, got {v!r}") from None
-
-
-def _as_int(name: str, v: Any) -> int:
-    try:
-        return _INT.validate_python(v)
-    except ValidationError:
-        raise OpenAIConfigError(f"{name} must be an integer, got {v!r}") from None
-
-
-def _as_bool(name: str, v: Any) -> bool:
-    try:
-        return parse_bool(v)
+        return parse_bool(v)  # the project's one vocabulary of booleans (true/false, yes/no, 1/0)
     except ValueError:
-        raise OpenAIConfigError(f"{name} must be true or false, got {v!r}") from None
+        raise ValueError(f"{info.field_name} must be true or false, got {v!r}") from None
+
+
+Bool = Annotated[bool, BeforeValidator(_bool)]
+
+
+class RequestSettings(BaseModel):
+    """What the ``openai`` policy and judge send with each request (strings from ``--policy-arg`` are
+    converted; a bad value is one line naming it)."""
+
+    temperature: float = 0.0
+    max_tokens: int = 1024
+    send_image: Bool = True
 
 
 class ChatClient:
@@ -190,7 +186,7 @@ class ChatClient:
         if not self.base_url.startswith(("http://", "https://")):
             raise OpenAIConfigError(f"base_url must start with http:// or https://, got {self.shown_url!r}")
         self.model = model
-        settings = _check(
+        settings = check(
             ClientSettings,
             concurrency=concurrency,
             timeout=timeout,

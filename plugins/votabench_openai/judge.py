@@ -19,9 +19,8 @@ from votabench.policies.prompts import JUDGE_PLACEHOLDERS, build_judge_prompt, l
 from votabench_openai.client import (
     DEFAULT_MAX_RESPONSE_BYTES,
     ChatClient,
-    _as_bool,
-    _as_float,
-    _as_int,
+    RequestSettings,
+    check,
     user_message,
 )
 
@@ -59,10 +58,9 @@ class OpenAIJudge:
             api_key_env=api_key_env,
             max_response_bytes=max_response_bytes,
         )
-        self.temperature = _as_float("temperature", temperature)
-        self.max_tokens = _as_int("max_tokens", max_tokens)
+        o = check(RequestSettings, temperature=temperature, max_tokens=max_tokens, send_image=send_image)
+        self.temperature, self.max_tokens, self.send_image = o.temperature, o.max_tokens, o.send_image
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None
-        self.send_image = _as_bool("send_image", send_image)
         self.last_raw: list[str | None] = []
         self.last_errors: list[str | None] = []
 

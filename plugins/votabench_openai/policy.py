@@ -16,20 +16,44 @@ import asyncio
 from collections.abc import Coroutine, Sequence
 from typing import Any
 
+from pydantic import field_validator
+
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
 from votabench_openai.client import (
     DEFAULT_MAX_RESPONSE_BYTES,
     RETRY_STATUS,
+    Bool,
     ChatClient,
     ChatResult,
-    OpenAIConfigError,
-    _as_bool,
-    _as_float,
-    _as_int,
+    RequestSettings,
+    check,
     user_message,
 )
+
+
+class _PolicySettings(RequestSettings):
+    parse_retries: int = REFERENCE_RETRIES
+    image_format: str = "PNG"
+    seed: int | None = None
+    extra_body: dict[str, Any] | None = None
+    preflight: Bool = True
+
+    @field_validator("image_format", mode="before")
+    @classmethod
+    def _format(cls, v: Any) -> str:
+        if str(v).upper() not in ("PNG", "JPEG"):
+            raise ValueError(f"image_format must be PNG or JPEG, got {v!r}")
+        return str(v).upper()
+
+    @field_validator("extra_body", mode="before")
+    @classmethod
+    def _object(cls, v: Any) -> Any:
+        if v is not None and not isinstance(v, dict):
+            raise ValueError(f"extra_body must be a JSON object, got {v!r}")
+        return v
+
 
 # The reference sends its follow-ups with this system message.
 FOLLOW_UP_SYSTEM = "You are a helpful assistant."
@@ -102,20 +126,27 @@ class OpenAIPolicy:
             api_key_env=api_key_env,
             max_response_bytes=max_response_bytes,
         )
-        self.temperature = _as_float("temperature", temperature)
-        self.max_tokens = _as_int("max_tokens", max_tokens)
-        self.parse_retries = _as_int("parse_retries", parse_retries)
+        try:
+            o = check(
+                _PolicySettings,
+                temperature=temperature,
+                max_tokens=max_tokens,
+                send_image=send_image,
+                parse_retries=parse_retries,
+                image_format=image_format,
+                seed=seed,
+                extra_body=extra_body,
+                preflight=preflight,
+            )
+        except BaseException:
+            self.client.close()
+            raise
+        self.temperature, self.max_tokens, self.send_image = o.temperature, o.max_tokens, o.send_image
+        self.parse_retries, self.image_format, self.seed = o.parse_retries, o.image_format, o.seed
         self.system_prompt = system_prompt
-        self.send_image = _as_bool("send_image", send_image)
-        if str(image_format).upper() not in ("PNG", "JPEG"):
-            raise OpenAIConfigError(f"image_format must be PNG or JPEG, got {image_format!r}")
-        self.image_format = str(image_format).upper()
-        self.seed = None if seed is None else _as_int("seed", seed)
-        if extra_body is not None and not isinstance(extra_body, dict):
-            raise OpenAIConfigError(f"extra_body must be a JSON object, got {extra_body!r}")
-        self.extra_body = dict(extra_body or {})
+        self.extra_body = dict(o.extra_body or {})
         self.prompts = PromptBuilder(prompt_mode, template)
-        if _as_bool("preflight", preflight):
+        if o.preflight:
             try:
                 self.client.preflight()
             except BaseException:

@@ -254,6 +254,10 @@ def test_bad_options_are_clear_errors() -> None:
         ({"timeout": float("nan")}, "timeout must be a positive number of seconds, got nan"),
         ({"max_response_bytes": 0}, "max_response_bytes must be at least 1, got 0"),
         ({"max_retries": "many"}, "max_retries must be an integer, got 'many'"),
+        ({"image_format": "gif"}, "image_format must be PNG or JPEG, got 'gif'"),
+        ({"extra_body": "top_k=20"}, "extra_body must be a JSON object, got 'top_k=20'"),
+        ({"send_image": "maybe"}, "send_image must be true or false, got 'maybe'"),
+        ({"seed": "s"}, "seed must be an integer, got 's'"),
     ]:
         with pytest.raises(VotabenchError) as e:
             OpenAIPolicy(model="m", base_url="http://127.0.0.1:1/v1", preflight=False, **bad)
