@@ -13,6 +13,19 @@ Bounds: ``timeout`` is a total deadline per HTTP attempt (connecting, sending an
 answer: a server trickling a byte every 2 s cannot hold a request longer), and an answer is read up to
 ``max_response_bytes`` (1 MiB): a longer one is abandoned unread and the request fails with an error,
 not retried (the same request would get the same answer), so it is never stored nor sent back.
+
+Why not the official ``openai`` SDK (``AsyncOpenAI``; evaluated for issue 12.8, openai 1.x-3.x): it
+would replace the retry loop, but cannot keep three behaviours the tests check against hostile servers.
+(1) No total deadline per attempt: its ``timeout`` is an ``httpx.Timeout`` of per-phase limits (connect,
+read between bytes, write, pool), so a server trickling a byte every 2 s holds a request forever; an
+``asyncio`` deadline around ``create()`` bounds all retries together, not each attempt. (2) No size cap
+before the body is read: a non-streaming ``create()`` reads the whole body inside ``send`` and then parses
+it; a cap can only be forced through a custom transport, whose error the SDK turns into an
+``APIConnectionError`` and retries, where an oversized answer must fail at once, unretried. (3) Its
+backoff is fixed (0.5 s doubling to 8 s) and ``Retry-After`` is honoured up to a built-in limit; our
+``backoff`` / ``max_backoff`` settings would need overriding its private ``_calculate_retry_timeout``.
+Secret scrubbing and the infra-error classification could sit on top of its exceptions, but with (1) and
+(2) missing the hand-written client stays.
 """
 
 from __future__ import annotations
@@ -27,12 +40,14 @@ import threading
 import time
 from collections.abc import Coroutine, Sequence
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import httpx
+from pydantic import BaseModel, BeforeValidator, Field, ValidationInfo, field_validator
 
 from votabench.errors import VotabenchError
 from votabench.redact import redact_url, register_secret, scrub, scrub_text
+from votabench.validate import M, validated
 from votabench.vocab import parse_bool
 
 T = TypeVar("T")
@@ -107,25 +122,47 @@ def user_message(text: str, image: Any = None, image_format: str = "PNG") -> dic
     }
 
 
-def _as_float(name: str, v: Any) -> float:
+class ClientSettings(BaseModel):
+    """The client's numeric settings: strings from the command line (``--policy-arg concurrency=4``) are
+    converted, and a bad value is one line naming it (:func:`votabench.validate.validated`)."""
+
+    concurrency: int = Field(8, ge=1)
+    timeout: float = 60.0
+    max_retries: int = Field(4, ge=0)
+    backoff: float = Field(0.5, ge=0)
+    max_backoff: float = Field(20.0, ge=0)
+    max_response_bytes: int = Field(DEFAULT_MAX_RESPONSE_BYTES, ge=1)
+
+    @field_validator("timeout")
+    @classmethod
+    def _positive(cls, v: float) -> float:
+        if not v > 0:  # also refuses nan
+            raise ValueError(f"timeout must be a positive number of seconds, got {v!r}")
+        return v
+
+
+def check(model: type[M], **values: Any) -> M:
+    """``model(**values)``, or an :class:`OpenAIConfigError` of one line naming the bad value."""
+    return validated(model, OpenAIConfigError, **values)
+
+
+def _bool(v: Any, info: ValidationInfo) -> bool:
     try:
-        return float(v)
-    except (TypeError, ValueError):
-        raise OpenAIConfigError(f"{name} must be a number, got {v!r}") from None
-
-
-def _as_int(name: str, v: Any) -> int:
-    try:
-        return int(v)
-    except (TypeError, ValueError):
-        raise OpenAIConfigError(f"{name} must be an integer, got {v!r}") from None
-
-
-def _as_bool(name: str, v: Any) -> bool:
-    try:
-        return parse_bool(v)
+        return parse_bool(v)  # the project's one vocabulary of booleans (true/false, yes/no, 1/0)
     except ValueError:
-        raise OpenAIConfigError(f"{name} must be true or false, got {v!r}") from None
+        raise ValueError(f"{info.field_name} must be true or false, got {v!r}") from None
+
+
+Bool = Annotated[bool, BeforeValidator(_bool)]
+
+
+class RequestSettings(BaseModel):
+    """What the ``openai`` policy and judge send with each request (strings from ``--policy-arg`` are
+    converted; a bad value is one line naming it)."""
+
+    temperature: float = 0.0
+    max_tokens: int = 1024
+    send_image: Bool = True
 
 
 class ChatClient:
@@ -149,18 +186,22 @@ class ChatClient:
         if not self.base_url.startswith(("http://", "https://")):
             raise OpenAIConfigError(f"base_url must start with http:// or https://, got {self.shown_url!r}")
         self.model = model
-        self.concurrency = _as_int("concurrency", concurrency)
-        if self.concurrency < 1:
-            raise OpenAIConfigError("concurrency must be at least 1")
-        self.timeout = _as_float("timeout", timeout)
-        self.max_retries = _as_int("max_retries", max_retries)
-        self.backoff = _as_float("backoff", backoff)
-        self.max_backoff = _as_float("max_backoff", max_backoff)
-        self.max_response_bytes = _as_int("max_response_bytes", max_response_bytes)
-        if self.max_response_bytes < 1:
-            raise OpenAIConfigError("max_response_bytes must be at least 1")
-        if not (self.timeout > 0):  # also refuses nan
-            raise OpenAIConfigError(f"timeout must be a positive number of seconds, got {timeout!r}")
+        settings = check(
+            ClientSettings,
+            concurrency=concurrency,
+            timeout=timeout,
+            max_retries=max_retries,
+            backoff=backoff,
+            max_backoff=max_backoff,
+            max_response_bytes=max_response_bytes,
+        )
+        self.concurrency, self.timeout = settings.concurrency, settings.timeout
+        self.max_retries, self.backoff, self.max_backoff = (
+            settings.max_retries,
+            settings.backoff,
+            settings.max_backoff,
+        )
+        self.max_response_bytes = settings.max_response_bytes
         self.api_key_env = api_key_env
         # Read once; held only here and in the Authorization header, and masked in everything written.
         self.__api_key = os.environ.get(api_key_env) or None
