@@ -6,7 +6,6 @@ behind ``votabench compare``), applied to per-episode means over seeds.
 
 from __future__ import annotations
 
-import json
 import math
 import statistics
 from collections.abc import Mapping, Sequence
@@ -15,15 +14,16 @@ from typing import Any
 
 
 def episode_scores(run_dir: Path) -> dict[str, tuple[float, float | None]]:
-    """``episode_id -> (success 0/100, PL 0-100 or None)`` of one ``votabench eval`` run directory."""
-    from votabench.metrics import dedupe, episode_pl
+    """``episode_id -> (success 0/100, PL 0-100 or None)`` of one ``votabench eval`` run directory
+    (read through the project's one run-directory reader)."""
+    from votabench.metrics import episode_pl
+    from votabench.rundir import read_episodes
 
-    path = Path(run_dir) / "episodes.jsonl"
-    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    records, _problems = read_episodes(Path(run_dir))
     out: dict[str, tuple[float, float | None]] = {}
-    for r in dedupe(records)[0]:
+    for r in records:
         pl = episode_pl(r)
-        out[r["episode_id"]] = (100.0 * bool(r.get("success")), None if pl is None else 100.0 * pl)
+        out[r.episode_id] = (100.0 * bool(r.success), None if pl is None else 100.0 * pl)
     return out
 
 

@@ -120,6 +120,14 @@ def _corpus() -> list[str]:
     return lines
 
 
+def _feedback(res: Any) -> str:
+    """The feedback text a prompt shows after this step (the session's one rule; no stale case here)."""
+    from votabench.session import step_feedback
+    from votabench.world.rules import Rules
+
+    return step_feedback(res, raised=False, previous=None, rules=Rules.resolve("reference"))
+
+
 def _bench_corpus() -> list[str]:
     """More text for the benchmark tokenizer: train goals, state descriptions and feedback, text templates.
 
@@ -151,10 +159,10 @@ def _bench_corpus() -> list[str]:
             if i == 1:  # a wrong step for its failure text, then back on the plan
                 snap = backend.snapshot()
                 res = backend.step(f"{SKILLS[len(lines) % 8]} {words[len(lines) % len(words)]}")
-                lines.append(res.feedback)
+                lines.append(_feedback(res))
                 backend.restore(snap)
             res = backend.step(step)
-            lines.append(f"#{i + 1} {step}: {res.feedback.strip()}")
+            lines.append(f"#{i + 1} {step}: {_feedback(res).strip()}")
             lines.append(f"### Observation: {res.observation.visible_text or ''}")
     return lines
 

@@ -72,7 +72,7 @@ def test_the_checkpoint_records_its_prompt_mode_and_eval_uses_it(tiny_text, tmp_
     assert manifest["policy_args"]["prompt_mode"] == "sft" and manifest["observation"] == "text"
     step = json.loads((run / "episodes.jsonl").read_text().splitlines()[0])["steps"][0]["policy_meta"]
     assert step["prompt_mode"] == "sft"
-    assert step["prompt_template_sha256"] == template_hash(builtin_template("sft"))
+    assert step["prompt_template_sha256"] == template_hash(builtin_template("sft", "text"))  # text world
 
     # The prompt the policy builds is the SFT one; an explicit mode wins.
     policy = HFPolicy(model=str(ckpt), max_tokens=2, device="cpu")
