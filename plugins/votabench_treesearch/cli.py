@@ -12,6 +12,7 @@ from typing import Annotated, Any
 
 import typer
 
+from votabench.cli.executor_options import Executor, RayAddress, RayCpus, RayGpus, RayWorkers
 from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
 from votabench.vocab import MAX_OUTPUTS
 
@@ -100,23 +101,11 @@ def collect_cmd(
     ] = None,
     backend: Annotated[str, typer.Option(help="Simulator backend (needs snapshot/restore).")] = "symbolic",
     llamafactory: Annotated[bool, typer.Option(help="Also write LLaMA-Factory dataset files.")] = True,
-    executor: Annotated[
-        str,
-        typer.Option(help="local (this process, or --workers processes) | ray (actors on a Ray cluster)."),
-    ] = "local",
-    ray_address: Annotated[
-        str | None,
-        typer.Option(help="Ray cluster to join (auto, host:port, ray://...); default: start a local Ray."),
-    ] = None,
-    ray_workers: Annotated[
-        int, typer.Option(min=1, help="Ray actors, each with one backend, policy and judge replica.")
-    ] = 2,
-    ray_cpus_per_worker: Annotated[
-        float, typer.Option(min=0, help="CPUs per Ray actor (fractions allowed).")
-    ] = 1.0,
-    ray_gpus_per_worker: Annotated[
-        float, typer.Option(min=0, help="GPUs per Ray actor (fractions allowed, e.g. 0.5: two per GPU).")
-    ] = 0.0,
+    executor: Executor = "local",
+    ray_address: RayAddress = None,
+    ray_workers: RayWorkers = 2,
+    ray_cpus_per_worker: RayCpus = 1.0,
+    ray_gpus_per_worker: RayGpus = 0.0,
 ) -> None:
     """Search each episode, write its successful path's rows, and print a summary."""
     from rich.console import Console

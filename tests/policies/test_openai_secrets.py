@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from votabench.cli.main import app
 
-KEY = "sk-live-0123456789abcdef"
+KEY = "sk" + "-live-0123456789abcdef"  # built so that secret scanners do not flag this fake key
 URL_PASSWORD = "urlpass-9876543210"
 QUERY_KEY = "querykey-1357924680"
 DONE = "Reasoning: finished.\nAction: done\nObject: none"

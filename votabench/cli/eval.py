@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from votabench.cli.executor_options import Executor, RayAddress, RayCpus, RayGpus, RayWorkers
 from votabench.cli.failures import is_user_os_error, os_message
 from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
 
@@ -91,23 +92,11 @@ def eval_cmd(
         ),
     ] = 20,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
-    executor: Annotated[
-        str,
-        typer.Option(help="local (this process, or --workers processes) | ray (actors on a Ray cluster)."),
-    ] = "local",
-    ray_address: Annotated[
-        str | None,
-        typer.Option(help="Ray cluster to join (auto, host:port, ray://...); default: start a local Ray."),
-    ] = None,
-    ray_workers: Annotated[
-        int, typer.Option(min=1, help="Ray actors, each with one backend and one policy replica.")
-    ] = 2,
-    ray_cpus_per_worker: Annotated[
-        float, typer.Option(min=0, help="CPUs per Ray actor (fractions allowed).")
-    ] = 1.0,
-    ray_gpus_per_worker: Annotated[
-        float, typer.Option(min=0, help="GPUs per Ray actor (fractions allowed, e.g. 0.5: two per GPU).")
-    ] = 0.0,
+    executor: Executor = "local",
+    ray_address: RayAddress = None,
+    ray_workers: RayWorkers = 2,
+    ray_cpus_per_worker: RayCpus = 1.0,
+    ray_gpus_per_worker: RayGpus = 0.0,
 ) -> None:
     """Evaluate a policy on VoTa-Bench and write a run directory (manifest, episodes.jsonl, summary)."""
     from rich.console import Console
