@@ -245,33 +245,6 @@ def _no_hub_env(endpoint: str) -> dict[str, str]:
     return env
 
 
-@pytest.fixture
-def fake_hub():
-    """A loopback 'hub' answering 404 to everything, recording the paths asked for."""
-    import threading
-    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-
-    hits: list[str] = []
-
-    class Handler(BaseHTTPRequestHandler):
-        def do_GET(self) -> None:
-            hits.append(self.path)
-            self.send_response(404)
-            self.send_header("Content-Length", "0")
-            self.end_headers()
-
-        do_HEAD = do_GET
-
-        def log_message(self, *args: object) -> None:
-            return None
-
-    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    yield f"http://127.0.0.1:{server.server_address[1]}", hits
-    server.shutdown()
-    server.server_close()
-
-
 def test_a_model_name_that_is_no_directory_fails_at_once_without_the_network(
     fake_hub, tmp_path: Path
 ) -> None:

@@ -81,30 +81,3 @@ def text_data(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def vlm_data(tmp_path_factory) -> Path:
     return write_data(tmp_path_factory.mktemp("data") / "vlm", n_action=6, n_state=4, images=True, n_sft=6)
-
-
-@pytest.fixture
-def fake_hub():
-    """A loopback stand-in for the model hub: 404 to everything, recording each path asked for."""
-    import threading
-    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-
-    hits: list[str] = []
-
-    class Handler(BaseHTTPRequestHandler):
-        def do_GET(self) -> None:
-            hits.append(self.path)
-            self.send_response(404)
-            self.send_header("Content-Length", "0")
-            self.end_headers()
-
-        do_HEAD = do_GET
-
-        def log_message(self, *args: object) -> None:
-            return None
-
-    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    yield f"http://127.0.0.1:{server.server_address[1]}", hits
-    server.shutdown()
-    server.server_close()
