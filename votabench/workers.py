@@ -20,7 +20,7 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 PR_SET_PDEATHSIG = 1
@@ -75,3 +75,25 @@ def sigterm_as_sigint() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def soft_interrupts(stop: Callable[[], None], stopping: Callable[[], bool]) -> Iterator[None]:
+    """While the block runs, SIGINT and SIGTERM call ``stop()`` (the loop finishes its step and stops);
+    one arriving while ``stopping()`` raises KeyboardInterrupt (a second Ctrl-C stops at once). Off the
+    main thread, where signals cannot be handled, it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if stopping():
+            raise KeyboardInterrupt
+        stop()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -28,7 +28,7 @@ from votabench import __version__
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.policies.base import is_privileged, views
-from votabench.workers import die_with_parent
+from votabench.workers import die_with_parent, soft_interrupts
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows
 from votabench_treesearch.store import CollectError, CollectStore
@@ -433,22 +433,15 @@ class TreeSearchCollector:
         a KeyboardInterrupt raised at an arbitrary point could leave a future's lock held, and the pool's
         shutdown would then wait forever. One process (workers=1) keeps Python's immediate interrupt."""
         self._stop_asked = False
-        in_process = self.workers == 1 and self.executor == "local"
-        if in_process or threading.current_thread() is not threading.main_thread():
+        if self.workers == 1 and self.executor == "local":
             yield
             return
 
-        def handler(signum: int, frame: Any) -> None:
-            if self._stop_asked:
-                raise KeyboardInterrupt
+        def stop() -> None:
             self._stop_asked = True
 
-        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
+        with soft_interrupts(stop, lambda: self._stop_asked):
             yield
-        finally:
-            for sig, old in previous.items():
-                signal.signal(sig, old)
 
     def _run_ray(self, todo: list[Episode], write: Callable[[EpisodeOutcome], None]) -> None:
         """Episodes on Ray actors (one backend, policy and judge replica each); this process writes.

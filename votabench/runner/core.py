@@ -7,8 +7,6 @@ written here, so manifest, records, resume and summary are the same.
 from __future__ import annotations
 
 import contextlib
-import signal
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
@@ -33,6 +31,7 @@ from votabench.runner.config import RunConfig, RunError, make_policy, policy_fac
 from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
 from votabench.runner.progress import _progress
 from votabench.runner.writer import MANIFEST, RunDir, _check_new_run_dir, _missing_folders, read_resumable
+from votabench.workers import soft_interrupts
 
 
 def make_executor(cfg: RunConfig, policy: Policy | None) -> Executor:
@@ -293,21 +292,12 @@ class Runner:
     @contextlib.contextmanager
     def _sigint_guard(self) -> Iterator[None]:
         """Ctrl-C and SIGTERM stop after the current step; a second one stops at once."""
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
 
-        def handler(signum: int, frame: Any) -> None:
-            if self._stop:  # a second Ctrl-C: stop now
-                raise KeyboardInterrupt
+        def stop() -> None:
             self._stop = True
 
-        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
+        with soft_interrupts(stop, lambda: self._stop):
             yield
-        finally:
-            for sig, old in previous.items():
-                signal.signal(sig, old)
 
     # ------------------------------------------------------------------------------------- the loop
 
