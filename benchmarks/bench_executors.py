@@ -30,10 +30,8 @@ from votabench.policies.base import AgentInput, PolicyOutput
 
 
 def _plan(i: AgentInput) -> list[str]:
-    """The upstream plan: from ``privileged`` where the runner hands it only to privileged policies, else
-    from the episode (older runners)."""
-    ep = getattr(i.privileged, "episode", None)
-    return list((ep if hasattr(ep, "expert_plan") else i.episode).expert_plan)
+    """The upstream plan, which the runner hands only to privileged policies (these are)."""
+    return list(i.privileged.episode.expert_plan)
 
 
 class Sleepy:

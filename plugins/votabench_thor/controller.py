@@ -146,11 +146,10 @@ class ThorSession:
                 self.controller.step({"action": "CleanObject", "objectId": oid})
 
     # ---------------------------------------------------------------------------------- the episode
-    def reset_scene(self, scene: int) -> dict[str, Any]:
-        """ALFRED's ``ThorEnv.reset``: load the floor plan, initialise, clear the sets; the reset metadata
-        (the reference takes the Object List from it, before the restore, §B.2)."""
-        self.controller.reset(f"FloorPlan{scene}")
-        md = self.step(
+    def _initialize(self) -> dict[str, Any]:
+        """ALFRED's ``Initialize`` of the THOR session (grid, camera, visibility), after a reset and again
+        before a scene restore, as the reference does."""
+        return self.step(
             "Initialize",
             gridSize=GRID_SIZE,
             cameraY=CAMERA_HEIGHT_OFFSET,
@@ -161,23 +160,19 @@ class ThorSession:
             visibility_distance=VISIBILITY_DISTANCE,
             makeAgentsVisible=False,
         )
+
+    def reset_scene(self, scene: int) -> dict[str, Any]:
+        """ALFRED's ``ThorEnv.reset``: load the floor plan, initialise, clear the sets; the reset metadata
+        (the reference takes the Object List from it, before the restore, §B.2)."""
+        self.controller.reset(f"FloorPlan{scene}")
+        md = self._initialize()
         self.marks.clear()
         return md
 
     def restore_scene(self, scene: dict[str, Any]) -> None:
         """ALFRED's ``restore_scene`` (poses, toggles, dirty-and-empty) and the connector's reachable
         positions, then the trial's ``init_action`` (§B.1)."""
-        self.step(
-            "Initialize",
-            gridSize=GRID_SIZE,
-            cameraY=CAMERA_HEIGHT_OFFSET,
-            renderImage=True,
-            renderDepthImage=False,
-            renderClassImage=False,
-            renderObjectImage=False,
-            visibility_distance=VISIBILITY_DISTANCE,
-            makeAgentsVisible=False,
-        )
+        self._initialize()
         if scene.get("object_toggles"):
             self.step("SetObjectToggles", objectToggles=scene["object_toggles"])
         if scene.get("dirty_and_empty"):
