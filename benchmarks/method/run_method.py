@@ -262,7 +262,45 @@ class Pipeline:
             self.submit(seed, lam)
         return self.aggregate(lam, time.perf_counter() - t_all)
 
-    def per_seed_training(self, seed: int, splits: dict[str, list[str]], sft_data: Path) -> None:
+    def run_s_only(self) -> dict[str, Any]:
+        """The SFT model alone (presets with ``"only_s": true``): data, SFT, dev/seen/unseen eval of S.
+
+        A probe of how far more SFT data and steps take S; the preference stages are left out.
+        """
+        t_all = time.perf_counter()
+        splits = self.splits()
+        sft_data = self.out / "data" / "sft"
+        self.collect("collect-sft", splits["sft"], sft_data, self.p["sft_collect"], {})
+        for seed in self.seeds:
+            self.per_seed_training(seed, splits, sft_data, s_only=True)
+        for seed in self.seeds:
+            for split in ["dev", *self.p["eval"]["splits"]]:
+                self.per_seed_eval(seed, split, keys=["S"])
+        rows = []
+        for split in ["dev", *self.p["eval"]["splits"]]:
+            for seed in self.seeds:
+                s = _read_json(self.eval_dir(seed, "S", split) / "summary.json")
+                by_type = {k: {"n": v["n"], "sr": v["sr"], "pl": v["pl"]} for k, v in s["by_type"].items()}
+                rows.append({"method": "S", "seed": seed, "split": split, "sr": s["sr"], "pl": s["pl"],
+                             "n": s["n_episodes"], "by_type": by_type,
+                             "n_invalid_outputs": s["n_invalid_outputs"]})  # fmt: skip
+        sft = _read_json(sft_data / "collect" / "summary.json") or {}
+        result = {
+            "preset": self.name,
+            "config": self.p,
+            "rows": rows,
+            "summary": summary_rows(rows),
+            "data": {"sft": {k: sft.get(k) for k in ("n_episodes", "n_success", "n_sft", "wall_s")}},
+            "stage_times": {k: v.get("seconds") for k, v in self.stages.items() if "seconds" in v},
+            "wall_s_this_invocation": round(time.perf_counter() - t_all, 1),
+        }
+        _write_json(self.out / "results.json", result)
+        print(f"wrote {self.out / 'results.json'}", flush=True)
+        return result
+
+    def per_seed_training(
+        self, seed: int, splits: dict[str, list[str]], sft_data: Path, s_only: bool = False
+    ) -> None:
         d = self.out / f"seed{seed}"
         init = d / "init"
 
@@ -275,6 +313,8 @@ class Pipeline:
         self.stage(f"s{seed}/model", (init / "votabench_tiny.json").is_file(), build, [cli])
         S = self.ckpt(seed, "S")
         self.train(f"s{seed}/sft", "sft", init, sft_data, S, self.p["sft"], seed)
+        if s_only:
+            return
         pref = self.out / "data" / f"pref-seed{seed}"
         cfg = self.p["onpolicy"]
         pargs = {**self.hf_args(S), "seed": seed} if cfg["policy"] == "hf" else {"seed": seed}
@@ -291,9 +331,12 @@ class Pipeline:
     def eval_dir(self, seed: int, key: str, split: str) -> Path:
         return self.out / f"seed{seed}" / "runs" / f"{key}-{split}"
 
-    def per_seed_eval(self, seed: int, split: str, lam: float | None = None) -> None:
+    def per_seed_eval(
+        self, seed: int, split: str, lam: float | None = None, keys: Sequence[str] | None = None
+    ) -> None:
         ev = self.p["eval"]
-        keys = self.method_keys() if split == "dev" else ["S", "sft-cont", "dpo", f"d2po-l{lam:g}"]
+        if keys is None:
+            keys = self.method_keys() if split == "dev" else ["S", "sft-cont", "dpo", f"d2po-l{lam:g}"]
         for key in keys:
             out = self.eval_dir(seed, key, split)
             args = self.hf_args(self.ckpt(seed, key))
@@ -602,7 +645,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     preset = load_preset(args.preset, args.config)
     out = args.out or Path("method-runs") / args.preset
-    Pipeline(preset, out.resolve(), args.preset).run()
+    pipe = Pipeline(preset, out.resolve(), args.preset)
+    pipe.run_s_only() if preset.get("only_s") else pipe.run()
     return 0
 
 
