@@ -205,7 +205,7 @@ class Pipeline:
         return args
 
     def train(self, key: str, method: str, model: Path, data: Path, out: Path, t: dict[str, Any], seed: int,
-              lam: float | None = None) -> None:  # fmt: skip
+              lam: float | None = None, state_per_batch: int | None = None) -> None:  # fmt: skip
         cli = self.vb("train", method, "--model", model, "--data", data, "--out", out,
                       "--max-steps", t["max_steps"], "--lr", t["lr"], "--batch-size", t["batch_size"],
                       "--micro-batch-size", t["micro_batch_size"], "--max-length", t["max_length"],
@@ -223,6 +223,9 @@ class Pipeline:
         if lam is not None:
             cli += ["--lambda", str(lam)]
             opts["lam"] = lam
+        if state_per_batch is not None:
+            cli += ["--state-per-batch", str(state_per_batch)]
+            opts["state_per_batch"] = state_per_batch
 
         def work() -> None:
             from votabench_d2po.api import train
@@ -238,8 +241,16 @@ class Pipeline:
         self.stage(key, self.train_done(out), work, [cli])
 
     # -------------------------------------------------------------------------------- methods
+    def d2po_variants(self) -> list[tuple[str, float, int | None]]:
+        """(key, λ, state pairs per batch) of every D²PO model: each of ``lambdas`` with the default
+        state share, then the first λ with each of ``state_per_batch`` (fewer or more state pairs)."""
+        lams = list(self.p["lambdas"])
+        out: list[tuple[str, float, int | None]] = [(f"d2po-l{lam:g}", lam, None) for lam in lams]
+        out += [(f"d2po-l{lams[0]:g}-spb{n}", lams[0], n) for n in self.p.get("state_per_batch", [])]
+        return out
+
     def method_keys(self) -> list[str]:
-        return ["S", "sft-cont", "dpo"] + [f"d2po-l{lam:g}" for lam in self.p["lambdas"]]
+        return ["S", "sft-cont", "dpo"] + [key for key, _, _ in self.d2po_variants()]
 
     def ckpt(self, seed: int, key: str) -> Path:
         return self.out / f"seed{seed}" / ("S" if key == "S" else key)
@@ -255,12 +266,12 @@ class Pipeline:
             self.per_seed_training(seed, splits, sft_data)
         for seed in self.seeds:
             self.per_seed_eval(seed, "dev")
-        lam = self.pick_lambda()
+        d2po = self.pick_d2po()
         for seed in self.seeds:
             for split in self.p["eval"]["splits"]:
-                self.per_seed_eval(seed, split, lam)
-            self.submit(seed, lam)
-        return self.aggregate(lam, time.perf_counter() - t_all)
+                self.per_seed_eval(seed, split, d2po)
+            self.submit(seed, d2po)
+        return self.aggregate(d2po, time.perf_counter() - t_all)
 
     def run_s_only(self) -> dict[str, Any]:
         """The SFT model alone (presets with ``"only_s": true``): data, SFT, dev/seen/unseen eval of S.
@@ -324,19 +335,19 @@ class Pipeline:
         t = self.p["pref"]
         self.train(f"s{seed}/sft-cont", "sft", S, pref, self.ckpt(seed, "sft-cont"), t, seed)
         self.train(f"s{seed}/dpo", "dpo", S, pref, self.ckpt(seed, "dpo"), t, seed)
-        for lam in self.p["lambdas"]:
-            key = f"d2po-l{lam:g}"
-            self.train(f"s{seed}/{key}", "d2po", S, pref, self.ckpt(seed, key), t, seed, lam=lam)
+        for key, lam, spb in self.d2po_variants():
+            self.train(f"s{seed}/{key}", "d2po", S, pref, self.ckpt(seed, key), t, seed, lam=lam,
+                       state_per_batch=spb)  # fmt: skip
 
     def eval_dir(self, seed: int, key: str, split: str) -> Path:
         return self.out / f"seed{seed}" / "runs" / f"{key}-{split}"
 
     def per_seed_eval(
-        self, seed: int, split: str, lam: float | None = None, keys: Sequence[str] | None = None
+        self, seed: int, split: str, d2po: str | None = None, keys: Sequence[str] | None = None
     ) -> None:
         ev = self.p["eval"]
         if keys is None:
-            keys = self.method_keys() if split == "dev" else ["S", "sft-cont", "dpo", f"d2po-l{lam:g}"]
+            keys = self.method_keys() if split == "dev" else ["S", "sft-cont", "dpo", str(d2po)]
         for key in keys:
             out = self.eval_dir(seed, key, split)
             args = self.hf_args(self.ckpt(seed, key))
@@ -367,27 +378,29 @@ class Pipeline:
 
             self.stage(f"s{seed}/eval-{split}/{key}", self.eval_done(out), work, [cli])
 
-    def pick_lambda(self) -> float:
-        """D²PO's λ with the best mean dev SR over seeds (ties: the first listed, λ = 1 in the presets)."""
-        lams = list(self.p["lambdas"])
-        best, best_sr = lams[0], -1.0
-        for lam in lams:
-            srs = [
-                _read_json(self.eval_dir(s, f"d2po-l{lam:g}", "dev") / "summary.json")["sr"]
-                for s in self.seeds
-            ]
+    def pick_d2po(self) -> str:
+        """The D²PO variant (λ, state share) with the best mean dev SR over seeds (ties: the first
+        listed, λ = 1 in the presets). Only dev decides; seen/unseen are evaluated for the pick alone."""
+        variants = self.d2po_variants()
+        best, best_lam, best_sr = variants[0][0], variants[0][1], -1.0
+        for key, lam, _ in variants:
+            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
             sr = sum(srs) / len(srs)
             if sr > best_sr + 1e-9:
-                best, best_sr = lam, sr
-        self.stages["pick-lambda"] = {"status": "done", "lambda": best, "dev_sr": best_sr}
+                best, best_lam, best_sr = key, lam, sr
+        self.stages["pick-lambda"] = {"status": "done", "lambda": best_lam, "key": best, "dev_sr": best_sr}
         _write_json(self.stages_path, self.stages)
         return best
 
-    def submit(self, seed: int, lam: float) -> None:
+    def variant_note(self, key: str) -> str:
+        _, lam, spb = next(v for v in self.d2po_variants() if v[0] == key)
+        return f"lambda {lam:g}" + (f", {spb} state pairs per batch" if spb else "")
+
+    def submit(self, seed: int, d2po: str) -> None:
         """One leaderboard submission per trained model, written and re-executed (``leaderboard verify``)."""
         subs = self.out / "submissions"
         subs.mkdir(exist_ok=True)
-        for key in ["S", "sft-cont", "dpo", f"d2po-l{lam:g}"]:
+        for key in ["S", "sft-cont", "dpo", d2po]:
             method = "d2po" if key.startswith("d2po") else key
             name = f"method-{self.name}-{self.p['size']}-{method}-s{seed}".lower()
             path = subs / f"{name}.json"
@@ -395,7 +408,7 @@ class Pipeline:
             model = f"qwen2-{self.p['size']}-scratch-seed{seed}"
             base = f"votabench tiny-model text --size {self.p['size']} --seed {seed}"
             notes = f"benchmarks/method preset {self.name}" + (
-                f", lambda {lam:g}" if method == "d2po" else ""
+                f", {self.variant_note(key)}" if method == "d2po" else ""
             )
             cli = self.vb("submit", *runs, "--name", name, "--method", f"'{METHOD_LABELS[method]}'",
                           "--model", model, "--base-model", f"'{base}'", "--notes", f"'{notes}'",
@@ -404,7 +417,7 @@ class Pipeline:
 
             def work(runs: list[Path] = runs, name: str = name, path: Path = path, model: str = model,
                      base: str = base, notes: str = notes, method: str = method,
-                     marker: Path = marker) -> None:  # fmt: skip
+                     marker: Path = marker, key: str = key) -> None:  # fmt: skip
                 from votabench.leaderboard.checks import validate
                 from votabench.leaderboard.submit import build_submission, write_submission
                 from votabench.leaderboard.verify import verify
@@ -419,15 +432,18 @@ class Pipeline:
                 result = verify(load_submission(path))
                 if not result.ok:
                     raise RuntimeError(f"leaderboard verify failed for {path}: {result.differences[:3]}")
-                marker.write_text(json.dumps(result.recomputed) + "\n")
+                marker.write_text(json.dumps({"model_key": key, **result.recomputed}) + "\n")
 
-            self.stage(f"s{seed}/submit/{method}", marker.is_file(), work,
+            # A marker of another D²PO variant (the pick moved when variants were added) is stale.
+            done = (_read_json(marker) or {}).get("model_key", key) == key and marker.is_file()
+            self.stage(f"s{seed}/submit/{method}", done, work,
                        [cli, self.vb("leaderboard", "verify", path)])  # fmt: skip
 
     # -------------------------------------------------------------------------------- results
-    def aggregate(self, lam: float, wall_s: float) -> dict[str, Any]:
+    def aggregate(self, d2po: str, wall_s: float) -> dict[str, Any]:
         t0 = time.perf_counter()
-        methods = {"S": "S", "sft-cont": "sft-cont", "dpo": "dpo", "d2po": f"d2po-l{lam:g}"}
+        methods = {"S": "S", "sft-cont": "sft-cont", "dpo": "dpo", "d2po": d2po}
+        lam = next(v[1] for v in self.d2po_variants() if v[0] == d2po)
         rows: list[dict[str, Any]] = []
         per_ep: dict[tuple[str, str], dict[str, list[tuple[float, float | None]]]] = {}
         for split in ["dev", *self.p["eval"]["splits"]]:
@@ -443,14 +459,12 @@ class Pipeline:
                                  "n_invalid_outputs": s["n_invalid_outputs"]})  # fmt: skip
                     for eid, sc in stats.episode_scores(run).items():
                         per_ep.setdefault((m, split), {}).setdefault(eid, []).append(sc)
-        # λ sweep on dev (every λ, every seed): the selection's evidence.
+        # The D²PO variants on dev (every λ and state share, every seed): the selection's evidence.
         sweep = []
-        for lam_i in self.p["lambdas"]:
-            srs = [
-                _read_json(self.eval_dir(s, f"d2po-l{lam_i:g}", "dev") / "summary.json")["sr"]
-                for s in self.seeds
-            ]
-            sweep.append({"lambda": lam_i, "dev_sr_mean": stats.mean_std(srs)[0], "dev_sr_seeds": srs})
+        for key, lam_i, spb in self.d2po_variants():
+            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
+            sweep.append({"key": key, "lambda": lam_i, "state_per_batch": spb,
+                          "dev_sr_mean": stats.mean_std(srs)[0], "dev_sr_seeds": srs})  # fmt: skip
         comparisons = []
         boot = self.p.get("bootstrap", {})
         for a, b in (("d2po", "dpo"), ("dpo", "S"), ("d2po", "S"), ("dpo", "sft-cont")):
@@ -468,6 +482,7 @@ class Pipeline:
             "preset": self.name,
             "config": self.p,
             "lambda": lam,
+            "d2po_model": d2po,
             "rows": rows,
             "summary": summary_rows(rows),
             "comparisons": comparisons,
@@ -557,7 +572,11 @@ def markdown(result: dict[str, Any]) -> str:
     from votabench.data.models import LABEL_ORDER
     from votabench.metrics import paper_label
 
-    lines = [f"# benchmarks/method, preset `{result['preset']}`: D²PO λ = {result['lambda']:g}", ""]
+    d2po = result.get("d2po_model", f"d2po-l{result['lambda']:g}")
+    lines = [
+        f"# benchmarks/method, preset `{result['preset']}`: D²PO = `{d2po}` (λ = {result['lambda']:g})",
+        "",
+    ]
     order = ["S", "sft-cont", "dpo", "d2po"]
     for split in ["seen", "unseen", "dev"]:
         entries = {e["method"]: e for e in result["summary"] if e["split"] == split}
@@ -589,11 +608,14 @@ def markdown(result: dict[str, Any]) -> str:
         name = f"{METHOD_LABELS[c['a']]} − {METHOD_LABELS[c['b']]}"
         lines.append(f"| {name} | {c['split']} | {c['metric'].upper()} | {c['n_episodes']} "
                      f"| {c['diff']:+.2f} | [{c['low']:+.2f}, {c['high']:+.2f}] |")  # fmt: skip
-    lines += ["", "## λ on the held-out train slice (dev SR, mean over seeds)", "",
-              "| λ | dev SR | per seed |", "|---:|---:|:---|"]  # fmt: skip
+    lines += ["", "## D²PO variants on the held-out train slice (dev SR, mean over seeds; picks D²PO)",
+              "", "| model | λ | state pairs per batch | dev SR | per seed |",
+              "|:---|---:|---:|---:|:---|"]  # fmt: skip
     for s in result["lambda_sweep"]:
         per_seed = ", ".join(f"{x:.2f}" for x in s["dev_sr_seeds"])
-        lines.append(f"| {s['lambda']:g} | {s['dev_sr_mean']:.2f} | {per_seed} |")
+        spb = s.get("state_per_batch") or "in proportion"
+        key = s.get("key", f"d2po-l{s['lambda']:g}")
+        lines.append(f"| `{key}` | {s['lambda']:g} | {spb} | {s['dev_sr_mean']:.2f} | {per_seed} |")
     lines += ["", "## Stage times (s)", "", "| stage | seconds |", "|:---|---:|"]
     for k, v in result["stage_times"].items():
         lines.append(f"| {k} | {v} |")

@@ -47,18 +47,19 @@ def test_every_stage_ran(smoke) -> None:
         keys = ["model", "sft", "collect-pref", "sft-cont", "dpo"] + [
             f"d2po-l{x:g}" for x in preset["lambdas"]
         ]
+        keys += [f"d2po-l{preset['lambdas'][0]:g}-spb{n}" for n in preset.get("state_per_batch", [])]
         expected += [f"s{s}/{k}" for k in keys]
         expected += [f"s{s}/eval-dev/{k}" for k in ["S", "sft-cont", "dpo", *keys[5:]]]
-        lam = stages["pick-lambda"]["lambda"]
+        picked = stages["pick-lambda"]["key"]
         for split in ("seen", "unseen"):
-            expected += [f"s{s}/eval-{split}/{k}" for k in ("S", "sft-cont", "dpo", f"d2po-l{lam:g}")]
+            expected += [f"s{s}/eval-{split}/{k}" for k in ("S", "sft-cont", "dpo", picked)]
         expected += [f"s{s}/submit/{m}" for m in METHODS]
     missing = [k for k in expected if stages.get(k, {}).get("status") != "done"]
     assert not missing, missing
     assert all(stages[k]["commands"][0].startswith("votabench ") for k in expected if "commands" in stages[k])
     # The trained checkpoints load by path and the on-policy collection wrote pairs of both kinds.
     seed = preset["seeds"][0]
-    for key in ("S", "sft-cont", "dpo", f"d2po-l{stages['pick-lambda']['lambda']:g}"):
+    for key in ("S", "sft-cont", "dpo", stages["pick-lambda"]["key"]):
         assert (out / f"seed{seed}" / key / "votabench_train.json").is_file()
     summary = json.loads((out / "data" / f"pref-seed{seed}" / "collect" / "summary.json").read_text())
     assert summary["n_action_pairs"] > 0 and summary["n_state_pairs"] > 0
@@ -82,7 +83,7 @@ def test_results_table_plot_and_submissions(smoke) -> None:
     assert set(res["stage_times"]) >= {"collect-sft", "aggregate"}
     assert res["data"]["tokens_per_row"]["sft/sft.jsonl"]["mean"] > 0
     table = (out / "table.md").read_text()
-    for part in ("## seen", "## unseen", "| D²PO |", "Paired bootstrap", "λ on the held-out"):
+    for part in ("## seen", "## unseen", "| D²PO |", "Paired bootstrap", "D²PO variants on the held-out"):
         assert part in table
     assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     subs = sorted((out / "submissions").glob("*.json"))
