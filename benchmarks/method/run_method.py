@@ -82,6 +82,7 @@ class Pipeline:
         self.stages_path = out / "stages.json"
         self.stages: dict[str, Any] = _read_json(self.stages_path) or {}
         self.seeds: list[int] = list(preset["seeds"])
+        self.all_seeds: list[int] = list(preset.get("all_seeds", self.seeds))  # --seeds: the preset's own
         os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
         for var in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "VOTABENCH_OFFLINE"):
             os.environ.setdefault(var, "1")
@@ -89,13 +90,23 @@ class Pipeline:
 
         torch.set_num_threads(int(preset["threads"]))  # fp32 on 1-2 shared cores: more threads only contend
 
+    def record(self, key: str, rec: dict[str, Any]) -> None:
+        """Set one stage's record in ``stages.json``, merged under a lock with what is on disk: two
+        invocations on one ``--out`` with different ``--seeds`` (one per core) keep each other's
+        records."""
+        import fcntl
+
+        with open(self.out / ".stages.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            self.stages = {**(_read_json(self.stages_path) or {}), key: rec}
+            _write_json(self.stages_path, self.stages)
+
     def stage(self, key: str, done: bool, work: Any, cli: Sequence[Sequence[Any]] = ()) -> None:
         """Run ``work()`` unless ``done``; record status, seconds and the equivalent command lines."""
         if done:
             rec = self.stages.get(key) or {}
             if rec.get("status") != "done":
-                self.stages[key] = {**rec, "status": "done", "note": "outputs found complete"}
-                _write_json(self.stages_path, self.stages)
+                self.record(key, {**rec, "status": "done", "note": "outputs found complete"})
             print(f"[skip] {key}", flush=True)
             return
         print(f"[run ] {key}", flush=True)
@@ -104,13 +115,11 @@ class Pipeline:
         try:
             work()
         except BaseException as e:
-            self.stages[key] = {"status": "failed", "seconds": round(time.perf_counter() - t0, 1),
-                                "error": f"{type(e).__name__}: {e}", "commands": cmds}  # fmt: skip
-            _write_json(self.stages_path, self.stages)
+            self.record(key, {"status": "failed", "seconds": round(time.perf_counter() - t0, 1),
+                              "error": f"{type(e).__name__}: {e}", "commands": cmds})  # fmt: skip
             raise
         seconds = time.perf_counter() - t0
-        self.stages[key] = {"status": "done", "seconds": round(seconds, 1), "commands": cmds}
-        _write_json(self.stages_path, self.stages)
+        self.record(key, {"status": "done", "seconds": round(seconds, 1), "commands": cmds})
         print(f"[done] {key} in {seconds:.1f} s", flush=True)
 
     def vb(self, *args: Any) -> list[str]:
@@ -145,8 +154,8 @@ class Pipeline:
             _write_json(path, data)
             for k, v in data.items():
                 (self.out / f"{k}-episodes.txt").write_text("\n".join(v) + "\n")
-        self.stages.setdefault("splits", {"status": "done", "sizes": {k: len(v) for k, v in data.items()}})
-        _write_json(self.stages_path, self.stages)
+        if "splits" not in self.stages:
+            self.record("splits", {"status": "done", "sizes": {k: len(v) for k, v in data.items()}})
         return data
 
     # -------------------------------------------------------------------------------- helpers
@@ -266,11 +275,22 @@ class Pipeline:
             self.per_seed_training(seed, splits, sft_data)
         for seed in self.seeds:
             self.per_seed_eval(seed, "dev")
+        if not all(
+            self.eval_done(self.eval_dir(s, k, "dev")) for s in self.all_seeds for k in self.method_keys()
+        ):
+            print(
+                "dev is not evaluated for every seed yet (the other --seeds run): rerun when it is",
+                flush=True,
+            )
+            return {}
         d2po = self.pick_d2po()
         for seed in self.seeds:
             for split in self.p["eval"]["splits"]:
                 self.per_seed_eval(seed, split, d2po)
             self.submit(seed, d2po)
+        if self.seeds != self.all_seeds:
+            print("done for the seeds given; rerun without --seeds to aggregate", flush=True)
+            return {}
         return self.aggregate(d2po, time.perf_counter() - t_all)
 
     def run_s_only(self) -> dict[str, Any]:
@@ -384,12 +404,11 @@ class Pipeline:
         variants = self.d2po_variants()
         best, best_lam, best_sr = variants[0][0], variants[0][1], -1.0
         for key, lam, _ in variants:
-            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
+            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.all_seeds]
             sr = sum(srs) / len(srs)
             if sr > best_sr + 1e-9:
                 best, best_lam, best_sr = key, lam, sr
-        self.stages["pick-lambda"] = {"status": "done", "lambda": best_lam, "key": best, "dev_sr": best_sr}
-        _write_json(self.stages_path, self.stages)
+        self.record("pick-lambda", {"status": "done", "lambda": best_lam, "key": best, "dev_sr": best_sr})
         return best
 
     def variant_note(self, key: str) -> str:
@@ -477,7 +496,7 @@ class Pipeline:
                     r = stats.paired_bootstrap(A, B, boot.get("n", 2000), boot.get("seed", 0))
                     comparisons.append({"a": a, "b": b, "split": split, "metric": metric, **r})
         data_sizes = self.data_sizes()
-        self.stages["aggregate"] = {"status": "done", "seconds": round(time.perf_counter() - t0, 1)}
+        self.record("aggregate", {"status": "done", "seconds": round(time.perf_counter() - t0, 1)})
         result = {
             "preset": self.name,
             "config": self.p,
@@ -495,7 +514,6 @@ class Pipeline:
         _write_json(self.out / "results.json", result)
         (self.out / "table.md").write_text(markdown(result))
         plot(result, self.out / "plot.png")
-        _write_json(self.stages_path, self.stages)
         print(f"wrote {self.out / 'results.json'}, table.md, plot.png", flush=True)
         return result
 
@@ -664,8 +682,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--preset", default="smoke", help="a preset of presets.json (smoke, full, ...)")
     ap.add_argument("--config", type=Path, default=HERE / "presets.json", help="presets file")
     ap.add_argument("--out", type=Path, default=None, help="output directory (default method-runs/PRESET)")
+    ap.add_argument("--seeds", default=None,
+                    help="comma-separated subset of the preset's seeds (e.g. one invocation per core on "
+                         "one --out); the aggregate needs a run over all seeds")  # fmt: skip
     args = ap.parse_args(argv)
     preset = load_preset(args.preset, args.config)
+    if args.seeds:
+        subset = [int(x) for x in args.seeds.split(",")]
+        if not set(subset) <= set(preset["seeds"]):
+            ap.error(f"--seeds {args.seeds}: the preset's seeds are {preset['seeds']}")
+        preset = {**preset, "seeds": subset, "all_seeds": preset["seeds"]}
     out = args.out or Path("method-runs") / args.preset
     pipe = Pipeline(preset, out.resolve(), args.preset)
     pipe.run_s_only() if preset.get("only_s") else pipe.run()
