@@ -454,7 +454,7 @@ class Pipeline:
                 marker.write_text(json.dumps({"model_key": key, **result.recomputed}) + "\n")
 
             # A marker of another D²PO variant (the pick moved when variants were added) is stale.
-            done = (_read_json(marker) or {}).get("model_key", key) == key and marker.is_file()
+            done = (_read_json(marker) or {}).get("model_key") == key
             self.stage(f"s{seed}/submit/{method}", done, work,
                        [cli, self.vb("leaderboard", "verify", path)])  # fmt: skip
 
