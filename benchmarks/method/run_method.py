@@ -486,7 +486,10 @@ class Pipeline:
                           "dev_sr_mean": stats.mean_std(srs)[0], "dev_sr_seeds": srs})  # fmt: skip
         comparisons = []
         boot = self.p.get("bootstrap", {})
-        for a, b in (("d2po", "dpo"), ("dpo", "S"), ("d2po", "S"), ("dpo", "sft-cont")):
+        by_seed = {(r["method"], r["split"], r["seed"]): r for r in rows}
+        pairs = (("d2po", "dpo"), ("dpo", "S"), ("d2po", "S"), ("sft-cont", "S"), ("dpo", "sft-cont"),
+                 ("d2po", "sft-cont"))  # fmt: skip
+        for a, b in pairs:
             for split in ["dev", *self.p["eval"]["splits"]]:
                 for metric, idx in (("sr", 0), ("pl", 1)):
                     if metric == "pl" and split == "dev":
@@ -494,7 +497,12 @@ class Pipeline:
                     A = {e: [x[idx] for x in v] for e, v in per_ep[(a, split)].items()}
                     B = {e: [x[idx] for x in v] for e, v in per_ep[(b, split)].items()}
                     r = stats.paired_bootstrap(A, B, boot.get("n", 2000), boot.get("seed", 0))
-                    comparisons.append({"a": a, "b": b, "split": split, "metric": metric, **r})
+                    # The bootstrap resamples episodes (each one's mean over seeds), so the seed-to-seed
+                    # spread is not in its interval: the per-seed differences are kept beside it.
+                    seed_diffs = [by_seed[(a, split, s)][metric] - by_seed[(b, split, s)][metric]
+                                  for s in self.seeds]  # fmt: skip
+                    comparisons.append({"a": a, "b": b, "split": split, "metric": metric, **r,
+                                        "seed_diffs": seed_diffs})  # fmt: skip
         data_sizes = self.data_sizes()
         self.record("aggregate", {"status": "done", "seconds": round(time.perf_counter() - t0, 1)})
         result = {
@@ -618,14 +626,15 @@ def markdown(result: dict[str, Any]) -> str:
             lines.append("| " + " | ".join([METHOD_LABELS[m], *cells]) + " |")
         lines.append("")
     lines += ["## Paired bootstrap over episodes (95% interval of the mean difference, points)", "",
-              "| comparison | split | metric | episodes | difference | 95% interval |",
-              "|:---|:---|:---|---:|---:|:---|"]  # fmt: skip
+              "| comparison | split | metric | episodes | difference | 95% interval | per seed |",
+              "|:---|:---|:---|---:|---:|:---|:---|"]  # fmt: skip
     for c in result["comparisons"]:
         if c["diff"] is None:
             continue
         name = f"{METHOD_LABELS[c['a']]} − {METHOD_LABELS[c['b']]}"
         lines.append(f"| {name} | {c['split']} | {c['metric'].upper()} | {c['n_episodes']} "
-                     f"| {c['diff']:+.2f} | [{c['low']:+.2f}, {c['high']:+.2f}] |")  # fmt: skip
+                     f"| {c['diff']:+.2f} | [{c['low']:+.2f}, {c['high']:+.2f}] "
+                     f"| {', '.join(f'{d:+.2f}' for d in c.get('seed_diffs', []))} |")  # fmt: skip
     lines += ["", "## D²PO variants on the held-out train slice (dev SR, mean over seeds; picks D²PO)",
               "", "| model | λ | state pairs per batch | dev SR | per seed |",
               "|:---|---:|---:|---:|:---|"]  # fmt: skip
