@@ -278,10 +278,11 @@ class Pipeline:
         if not all(
             self.eval_done(self.eval_dir(s, k, "dev")) for s in self.all_seeds for k in self.method_keys()
         ):
-            print(
-                "dev is not evaluated for every seed yet (the other --seeds run): rerun when it is",
-                flush=True,
-            )
+            # Only D²PO waits for the pick; the other models' seen/unseen evals need no other seed.
+            for seed in self.seeds:
+                for split in self.p["eval"]["splits"]:
+                    self.per_seed_eval(seed, split, keys=["S", "sft-cont", "dpo"])
+            print("dev is not evaluated for every seed yet (another --seeds run): rerun later", flush=True)
             return {}
         d2po = self.pick_d2po()
         for seed in self.seeds:
