@@ -105,3 +105,31 @@ def test_rerun_skips_finished_stages(smoke) -> None:
     assert "[run ]" not in r.stdout and "[skip] s0/sft" in r.stdout
     after = json.loads((out / "results.json").read_text())
     assert after["rows"] == before["rows"]
+
+
+def test_an_s_only_preset_trains_and_evaluates_s_alone(tmp_path: Path) -> None:
+    """``"only_s": true`` (the s-scale probe): SFT data, S, and S's dev/seen/unseen evals, nothing else."""
+    presets = json.loads((SCRIPT.parent / "presets.json").read_text())
+    probe = {**presets["smoke"], "only_s": True}
+    probe["eval"] = {**probe["eval"], "splits": {"seen": 12, "unseen": 12}}
+    config = tmp_path / "presets.json"
+    config.write_text(json.dumps({"probe": probe}))
+    out = tmp_path / "probe"
+    r = subprocess.run(
+        [sys.executable, str(SCRIPT), "--preset", "probe", "--config", str(config), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    assert {(x["method"], x["split"], x["n"]) for x in res["rows"]} == {
+        ("S", "dev", 4),
+        ("S", "seen", 12),
+        ("S", "unseen", 12),
+    }
+    stages = json.loads((out / "stages.json").read_text())
+    assert {"collect-sft", "s0/sft", "s0/eval-seen/S"} <= set(stages)
+    assert not [k for k in stages if "collect-pref" in k or "dpo" in k]
+    # S sits where the full pipeline looks for it, so a full preset on the same --out reuses it.
+    assert (out / "seed0" / "S" / "votabench_train.json").is_file()
