@@ -258,8 +258,16 @@ class Pipeline:
         out += [(f"d2po-l{lams[0]:g}-spb{n}", lams[0], n) for n in self.p.get("state_per_batch", [])]
         return out
 
+    def dpo_controls(self) -> list[tuple[str, float]]:
+        """(key, lr) of DPO trained with a smaller learning rate (``dpo_control_lrs``): a diagnostic
+        on dev only, never a candidate. D²PO's state pairs have far larger gradients than its action
+        pairs (long answers), which fills Adam's second moment and shrinks the action step; these runs
+        show what a smaller step alone does to DPO."""
+        return [(f"dpo-lr{lr:g}", lr) for lr in self.p.get("dpo_control_lrs", [])]
+
     def method_keys(self) -> list[str]:
-        return ["S", "sft-cont", "dpo"] + [key for key, _, _ in self.d2po_variants()]
+        keys = ["S", "sft-cont", "dpo"] + [key for key, _, _ in self.d2po_variants()]
+        return keys + [key for key, _ in self.dpo_controls()]
 
     def ckpt(self, seed: int, key: str) -> Path:
         return self.out / f"seed{seed}" / ("S" if key == "S" else key)
@@ -356,6 +364,8 @@ class Pipeline:
         t = self.p["pref"]
         self.train(f"s{seed}/sft-cont", "sft", S, pref, self.ckpt(seed, "sft-cont"), t, seed)
         self.train(f"s{seed}/dpo", "dpo", S, pref, self.ckpt(seed, "dpo"), t, seed)
+        for key, lr in self.dpo_controls():
+            self.train(f"s{seed}/{key}", "dpo", S, pref, self.ckpt(seed, key), {**t, "lr": lr}, seed)
         for key, lam, spb in self.d2po_variants():
             self.train(f"s{seed}/{key}", "d2po", S, pref, self.ckpt(seed, key), t, seed, lam=lam,
                        state_per_batch=spb)  # fmt: skip
@@ -485,6 +495,11 @@ class Pipeline:
             srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
             sweep.append({"key": key, "lambda": lam_i, "state_per_batch": spb,
                           "dev_sr_mean": stats.mean_std(srs)[0], "dev_sr_seeds": srs})  # fmt: skip
+        controls = []
+        for key, lr in [("dpo", self.p["pref"]["lr"]), *self.dpo_controls()]:
+            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
+            mean = stats.mean_std(srs)[0]
+            controls.append({"key": key, "lr": lr, "dev_sr_mean": mean, "dev_sr_seeds": srs})
         comparisons = []
         boot = self.p.get("bootstrap", {})
         by_seed = {(r["method"], r["split"], r["seed"]): r for r in rows}
@@ -515,6 +530,7 @@ class Pipeline:
             "summary": summary_rows(rows),
             "comparisons": comparisons,
             "lambda_sweep": sweep,
+            "dpo_lr_controls": controls,
             "data": data_sizes,
             "stage_times": {k: v.get("seconds") for k, v in self.stages.items() if "seconds" in v},
             "stages": self.stages,
@@ -644,6 +660,12 @@ def markdown(result: dict[str, Any]) -> str:
         spb = s.get("state_per_batch") or "in proportion"
         key = s.get("key", f"d2po-l{s['lambda']:g}")
         lines.append(f"| `{key}` | {s['lambda']:g} | {spb} | {s['dev_sr_mean']:.2f} | {per_seed} |")
+    if len(result.get("dpo_lr_controls", [])) > 1:
+        lines += ["", "## DPO with a smaller learning rate (diagnostic, dev SR)", "",
+                  "| model | lr | dev SR | per seed |", "|:---|---:|---:|:---|"]  # fmt: skip
+        for c in result["dpo_lr_controls"]:
+            per_seed = ", ".join(f"{x:.2f}" for x in c["dev_sr_seeds"])
+            lines.append(f"| `{c['key']}` | {c['lr']:g} | {c['dev_sr_mean']:.2f} | {per_seed} |")
     lines += ["", "## Stage times (s)", "", "| stage | seconds |", "|:---|---:|"]
     for k, v in result["stage_times"].items():
         lines.append(f"| {k} | {v} |")
