@@ -289,7 +289,8 @@ class Pipeline:
             # Only D²PO waits for the pick; the other models' seen/unseen evals need no other seed.
             for seed in self.seeds:
                 for split in self.p["eval"]["splits"]:
-                    self.per_seed_eval(seed, split, keys=["S", "sft-cont", "dpo"])
+                    keys = ["S", "sft-cont", "dpo", *(k for k, _ in self.dpo_controls())]
+                    self.per_seed_eval(seed, split, keys=keys)
             print("dev is not evaluated for every seed yet (another --seeds run): rerun later", flush=True)
             return {}
         d2po = self.pick_d2po()
@@ -378,7 +379,8 @@ class Pipeline:
     ) -> None:
         ev = self.p["eval"]
         if keys is None:
-            keys = self.method_keys() if split == "dev" else ["S", "sft-cont", "dpo", str(d2po)]
+            keys = ["S", "sft-cont", "dpo", str(d2po), *(k for k, _ in self.dpo_controls())]
+            keys = self.method_keys() if split == "dev" else keys
         for key in keys:
             out = self.eval_dir(seed, key, split)
             args = self.hf_args(self.ckpt(seed, key))
@@ -495,13 +497,30 @@ class Pipeline:
             srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
             sweep.append({"key": key, "lambda": lam_i, "state_per_batch": spb,
                           "dev_sr_mean": stats.mean_std(srs)[0], "dev_sr_seeds": srs})  # fmt: skip
+        boot = self.p.get("bootstrap", {})
+        # DPO's learning-rate controls on every split, and D²PO − control over episodes.
         controls = []
         for key, lr in [("dpo", self.p["pref"]["lr"]), *self.dpo_controls()]:
-            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
-            mean = stats.mean_std(srs)[0]
-            controls.append({"key": key, "lr": lr, "dev_sr_mean": mean, "dev_sr_seeds": srs})
+            c: dict[str, Any] = {"key": key, "lr": lr}
+            for split in ["dev", *self.p["eval"]["splits"]]:
+                runs = [self.eval_dir(s, key, split) for s in self.seeds]
+                srs = [_read_json(r / "summary.json")["sr"] for r in runs]
+                c[split] = {
+                    "sr_mean": stats.mean_std(srs)[0],
+                    "sr_std": stats.mean_std(srs)[1],
+                    "sr_seeds": srs,
+                }
+                if split != "dev":
+                    A = {e: [x[0] for x in v] for e, v in per_ep[("d2po", split)].items()}
+                    B: dict[str, list[float]] = {}
+                    for r in runs:
+                        for eid, sc in stats.episode_scores(r).items():
+                            B.setdefault(eid, []).append(sc[0])
+                    c[split]["d2po_minus"] = stats.paired_bootstrap(
+                        A, B, boot.get("n", 2000), boot.get("seed", 0)
+                    )
+            controls.append(c)
         comparisons = []
-        boot = self.p.get("bootstrap", {})
         by_seed = {(r["method"], r["split"], r["seed"]): r for r in rows}
         pairs = (("d2po", "dpo"), ("dpo", "S"), ("d2po", "S"), ("sft-cont", "S"), ("dpo", "sft-cont"),
                  ("d2po", "sft-cont"))  # fmt: skip
@@ -661,11 +680,18 @@ def markdown(result: dict[str, Any]) -> str:
         key = s.get("key", f"d2po-l{s['lambda']:g}")
         lines.append(f"| `{key}` | {s['lambda']:g} | {spb} | {s['dev_sr_mean']:.2f} | {per_seed} |")
     if len(result.get("dpo_lr_controls", [])) > 1:
-        lines += ["", "## DPO with a smaller learning rate (diagnostic, dev SR)", "",
-                  "| model | lr | dev SR | per seed |", "|:---|---:|---:|:---|"]  # fmt: skip
+        splits = [k for k in result["dpo_lr_controls"][0] if k not in ("key", "lr")]
+        lines += ["", "## DPO with a smaller learning rate (diagnostic: SR mean ± std, per seed)", "",
+                  "| model | lr | " + " | ".join(splits) + " | D²PO − model (seen; unseen) |",
+                  "|:---|---:|" + "---:|" * len(splits) + ":---|"]  # fmt: skip
         for c in result["dpo_lr_controls"]:
-            per_seed = ", ".join(f"{x:.2f}" for x in c["dev_sr_seeds"])
-            lines.append(f"| `{c['key']}` | {c['lr']:g} | {c['dev_sr_mean']:.2f} | {per_seed} |")
+            cells = []
+            for sp in splits:
+                seeds = ", ".join(f"{x:.0f}" for x in c[sp]["sr_seeds"])
+                cells.append(f"{c[sp]['sr_mean']:.2f} ± {c[sp]['sr_std']:.2f} ({seeds})")
+            ds = [c[sp]["d2po_minus"] for sp in splits if sp != "dev"]
+            diffs = "; ".join(f"{d['diff']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]" for d in ds)
+            lines.append(f"| `{c['key']}` | {c['lr']:g} | " + " | ".join(cells) + f" | {diffs} |")
     lines += ["", "## Stage times (s)", "", "| stage | seconds |", "|:---|---:|"]
     for k, v in result["stage_times"].items():
         lines.append(f"| {k} | {v} |")
