@@ -1,7 +1,14 @@
 """Does world modeling make a better planner here? The D²PO method end to end, small, on CPU.
 
     python benchmarks/method/run_method.py --preset smoke --out /tmp/method-smoke
-    python benchmarks/method/run_method.py --preset full --out /work/method-runs/full
+    python benchmarks/method/run_method.py --preset full --out method-runs/full
+    python benchmarks/method/run_method.py --preset full-strong --out method-runs/strong --seeds 0,1 &
+    python benchmarks/method/run_method.py --preset full-strong --out method-runs/strong --seeds 2
+
+Presets (presets.json): ``smoke`` (the test), ``full``, ``full-sweep`` (more D²PO models, picked on
+dev), ``s-scale`` (S alone, ``"only_s": true``) and ``full-strong`` (full-sweep from a stronger S,
+with DPO learning-rate controls). ``--seeds`` runs a subset of the seeds, one invocation per core on
+one ``--out``; a last invocation without it picks D²PO (dev) and aggregates.
 
 Every stage is one public ``votabench`` API call, the one behind a command (``tiny-model``,
 ``collect``, ``train``, ``eval``, ``submit``, ``leaderboard verify``), run in this process: torch and
