@@ -266,10 +266,10 @@ class Pipeline:
         return out
 
     def dpo_controls(self) -> list[tuple[str, float]]:
-        """(key, lr) of DPO trained with a smaller learning rate (``dpo_control_lrs``): a diagnostic
-        on dev only, never a candidate. D²PO's state pairs have far larger gradients than its action
-        pairs (long answers), which fills Adam's second moment and shrinks the action step; these runs
-        show what a smaller step alone does to DPO."""
+        """(key, lr) of DPO trained with a smaller learning rate (``dpo_control_lrs``): a diagnostic,
+        evaluated on every split and never a candidate of the pick. D²PO's state pairs have far
+        larger gradients than its action pairs (long answers), which may fill Adam's second moment
+        and shrink the action step; these runs show what a smaller step alone does to DPO."""
         return [(f"dpo-lr{lr:g}", lr) for lr in self.p.get("dpo_control_lrs", [])]
 
     def method_keys(self) -> list[str]:
@@ -296,8 +296,7 @@ class Pipeline:
             # Only D²PO waits for the pick; the other models' seen/unseen evals need no other seed.
             for seed in self.seeds:
                 for split in self.p["eval"]["splits"]:
-                    keys = ["S", "sft-cont", "dpo", *(k for k, _ in self.dpo_controls())]
-                    self.per_seed_eval(seed, split, keys=keys)
+                    self.per_seed_eval(seed, split, keys=self.eval_keys(None))
             print("dev is not evaluated for every seed yet (another --seeds run): rerun later", flush=True)
             return {}
         d2po = self.pick_d2po()
@@ -324,14 +323,8 @@ class Pipeline:
         for seed in self.seeds:
             for split in ["dev", *self.p["eval"]["splits"]]:
                 self.per_seed_eval(seed, split, keys=["S"])
-        rows = []
-        for split in ["dev", *self.p["eval"]["splits"]]:
-            for seed in self.seeds:
-                s = _read_json(self.eval_dir(seed, "S", split) / "summary.json")
-                by_type = {k: {"n": v["n"], "sr": v["sr"], "pl": v["pl"]} for k, v in s["by_type"].items()}
-                rows.append({"method": "S", "seed": seed, "split": split, "sr": s["sr"], "pl": s["pl"],
-                             "n": s["n_episodes"], "by_type": by_type,
-                             "n_invalid_outputs": s["n_invalid_outputs"]})  # fmt: skip
+        rows = [self.summary_row("S", "S", seed, split)
+                for split in ["dev", *self.p["eval"]["splits"]] for seed in self.seeds]  # fmt: skip
         sft = _read_json(sft_data / "collect" / "summary.json") or {}
         result = {
             "preset": self.name,
@@ -381,13 +374,35 @@ class Pipeline:
     def eval_dir(self, seed: int, key: str, split: str) -> Path:
         return self.out / f"seed{seed}" / "runs" / f"{key}-{split}"
 
+    def summary_row(self, method: str, key: str, seed: int, split: str) -> dict[str, Any]:
+        """One results row (the committed ``{"method", "seed", "split", "sr", "pl", "by_type"}``)."""
+        s = _read_json(self.eval_dir(seed, key, split) / "summary.json")
+        by_type = {k: {"n": v["n"], "sr": v["sr"], "pl": v["pl"]} for k, v in s["by_type"].items()}
+        return {"method": method, "seed": seed, "split": split, "sr": s["sr"], "pl": s["pl"],
+                "n": s["n_episodes"], "by_type": by_type,
+                "n_invalid_outputs": s["n_invalid_outputs"]}  # fmt: skip
+
+    def srs(self, key: str, split: str, seeds: Sequence[int]) -> list[float]:
+        return [_read_json(self.eval_dir(s, key, split) / "summary.json")["sr"] for s in seeds]
+
+    def episode_scores(self, key: str, split: str) -> dict[str, list[tuple[float, float | None]]]:
+        """``episode_id -> [(success, PL) per seed]`` of one model on one split."""
+        out: dict[str, list[tuple[float, float | None]]] = {}
+        for seed in self.seeds:
+            for eid, sc in stats.episode_scores(self.eval_dir(seed, key, split)).items():
+                out.setdefault(eid, []).append(sc)
+        return out
+
+    def eval_keys(self, d2po: str | None) -> list[str]:
+        """The models evaluated on seen/unseen: D²PO only once dev has picked it."""
+        return ["S", "sft-cont", "dpo", *([d2po] if d2po else []), *(k for k, _ in self.dpo_controls())]
+
     def per_seed_eval(
         self, seed: int, split: str, d2po: str | None = None, keys: Sequence[str] | None = None
     ) -> None:
         ev = self.p["eval"]
         if keys is None:
-            keys = ["S", "sft-cont", "dpo", str(d2po), *(k for k, _ in self.dpo_controls())]
-            keys = self.method_keys() if split == "dev" else keys
+            keys = self.method_keys() if split == "dev" else self.eval_keys(d2po)
         for key in keys:
             out = self.eval_dir(seed, key, split)
             args = self.hf_args(self.ckpt(seed, key))
@@ -424,15 +439,18 @@ class Pipeline:
         variants = self.d2po_variants()
         best, best_lam, best_sr = variants[0][0], variants[0][1], -1.0
         for key, lam, _ in variants:
-            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.all_seeds]
+            srs = self.srs(key, "dev", self.all_seeds)
             sr = sum(srs) / len(srs)
             if sr > best_sr + 1e-9:
                 best, best_lam, best_sr = key, lam, sr
         self.record("pick-lambda", {"status": "done", "lambda": best_lam, "key": best, "dev_sr": best_sr})
         return best
 
+    def variant(self, key: str) -> tuple[str, float, int | None]:
+        return next(v for v in self.d2po_variants() if v[0] == key)
+
     def variant_note(self, key: str) -> str:
-        _, lam, spb = next(v for v in self.d2po_variants() if v[0] == key)
+        _, lam, spb = self.variant(key)
         return f"lambda {lam:g}" + (f", {spb} state pairs per batch" if spb else "")
 
     def submit(self, seed: int, d2po: str) -> None:
@@ -482,26 +500,17 @@ class Pipeline:
     def aggregate(self, d2po: str, wall_s: float) -> dict[str, Any]:
         t0 = time.perf_counter()
         methods = {"S": "S", "sft-cont": "sft-cont", "dpo": "dpo", "d2po": d2po}
-        lam = next(v[1] for v in self.d2po_variants() if v[0] == d2po)
+        lam = self.variant(d2po)[1]
         rows: list[dict[str, Any]] = []
         per_ep: dict[tuple[str, str], dict[str, list[tuple[float, float | None]]]] = {}
         for split in ["dev", *self.p["eval"]["splits"]]:
             for m, key in methods.items():
-                for seed in self.seeds:
-                    run = self.eval_dir(seed, key, split)
-                    s = _read_json(run / "summary.json")
-                    by_type = {
-                        k: {"n": v["n"], "sr": v["sr"], "pl": v["pl"]} for k, v in s["by_type"].items()
-                    }
-                    rows.append({"method": m, "seed": seed, "split": split, "sr": s["sr"], "pl": s["pl"],
-                                 "n": s["n_episodes"], "by_type": by_type,
-                                 "n_invalid_outputs": s["n_invalid_outputs"]})  # fmt: skip
-                    for eid, sc in stats.episode_scores(run).items():
-                        per_ep.setdefault((m, split), {}).setdefault(eid, []).append(sc)
+                rows += [self.summary_row(m, key, seed, split) for seed in self.seeds]
+                per_ep[(m, split)] = self.episode_scores(key, split)
         # The D²PO variants on dev (every λ and state share, every seed): the selection's evidence.
         sweep = []
         for key, lam_i, spb in self.d2po_variants():
-            srs = [_read_json(self.eval_dir(s, key, "dev") / "summary.json")["sr"] for s in self.seeds]
+            srs = self.srs(key, "dev", self.seeds)
             sweep.append({"key": key, "lambda": lam_i, "state_per_batch": spb,
                           "dev_sr_mean": stats.mean_std(srs)[0], "dev_sr_seeds": srs})  # fmt: skip
         boot = self.p.get("bootstrap", {})
@@ -510,22 +519,14 @@ class Pipeline:
         for key, lr in [("dpo", self.p["pref"]["lr"]), *self.dpo_controls()]:
             c: dict[str, Any] = {"key": key, "lr": lr}
             for split in ["dev", *self.p["eval"]["splits"]]:
-                runs = [self.eval_dir(s, key, split) for s in self.seeds]
-                srs = [_read_json(r / "summary.json")["sr"] for r in runs]
-                c[split] = {
-                    "sr_mean": stats.mean_std(srs)[0],
-                    "sr_std": stats.mean_std(srs)[1],
-                    "sr_seeds": srs,
-                }
+                srs = self.srs(key, split, self.seeds)
+                mean, std = stats.mean_std(srs)
+                c[split] = {"sr_mean": mean, "sr_std": std, "sr_seeds": srs}
                 if split != "dev":
                     A = {e: [x[0] for x in v] for e, v in per_ep[("d2po", split)].items()}
-                    B: dict[str, list[float]] = {}
-                    for r in runs:
-                        for eid, sc in stats.episode_scores(r).items():
-                            B.setdefault(eid, []).append(sc[0])
-                    c[split]["d2po_minus"] = stats.paired_bootstrap(
-                        A, B, boot.get("n", 2000), boot.get("seed", 0)
-                    )
+                    B = {e: [x[0] for x in v] for e, v in self.episode_scores(key, split).items()}
+                    r = stats.paired_bootstrap(A, B, boot.get("n", 2000), boot.get("seed", 0))
+                    c[split]["d2po_minus"] = r
             controls.append(c)
         comparisons = []
         by_seed = {(r["method"], r["split"], r["seed"]): r for r in rows}
