@@ -28,6 +28,15 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, ax: Any, path: Path) -> Path:
+    """The house style's last touches (no top/right frame, tight layout), written and closed."""
+    ax.spines[["top", "right"]].set_visible(False)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot_sr_pl(summary: dict[str, Any], path: Path, title: str = "") -> Path:
     """Grouped bars: SR and PL per type label and overall, with n per type under the labels."""
     plt = _pyplot()
@@ -53,11 +62,7 @@ def plot_sr_pl(summary: dict[str, Any], path: Path, title: str = "") -> Path:
     ax.axvline(len(LABEL_ORDER) - 0.5, color="#999", lw=0.8, ls=":")
     ax.legend(loc="upper left", ncols=2, fontsize=8, frameon=False)
     ax.set_title(title or "Success rate (SR) and path-length weighted SR (PL)", fontsize=10)
-    ax.spines[["top", "right"]].set_visible(False)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, ax, path)
 
 
 def plot_errors(result: dict[str, Any], path: Path, title: str = "") -> Path:
@@ -78,11 +83,7 @@ def plot_errors(result: dict[str, Any], path: Path, title: str = "") -> Path:
     ax.set_ylim(0, top * 1.25 + 1)
     ax.legend(ncols=5, fontsize=7, frameon=False, loc="upper left")
     ax.set_title(title or "Error analysis: failed episodes showing each kind of error", fontsize=10)
-    ax.spines[["top", "right"]].set_visible(False)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, ax, path)
 
 
 def step_outcome_counts(records: Sequence[EpisodeRecord]) -> dict[str, list[int]]:
@@ -119,8 +120,4 @@ def plot_step_outcomes(records: Sequence[EpisodeRecord], path: Path, title: str 
     ax.set_ylim(0, max(bottom, default=0) * 1.2 + 1)
     ax.legend(ncols=4, fontsize=8, frameon=False, loc="upper right")
     ax.set_title(title or "Step outcomes per step index", fontsize=10)
-    ax.spines[["top", "right"]].set_visible(False)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, ax, path)
