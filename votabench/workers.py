@@ -78,10 +78,13 @@ def sigterm_as_sigint() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def soft_interrupts(stop: Callable[[], None], stopping: Callable[[], bool]) -> Iterator[None]:
+def soft_interrupts(
+    stop: Callable[[], None], stopping: Callable[[], bool], message: str | None = None
+) -> Iterator[None]:
     """While the block runs, SIGINT and SIGTERM call ``stop()`` (the loop finishes its step and stops);
-    one arriving while ``stopping()`` raises KeyboardInterrupt (a second Ctrl-C stops at once). Off the
-    main thread, where signals cannot be handled, it does nothing."""
+    one arriving while ``stopping()`` raises KeyboardInterrupt (a second Ctrl-C stops at once). With
+    ``message``, the first one prints ``SIGNAME: message`` on stderr. Off the main thread, where
+    signals cannot be handled, it does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -90,6 +93,8 @@ def soft_interrupts(stop: Callable[[], None], stopping: Callable[[], bool]) -> I
         if stopping():
             raise KeyboardInterrupt
         stop()
+        if message:
+            print(f"\n{signal.Signals(signum).name}: {message}", file=sys.stderr)
 
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -12,17 +12,13 @@ step with a checkpoint to resume from.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import signal
-import sys
-import threading
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from votabench.workers import soft_interrupts
 from votabench_d2po.config import ConfigError, DPOConfig, SFTConfig, TrainConfig, preset
 from votabench_d2po.data import DataError, DataReport, load_rows
 
@@ -225,7 +221,9 @@ def train(
     state.wait_for_everyone()
 
     stopper = StopOnSignal()
-    with quiet_transformers(), _stop_on_signals(stopper):
+    note = "saving a checkpoint after this step (again: stop at once)"
+    on_signal = soft_interrupts(stopper.request, lambda: stopper.requested, message=note)
+    with quiet_transformers(), on_signal:
         built = build_trainer(method, model_path, data, out, cfg, [stopper, *(callbacks or ())])
         trainer, report, ref_cache = built.trainer, built.report, built.ref_cache
         if stopper.requested:
@@ -257,28 +255,6 @@ def train(
         rundir.write_run_file(out, _run_info(record, report, ref_cache, steps[0]))
     state.wait_for_everyone()
     return TrainResult(out, method, last, report, history, ref_cache, False, None, *steps)
-
-
-@contextlib.contextmanager
-def _stop_on_signals(stopper: Any) -> Iterator[None]:
-    """SIGINT/SIGTERM ask ``stopper`` to stop after the current step; a second one stops at once."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        if stopper.requested:
-            raise KeyboardInterrupt
-        stopper.request()
-        name = signal.Signals(signum).name
-        print(f"\n{name}: saving a checkpoint after this step (again: stop at once)", file=sys.stderr)
-
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
 
 
 def _precomputed(policy, examples, collator, cfg: DPOConfig, model_path: str, out: Path, state) -> tuple:
