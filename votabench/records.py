@@ -1,7 +1,8 @@
 """Versioned run records: what a run directory holds, as pydantic models with an exported JSON Schema.
 
-A run directory is ``manifest.json`` (a :class:`RunManifest`), ``episodes.jsonl`` (one
-:class:`EpisodeRecord` per finished episode) and ``summary.json`` (computed by :mod:`votabench.metrics`).
+A run directory is ``manifest.json`` (a :class:`RunManifest`, the eval stage's :class:`Manifest`),
+``episodes.jsonl`` (one :class:`EpisodeRecord` per finished episode) and ``summary.json`` (a
+:class:`RunSummary`, computed by :mod:`votabench.metrics`).
 Metrics, reports, the leaderboard, the collector and the trainer all read these models, so a change of
 meaning bumps :data:`SCHEMA_VERSION`.
 
@@ -19,17 +20,19 @@ import hashlib
 import json
 import math
 import subprocess
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping, Sequence
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+
+from votabench.runspec import RunConfig
+from votabench.spec import not_compared
 
 # 2: EpisodeRecord.error_kind (absent in version-1 records, which read as before).
 SCHEMA_VERSION = 2
-READABLE_SCHEMA_VERSIONS = (1, 2)  # a run written with one of these can be resumed
 
 # -------------------------------------------------------------------------------------------------
 # Making any value JSON-safe
@@ -322,30 +325,190 @@ def encode_record(rec: EpisodeRecord) -> tuple[str, EpisodeRecord]:
         return stub.model_dump_json(), stub
 
 
-class RunManifest(BaseModel):
-    """What a run was: enough to reproduce it and to refuse resuming it with other settings."""
+# -------------------------------------------------------------------------------------------------
+# The summary of a run
+
+
+class TypeSummary(BaseModel):
+    """SR/PL and counts of one type label (or of the whole run), as :func:`votabench.metrics.summarize`
+    computes them; ``sr``, ``pl`` and ``mean_steps`` are None when there is no episode."""
 
     model_config = ConfigDict(extra="allow")
 
-    schema_version: int = SCHEMA_VERSION
-    created_at: str = Field(default_factory=lambda: datetime.now(timezone.utc).isoformat(timespec="seconds"))
-    policy: str
-    policy_args: dict[str, Any] = Field(
-        default_factory=dict, description="constructor options, secrets removed"
+    n: int = 0
+    n_success: int = 0
+    sr: float | None = None
+    pl: float | None = None
+    n_invalid_outputs: int = 0
+    n_crashed: int = 0
+    mean_steps: float | None = None
+    sr_reference_compatible: float | None = None
+    n_dropped_by_reference: int = 0
+
+
+class RunSummary(BaseModel):
+    """``summary.json``: the metrics over a run's recorded episodes (last record of an id wins) and where
+    the run stands. Written by the runner after every attempt; an older file (fewer fields) still reads."""
+
+    model_config = ConfigDict(extra="allow")
+
+    n_episodes: int = 0
+    n_success: int = 0
+    sr: float | None = None
+    pl: float | None = None
+    by_type: dict[str, TypeSummary] = Field(default_factory=dict)
+    n_invalid_outputs: int = 0
+    n_crashed: int = 0
+    mean_steps: float | None = None
+    sr_reference_compatible: float | None = None
+    n_dropped_by_reference: int = 0
+    n_without_expert_length: int = 0
+    n_duplicate_records: int = 0
+    pl_length: str = "executed"
+    n_selected: int | None = Field(default=None, description="episodes the run selects")
+    n_recorded: int | None = None
+    n_infra_errors: int = Field(default=0, description="retried by --resume: not complete while any remain")
+    complete: bool | None = None
+    interrupted: bool = False
+    stop_reason: str | None = Field(default=None, description="why the run stopped early on its own")
+
+    def to_json(self) -> str:
+        """The file's text: the fields as computed (a field never set is left out), two-space indented."""
+        return json.dumps(self.model_dump(mode="json", exclude_unset=True), indent=2) + "\n"
+
+
+# -------------------------------------------------------------------------------------------------
+# Manifests: one type for every stage
+
+# 3: one manifest type for every stage (``stage``, the stage's spec in ``config``); eval's settings, at the
+# top in versions 1 and 2, are all in ``config`` (a RunConfig). Older manifests are migrated when read
+# (:func:`votabench.rundir.manifest_from`).
+MANIFEST_VERSION = 3
+Stage = Literal["eval", "collect", "train"]
+ConfigT = TypeVar("ConfigT")
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+class Manifest(BaseModel, Generic[ConfigT]):
+    """What a run of one stage was: ``manifest.json`` of an eval run, ``collect/manifest.json`` of a
+    collection, ``votabench_train.json`` of a training. ``config`` is the stage's typed spec (eval's
+    :class:`~votabench.runspec.RunConfig`, the collector's ``CollectConfig``, the trainer's ``TrainRun``);
+    a resume compares it with the recorded one (:func:`check_resume`). Each stage subclasses this with its
+    ``stage`` and what else it records; anything a stage adds later is kept (``extra="allow"``)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    schema_version: int = MANIFEST_VERSION
+    stage: Stage
+    created_at: str | None = Field(default_factory=_now, description="None for a migrated older manifest")
+    config: ConfigT = Field(description="the stage's settings: what decides its results")
+    recipe: dict[str, Any] | None = Field(
+        default=None, description="how the prompts were made, carried from collection to evaluation"
     )
-    backend: str = "symbolic"
-    rules: str = "reference"
-    observation: str = "text"
-    seed: int = 0
-    split: str
-    config: dict[str, Any] = Field(
-        default_factory=dict, description="episode selection, lanes, timeouts, ..."
-    )
+    packages: dict[str, str] = Field(default_factory=dict)
+    git_commit: str | None = None
+    # Set by the reader when the file was of an older layout (a resume rewrites it in this one).
+    _migrated: bool = PrivateAttr(default=False)
+
+    @property
+    def migrated(self) -> bool:
+        """Read from an older layout (and migrated by :func:`votabench.rundir.manifest_from`)."""
+        return self._migrated
+
+
+class RunManifest(Manifest[RunConfig]):
+    """An eval run: its :class:`~votabench.runspec.RunConfig` (policy options without secrets), the
+    episodes it selected and the data they came from; enough to reproduce it and to refuse resuming it
+    with other settings."""
+
+    stage: Literal["eval"] = "eval"
     episode_ids: list[str] = Field(default_factory=list)
     episodes_sha256: str = Field(default="", description="hash of the selected episodes' content")
     data: dict[str, Any] = Field(default_factory=dict, description="format version and digest of the sources")
-    packages: dict[str, str] = Field(default_factory=dict)
-    git_commit: str | None = None
+
+    # The manifest fields a resume compares besides the config: the selection and its data.
+    COMPARED: ClassVar[tuple[str, ...]] = ("episode_ids", "episodes_sha256")
+
+    # The settings every reader of a run needs, by their old names (they were top-level in version 2).
+    @property
+    def policy(self) -> str:
+        return self.config.policy
+
+    @property
+    def policy_args(self) -> dict[str, Any]:
+        return self.config.policy_args
+
+    @property
+    def backend(self) -> str:
+        return self.config.backend
+
+    @property
+    def rules(self) -> str:
+        return self.config.rules
+
+    @property
+    def observation(self) -> str:
+        return self.config.observation
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
+
+    @property
+    def split(self) -> str:
+        return self.config.split
+
+
+def differences(
+    old: Mapping[str, Any], new: Mapping[str, Any], free: Collection[str] = (), prefix: str = ""
+) -> list[str]:
+    """``name (was X, now Y)`` for each entry of the JSON mappings ``old`` and ``new`` that differs, but
+    those named in ``free``; nested mappings are compared entry by entry (``policy_args.model``)."""
+    out: list[str] = []
+    for key in [*old, *(k for k in new if k not in old)]:
+        a, b = old.get(key), new.get(key)
+        if key in free or a == b:
+            continue
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += differences(a, b, (), f"{prefix}{key}.")
+        else:
+            out.append(f"{prefix}{key} (was {_shown(a)}, now {_shown(b)})")
+    return out
+
+
+def _shown(value: Any) -> str:
+    if isinstance(value, list) and len(value) > 3:
+        return f"{len(value)} items"
+    if isinstance(value, str) and len(value) > 40:  # a digest, a long path: its start tells them apart
+        return repr(value[:16] + "...")
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def check_resume(
+    old: Manifest[Any],
+    new: Manifest[Any],
+    where: str | Path,
+    *,
+    error: type[Exception],
+    hint: str,
+    free: Collection[str] | None = None,
+    also: Sequence[str] = (),
+) -> None:
+    """Refuse (``error``, one line naming each changed setting, then ``hint``) to resume the run recorded
+    in ``old`` with the settings of ``new``. Compared: the config's fields but ``free`` (default: those its
+    spec declares ``compared=False``), then the manifest fields ``also``."""
+    if free is None:
+        free = not_compared(type(new.config)) if dataclasses.is_dataclass(new.config) else frozenset()
+    a, b = old.model_dump(mode="json"), new.model_dump(mode="json")
+    diff = differences(a["config"], b["config"], free)
+    diff += differences({k: a.get(k) for k in also}, {k: b.get(k) for k in also})
+    if diff:
+        verb = "differs" if len(diff) == 1 else "differ"
+        raise error(f"cannot resume {where}: {', '.join(diff)} {verb} from the recorded run; {hint}")
 
 
 # -------------------------------------------------------------------------------------------------
@@ -415,7 +578,8 @@ def data_provenance() -> dict[str, Any]:
 
 def json_schemas() -> dict[str, dict[str, Any]]:
     """JSON Schemas of the run records, keyed by model name."""
-    return {m.__name__: m.model_json_schema() for m in (RunManifest, EpisodeRecord, StepRecord)}
+    models = (RunManifest, EpisodeRecord, StepRecord, RunSummary)
+    return {m.__name__: m.model_json_schema() for m in models}
 
 
 def export_json_schemas(out_dir: Path) -> list[Path]:
@@ -433,4 +597,4 @@ def export_json_schemas(out_dir: Path) -> list[Path]:
 # with the leaderboard) and is re-exported here so ``from votabench.records import Submission`` works.
 from votabench.submission import Submission  # noqa: E402
 
-__all__ = ["EpisodeRecord", "RunManifest", "StepRecord", "Submission"]
+__all__ = ["EpisodeRecord", "Manifest", "RunManifest", "RunSummary", "StepRecord", "Submission"]

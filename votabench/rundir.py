@@ -15,7 +15,10 @@ under one policy (docs/metrics.md, "Reading a run directory"):
 * **Record versions**: a record of a newer schema than this votabench is an error (it cannot be read
   faithfully); older versions go through :data:`MIGRATIONS` (1 → 2 added the optional ``error_kind``).
 * **The manifest** must exist and validate, unless ``require_manifest=False`` (then it may be None and
-  its absence is a ``no_manifest`` problem).
+  its absence is a ``no_manifest`` problem). Every stage's manifest (eval's, a collection's, a
+  training's) is read here, by :func:`read_manifest_file`: an older layout is migrated to this
+  votabench's (:func:`migrate_manifest`), one of a newer votabench is an error.
+* **The summary** (``summary.json``) reads as a :class:`~votabench.records.RunSummary`.
 
 This module only reads: it never repairs or rewrites a file (the runner's resume does that itself).
 """
@@ -26,12 +29,20 @@ import json
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, TypeVar
 
 from pydantic import ValidationError
 
 from votabench.errors import VotabenchError
-from votabench.records import SCHEMA_VERSION, EpisodeRecord, RunManifest
+from votabench.records import (
+    MANIFEST_VERSION,
+    SCHEMA_VERSION,
+    EpisodeRecord,
+    Manifest,
+    RunManifest,
+    RunSummary,
+    Stage,
+)
 
 MANIFEST = "manifest.json"
 EPISODES = "episodes.jsonl"
@@ -127,24 +138,110 @@ def _parse(line: bytes) -> tuple[EpisodeRecord | None, ProblemKind, str]:
         return None, "invalid", f"not a readable episode record ({e})"
 
 
-def read_manifest(run_dir: Path) -> RunManifest | None:
-    """The run's manifest; None when there is none; an error naming the file when it is not valid."""
-    path = Path(run_dir) / MANIFEST
+# ------------------------------------------------------------------------------------------ manifests
+M = TypeVar("M", bound=Manifest[Any])
+_WHAT: dict[Stage, str] = {"eval": "run", "collect": "collection", "train": "training"}
+_EVAL_TOP = ("policy", "policy_args", "backend", "rules", "observation", "seed", "split")
+_COLLECT_TOP = (
+    "split", "policy", "policy_args", "judge", "judge_args", "backend", "backend_args", "workers",
+    "episode_batch", "executor",
+)  # fmt: skip
+_TRAIN_TOP = ("method", "base_model", "data")
+
+
+def _eval_v2(d: dict[str, Any]) -> dict[str, Any]:
+    """Manifest versions 1-2 of eval: the run's identity at the top, the rest of its RunConfig (observation,
+    seed and split again) under ``config``; the top-level values are the ones readers used."""
+    config = {**(d.get("config") or {}), **{k: d[k] for k in _EVAL_TOP if k in d}}
+    rest = {k: v for k, v in d.items() if k not in (*_EVAL_TOP, "config")}
+    return {**rest, "schema_version": MANIFEST_VERSION, "stage": "eval", "config": config}
+
+
+def _collect_v1(d: dict[str, Any]) -> dict[str, Any]:
+    """``votabench.collect/1``: the parts and the split at the top, the search's options under ``config``,
+    the votabench version beside them."""
+    config = {**(d.get("config") or {}), **{k: d[k] for k in _COLLECT_TOP if k in d}}
+    rest = {k: v for k, v in d.items() if k not in (*_COLLECT_TOP, "config", "schema", "votabench_version")}
+    packages = {"votabench": str(d["votabench_version"])} if "votabench_version" in d else {}
+    return {
+        "created_at": None, **rest, "schema_version": MANIFEST_VERSION, "stage": "collect",
+        "config": config, "packages": packages,
+    }  # fmt: skip
+
+
+def _train_v0(d: dict[str, Any]) -> dict[str, Any]:
+    """The unversioned training run file: method, base model and data at the top, the options under
+    ``config``, the run's status and report beside them."""
+    config = {**{k: d[k] for k in _TRAIN_TOP if k in d}, "options": d.get("config") or {}}
+    rest = {k: v for k, v in d.items() if k not in (*_TRAIN_TOP, "config")}
+    return {"created_at": None, **rest, "schema_version": MANIFEST_VERSION, "stage": "train", "config": config}
+
+
+_LEGACY: dict[Stage, Callable[[dict[str, Any]], dict[str, Any]]] = {
+    "eval": _eval_v2,
+    "collect": _collect_v1,
+    "train": _train_v0,
+}
+
+
+def migrate_manifest(data: dict[str, Any], stage: Stage) -> tuple[dict[str, Any], bool]:
+    """``data`` (a manifest of ``stage`` as JSON) in this votabench's layout, and whether it was older.
+    Raises ``ValueError`` for a manifest of another stage or of a newer votabench."""
+    found = data.get("stage")
+    if found is None:  # every older layout: the stage's own
+        return _LEGACY[stage](data), True
+    if found != stage:
+        raise ValueError(f"it is a {found} manifest, not a {stage} one")
+    version = data.get("schema_version")
+    if not isinstance(version, int) or version > MANIFEST_VERSION:
+        raise ValueError(f"manifest schema {version!r} is newer than this votabench's ({MANIFEST_VERSION})")
+    return data, False
+
+
+def manifest_from(data: Any, model: type[M]) -> M:
+    """A manifest of ``model``'s stage from decoded JSON, an older layout migrated. Raises ``ValueError``
+    (pydantic's ``ValidationError`` included) naming the first problem when it is not one."""
+    if not isinstance(data, dict):
+        raise ValueError("not a JSON object")
+    stage: Stage = model.model_fields["stage"].default
+    migrated, older = migrate_manifest(data, stage)
     try:
-        text = path.read_text()
+        manifest = model.model_validate(migrated)
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        raise ValueError(f"{where}: {err['msg']}" if where else err["msg"]) from None
+    except VotabenchError as e:  # the spec's own checks (a RunConfig's, a SearchConfig's)
+        raise ValueError(str(e)) from None
+    manifest._migrated = older
+    return manifest
+
+
+def read_manifest_file(path: Path, model: type[M]) -> M | None:
+    """The manifest in ``path`` (of ``model``'s stage; older layouts migrated); None when there is none;
+    an error naming the file when it is not valid."""
+    what = _WHAT[model.model_fields["stage"].default]
+    try:
+        text = Path(path).read_text()
     except FileNotFoundError:
         return None
     except (OSError, UnicodeDecodeError) as e:
         raise RunDirError(f"{path} cannot be read ({e})") from None
     try:
-        return RunManifest.model_validate_json(text)
-    except ValidationError as e:
-        raise RunDirError(f"{path} is not a valid run manifest ({e.errors()[0]['msg']})") from None
+        return manifest_from(json.loads(text), model)
+    except ValueError as e:
+        raise RunDirError(f"{path} is not a valid {what} manifest ({e})") from None
+
+
+def read_manifest(run_dir: Path) -> RunManifest | None:
+    """The run's manifest; None when there is none; an error naming the file when it is not valid."""
+    return read_manifest_file(Path(run_dir) / MANIFEST, RunManifest)
 
 
 def read_manifest_data(run_dir: Path) -> dict[str, Any]:
-    """The run's manifest as plain JSON, not validated ({} when there is none): for tools that only show
-    what a manifest says (``votabench report``), so a hand-made or older manifest still reads."""
+    """The run's manifest as plain JSON, not validated ({} when there is none), in this votabench's layout
+    (the run's settings under ``config``): for tools that only show what a manifest says (``votabench
+    report``), so a hand-made or older manifest still reads."""
     path = Path(run_dir) / MANIFEST
     try:
         data = json.loads(path.read_text())
@@ -156,21 +253,30 @@ def read_manifest_data(run_dir: Path) -> dict[str, Any]:
         raise RunDirError(f"{path} cannot be read ({e})") from None
     if not isinstance(data, dict):
         raise RunDirError(f"{path} is not a run manifest (a JSON object)")
-    return data
+    try:
+        return migrate_manifest(data, "eval")[0]
+    except ValueError as e:
+        raise RunDirError(f"{path} is not a run manifest ({e})") from None
 
 
-def read_summary(run_dir: Path) -> dict[str, Any] | None:
+# -------------------------------------------------------------------------------------------- summary
+def read_summary(run_dir: Path) -> RunSummary | None:
     """The run's ``summary.json`` as written by the runner, or None when there is none."""
     path = Path(run_dir) / SUMMARY
     try:
-        summary = json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except FileNotFoundError:
         return None
     except (ValueError, UnicodeDecodeError) as e:
         raise RunDirError(f"{path} is not valid JSON ({e})") from None
-    if not isinstance(summary, dict):
+    if not isinstance(data, dict):
         raise RunDirError(f"{path} is not a run summary (a JSON object)")
-    return summary
+    try:
+        return RunSummary.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        raise RunDirError(f"{path} is not a valid run summary ({where}: {err['msg']})") from None
 
 
 def _check_run_dir(run_dir: Path) -> Path:

@@ -7,20 +7,53 @@ when the command runs.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from votabench.cli.executor_options import Executor, RayAddress, RayCpus, RayGpus, RayWorkers
-from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
-from votabench.vocab import MAX_OUTPUTS
+from votabench.cli.selection import episode_ids, selected_types
+from votabench.cli.spec import command, parameters
+from votabench.runspec import ExecutorOptions, RunConfig
+from votabench.spec import Cli, option, same_as, values_of
+from votabench_treesearch.config import CollectConfig, SearchConfig
+
+
+@dataclass
+class CollectOptions:
+    """The options of ``collect`` that are not the collection's settings (:class:`CollectConfig`)."""
+
+    out: Path = option(Path("collect-out"), "Output directory (data files, images, collect/ log).")
+    limit: int | None = option(None, "Only the first N episodes of the split.", cli=Cli(min=1))
+    types: list[str] | None = same_as(RunConfig, "types")
+    episodes: list[str] | None = same_as(RunConfig, "episodes")
+    episode_alias: list[str] | None = option(
+        None, "Old spelling of --episodes.", cli=Cli(flags=("--episode",), hidden=True)
+    )
+    resume: bool = option(False, "Continue a collection in --out, skipping recorded episodes.")
+    model: str | None = option(None, "Policy model (model policies).")
+    base_url: str | None = option(None, "Policy server URL (openai policy).")
+    judge_model: str | None = option(None, "Judge model (model judges).")
+    judge_base_url: str | None = option(None, "Judge server URL (openai judge).")
+    policy_arg: list[str] | None = option(None, "Extra policy option key=value; repeatable.")
+    judge_arg: list[str] | None = option(None, "Extra judge option key=value; repeatable.")
+    llamafactory: bool = option(True, "Also write LLaMA-Factory dataset files.")
+
+
+_SEARCH = tuple(f.name for f in fields(SearchConfig))
 
 
 def register(app: typer.Typer) -> None:
+    options = [
+        *parameters(CollectConfig, exclude=(*_SEARCH, "executor")),
+        *parameters(CollectOptions),
+        *parameters(SearchConfig),
+        *parameters(ExecutorOptions),
+    ]
     app.command(
         "collect", help="Collect SFT rows and action/state preference pairs by step-wise tree search."
-    )(collect_cmd)
+    )(command(collect_cmd, options))
     app.command("collect-export", help="Convert a collection to LLaMA-Factory's dataset format.")(export_cmd)
 
 
@@ -38,154 +71,72 @@ def parse_kv(items: list[str] | None, what: str) -> dict[str, Any]:
     return out
 
 
-def collect_cmd(
-    policy: Annotated[
-        str, typer.Option(help="Sampling policy: a registered name or module:Class.")
-    ] = "noisy-expert",
-    judge: Annotated[
-        str, typer.Option(help="Process-reward judge: a registered name or module:Class.")
-    ] = "oracle",
-    split: Annotated[
-        str, typer.Option(help="Episodes to search: train (the paper's), seen or unseen.")
-    ] = "train",
-    out: Annotated[Path, typer.Option(help="Output directory (data files, images, collect/ log).")] = Path(
-        "collect-out"
-    ),
-    limit: Annotated[int | None, typer.Option(min=1, help="Only the first N episodes of the split.")] = None,
-    types: Annotated[list[str] | None, typer.Option("--types", help=TYPES_HELP)] = None,
-    episodes: Annotated[list[str] | None, typer.Option("--episodes", help=EPISODES_HELP)] = None,
-    episode_alias: Annotated[
-        list[str] | None, typer.Option("--episode", hidden=True, help="Old spelling of --episodes.")
-    ] = None,
-    workers: Annotated[int, typer.Option(min=1, help="Worker processes (episodes in parallel).")] = 1,
-    episode_batch: Annotated[
-        int,
-        typer.Option(
-            min=1, help="Episodes searched at once in one process, their sampling batched (local models)."
-        ),
-    ] = 1,
-    resume: Annotated[
-        bool, typer.Option(help="Continue a collection in --out, skipping recorded episodes.")
-    ] = False,
-    seed: Annotated[
-        int | None, typer.Option(help="Layout seed (default 0); also passed to the policy.")
-    ] = None,
-    k: Annotated[int, typer.Option(help="Candidates sampled per node.")] = 5,
-    temperature: Annotated[float, typer.Option(help="Sampling temperature.")] = 0.8,
-    alpha: Annotated[float, typer.Option(help="Weight of the judge's score in r_total.")] = 0.5,
-    tau: Annotated[float, typer.Option(help="Expand candidates with r_total >= tau.")] = 3.75,
-    max_depth: Annotated[int, typer.Option(help="Planner outputs per path, done included.")] = MAX_OUTPUTS,
-    max_nodes: Annotated[int, typer.Option(help="Nodes expanded per episode.")] = 200,
-    max_judge_calls: Annotated[int, typer.Option(help="Candidates scored by the judge per episode.")] = 2000,
-    max_seconds: Annotated[float, typer.Option(help="Wall time per episode.")] = 120.0,
-    max_frontier: Annotated[int | None, typer.Option(help="Keep the best N children per level.")] = None,
-    rejected_from: Annotated[str, typer.Option(help="Rejected siblings: below-tau or all.")] = "below-tau",
-    observation: Annotated[str, typer.Option(help="Backend observation: text, image, both, none.")] = "text",
-    render: Annotated[
-        str, typer.Option(help="Images of: nodes (expanded states) or all (every candidate).")
-    ] = "nodes",
-    merge: Annotated[bool, typer.Option(help="Merge identical candidates at a node.")] = True,
-    merge_states: Annotated[bool, typer.Option(help="Expand each world state once.")] = False,
-    skip_solved_start: Annotated[
-        bool, typer.Option(help="Skip episodes whose goal already holds at reset (no rows).")
-    ] = True,
-    model: Annotated[str | None, typer.Option(help="Policy model (model policies).")] = None,
-    base_url: Annotated[str | None, typer.Option(help="Policy server URL (openai policy).")] = None,
-    judge_model: Annotated[str | None, typer.Option(help="Judge model (model judges).")] = None,
-    judge_base_url: Annotated[str | None, typer.Option(help="Judge server URL (openai judge).")] = None,
-    policy_arg: Annotated[
-        list[str] | None, typer.Option(help="Extra policy option key=value; repeatable.")
-    ] = None,
-    judge_arg: Annotated[
-        list[str] | None, typer.Option(help="Extra judge option key=value; repeatable.")
-    ] = None,
-    backend: Annotated[str, typer.Option(help="Simulator backend (needs snapshot/restore).")] = "symbolic",
-    llamafactory: Annotated[bool, typer.Option(help="Also write LLaMA-Factory dataset files.")] = True,
-    executor: Executor = "local",
-    ray_address: RayAddress = None,
-    ray_workers: RayWorkers = 2,
-    ray_cpus_per_worker: RayCpus = 1.0,
-    ray_gpus_per_worker: RayGpus = 0.0,
-) -> None:
+def collect_cmd(**values: Any) -> None:
     """Search each episode, write its successful path's rows, and print a summary."""
     from rich.console import Console
 
     from votabench.cli import options as check
 
-    split, seed = check.split(split), check.seed(seed)  # bad values: one line, before any work
+    o = CollectOptions(**values_of(CollectOptions, values))
+    ray = ExecutorOptions(**values_of(ExecutorOptions, values))
+    spec = values_of(CollectConfig, values)
+    out, seed = o.out, values["seed"]
+    split, seed = check.split(spec["split"]), check.seed(seed)  # bad values: one line, before any work
     check.out_dir(out)
-    executor = check.executor(executor)
-    check.url(base_url, "--base-url")
-    check.url(judge_base_url, "--judge-base-url")
+    executor = check.executor(ray.executor)
+    check.url(o.base_url, "--base-url")
+    check.url(o.judge_base_url, "--judge-base-url")
     from votabench.data import load_episodes
-    from votabench_treesearch.config import SearchConfig
     from votabench_treesearch.search import TreeSearchCollector
 
     console = Console(stderr=True)  # progress, hints and errors; stdout keeps only the summary table
-    cfg = SearchConfig(
-        k=k,
-        temperature=temperature,
-        alpha=alpha,
-        tau=tau,
-        max_depth=max_depth,
-        max_nodes=max_nodes,
-        max_judge_calls=max_judge_calls,
-        max_seconds=max_seconds,
-        max_frontier=max_frontier,
-        merge_identical=merge,
-        merge_states=merge_states,
-        skip_solved_start=skip_solved_start,
-        render=render,  # type: ignore[arg-type]
-        rejected_from=rejected_from,
-        seed=seed or 0,
-        observation=observation,  # type: ignore[arg-type]
-    )
-    policy_args = parse_kv(policy_arg, "--policy-arg")
+    cfg = SearchConfig(**{**values_of(SearchConfig, spec), "seed": seed or 0})
+    policy_args = parse_kv(o.policy_arg, "--policy-arg")
     if seed is not None:
         policy_args.setdefault("seed", seed)
-    if model is not None:
-        policy_args["model"] = model
-    if base_url is not None:
-        policy_args["base_url"] = base_url
-    judge_args = parse_kv(judge_arg, "--judge-arg")
-    if judge_model is not None:
-        judge_args["model"] = judge_model
-    if judge_base_url is not None:
-        judge_args["base_url"] = judge_base_url
+    if o.model is not None:
+        policy_args["model"] = o.model
+    if o.base_url is not None:
+        policy_args["base_url"] = o.base_url
+    judge_args = parse_kv(o.judge_arg, "--judge-arg")
+    if o.judge_model is not None:
+        judge_args["model"] = o.judge_model
+    if o.judge_base_url is not None:
+        judge_args["base_url"] = o.judge_base_url
 
     eps = load_episodes(
-        split, types=selected_types(types), ids=episode_ids([*(episodes or []), *(episode_alias or [])])
+        split, types=selected_types(o.types), ids=episode_ids([*(o.episodes or []), *(o.episode_alias or [])])
     )
-    if limit is not None:
-        eps = eps[:limit]
+    if o.limit is not None:
+        eps = eps[: o.limit]
     collector = TreeSearchCollector(
-        policy,
-        judge,
-        backend=backend,
+        spec["policy"],
+        spec["judge"],
+        backend=spec["backend"],
         policy_args=policy_args,
         judge_args=judge_args,
         config=cfg,
-        workers=workers,
-        episode_batch=episode_batch,
+        workers=spec["workers"],
+        episode_batch=spec["episode_batch"],
         executor=executor,
         ray={
-            "address": ray_address,
-            "workers": ray_workers,
-            "cpus_per_worker": ray_cpus_per_worker,
-            "gpus_per_worker": ray_gpus_per_worker,
+            "address": ray.ray_address,
+            "workers": ray.ray_workers,
+            "cpus_per_worker": ray.ray_cpus_per_worker,
+            "gpus_per_worker": ray.ray_gpus_per_worker,
         },
     )
     from votabench.workers import sigterm_as_sigint
 
     try:
         with sigterm_as_sigint():  # a SIGTERM (a scheduler, `kill`) stops as Ctrl-C does: resumable
-            summary = _run_with_progress(console, collector, eps, out, split, resume)
+            summary = _run_with_progress(console, collector, eps, out, split, o.resume)
     except KeyboardInterrupt:
         # Finished episodes are already on disk (the log line is the commit point); nothing else to save.
         console.print(f"[yellow]interrupted[/]: rerun the same command with --resume to continue {out}")
         raise typer.Exit(130) from None
     print_summary(Console(), summary, out, log=console)
-    if llamafactory:
+    if o.llamafactory:
         from votabench_treesearch.llamafactory import export
 
         counts = export(out)

@@ -1,4 +1,7 @@
-"""Options of the tree search, validated once so a bad value fails before any episode runs."""
+"""The collect stage's spec: the tree search's options and what else decides a collection, each declared
+once with its default and help (the ``collect`` command's options are generated from these fields, the
+collection's manifest records a :class:`CollectConfig`). Validated once, so a bad value fails before any
+episode runs."""
 
 from __future__ import annotations
 
@@ -7,6 +10,8 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from votabench.errors import VotabenchError
+from votabench.runspec import ExecutorOptions
+from votabench.spec import Cli, option, same_as
 from votabench.vocab import MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
 
 RejectedFrom = Literal["below-tau", "all"]
@@ -26,34 +31,40 @@ class SearchConfig:
     The budgets are ours: the paper states none, but a search over a weak policy must stop somewhere.
     """
 
-    k: int = 5  # candidates sampled per expanded node
-    temperature: float = 0.8
-    alpha: float = 0.5  # r_total = alpha * r_proc + (1 - alpha) * 5 * r_env
-    tau: float = 3.75  # candidates with r_total >= tau are expanded
-    max_depth: int = MAX_OUTPUTS  # planner outputs on a path, the final `done` included (the session's limit)
-    max_nodes: int = 200  # nodes expanded (sampled at) per episode
-    max_judge_calls: int = 2000  # candidates scored by the judge per episode
-    max_seconds: float = 120.0  # wall time per episode
-    max_frontier: int | None = (
-        None  # keep at most this many best children per level (None: all, as the paper)
+    k: int = option(5, "Candidates sampled per node.")
+    temperature: float = option(0.8, "Sampling temperature.")
+    alpha: float = option(0.5, "Weight of the judge's score in r_total.")  # r_total = α·r_proc + (1-α)·5·r_env
+    tau: float = option(3.75, "Expand candidates with r_total >= tau.")
+    # The final `done` included: the session's limit.
+    max_depth: int = option(MAX_OUTPUTS, "Planner outputs per path, done included.")
+    max_nodes: int = option(200, "Nodes expanded per episode.")  # sampled at
+    max_judge_calls: int = option(2000, "Candidates scored by the judge per episode.")
+    max_seconds: float = option(120.0, "Wall time per episode.")
+    # None: all, as the paper.
+    max_frontier: int | None = option(None, "Keep the best N children per level.")
+    judge_batch: int = option(64, "Judge requests per Judge.score call.", cli=None)
+    # Candidates with the same step text at one node are one candidate.
+    merge_identical: bool = option(
+        True, "Merge identical candidates at a node.", cli=Cli(flags=("--merge/--no-merge",))
     )
-    judge_batch: int = 64  # judge requests per Judge.score call
-    merge_identical: bool = True  # candidates with the same step text at one node are one candidate
     # Children that reach a world already in the tree (same level or earlier) are not expanded again: the
     # best-scored one of a level is kept. Needs a backend whose true state has key() (the symbolic one).
     # Off by default, as in the paper: duplicate branches cost nodes but add independent samples.
-    merge_states: bool = False
-    rejected_from: RejectedFrom = "below-tau"  # which siblings become rejected actions/states
+    merge_states: bool = option(False, "Expand each world state once.")
+    rejected_from: RejectedFrom = option("below-tau", "Rejected siblings: below-tau or all.")
     # An episode whose goal already holds at reset teaches only "say done": skip it (status
     # "solved-at-start") rather than write rows from a start state no real task has.
-    skip_solved_start: bool = True
-    seed: int = 0  # layout seed of the backend (the same world on every machine)
-    observation: Observation = "text"  # what the backend renders into observations
-    save_images: bool = True  # write the node images as files when the backend renders them
+    skip_solved_start: bool = option(True, "Skip episodes whose goal already holds at reset (no rows).")
+    # The same world on every machine. On the command line "not given": 0, and no seed for the policy.
+    seed: int = option(0, "Layout seed (default 0); also passed to the policy.", cli=Cli(default=None))
+    observation: Observation = option("text", "Backend observation: text, image, both, none.")
+    save_images: bool = option(
+        True, "Write the node images as files when the backend renders them.", cli=None
+    )
     # Which states get an image (with observation image/both): "nodes" renders the expanded nodes only
     # (what the policy sees and the rows show; fast), "all" also every candidate's resulting state, so
     # that a judge can look at it as the paper's GPT-4o judge does.
-    render: Render = "nodes"
+    render: Render = option("nodes", "Images of: nodes (expanded states) or all (every candidate).")
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -101,3 +112,30 @@ class SearchConfig:
         if unknown:
             raise SearchConfigError(f"unknown tree-search option(s): {', '.join(unknown)}")
         return cls(**d)
+
+
+@dataclass(frozen=True)
+class CollectConfig(SearchConfig):
+    """What decides a collection (recorded in ``collect/manifest.json``, compared on ``--resume`` but for
+    the fields marked ``compared=False``): the search's options and the parts it runs with."""
+
+    policy: str = option("noisy-expert", "Sampling policy: a registered name or module:Class.")
+    judge: str = option("oracle", "Process-reward judge: a registered name or module:Class.")
+    split: str = option("train", "Episodes to search: train (the paper's), seen or unseen.")
+    backend: str = option("symbolic", "Simulator backend (needs snapshot/restore).")
+    # Constructor options, recorded without secrets (the command builds them from --model, --policy-arg, ...).
+    policy_args: dict[str, Any] = option(factory=dict, help="Options of the policy's constructor.", cli=None)
+    judge_args: dict[str, Any] = option(factory=dict, help="Options of the judge's constructor.", cli=None)
+    backend_args: dict[str, Any] = option(factory=dict, help="Options of the backend's constructor.", cli=None)
+    workers: int = option(1, "Worker processes (episodes in parallel).", cli=Cli(min=1), compared=False)
+    episode_batch: int = option(
+        1,
+        "Episodes searched at once in one process, their sampling batched (local models).",
+        cli=Cli(min=1),
+        compared=False,
+    )
+    executor: str = same_as(ExecutorOptions, "executor")
+
+    def search(self) -> SearchConfig:
+        """The tree search's own options."""
+        return SearchConfig(**{f.name: getattr(self, f.name) for f in fields(SearchConfig)})

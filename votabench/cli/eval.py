@@ -3,21 +3,46 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import typer
 
-from votabench.cli.executor_options import Executor, RayAddress, RayCpus, RayGpus, RayWorkers
 from votabench.cli.failures import is_user_os_error, os_message
-from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
+from votabench.cli.selection import episode_ids, selected_types
+from votabench.cli.spec import command
+from votabench.runspec import RunConfig
+from votabench.spec import option, values_of
 
-# Policy options that ``eval`` forwards to the policy constructor, only when the user sets them.
-FORWARDED = ("model", "base_url", "concurrency", "temperature", "max_tokens", "prompt_mode")
+
+@dataclass
+class PolicyOptions:
+    """Policy options that ``eval`` forwards to the policy constructor, only when the user sets them."""
+
+    model: str | None = option(None, "Policy option: model name or path.")
+    base_url: str | None = option(None, "Policy option: server URL (OpenAI-compatible).")
+    concurrency: int | None = option(None, "Policy option: requests in flight.")
+    temperature: float | None = option(None, "Policy option: sampling temperature.")
+    max_tokens: int | None = option(None, "Policy option: max new tokens.")
+    prompt_mode: str | None = option(None, "Policy option: zero-shot | icl | sft.")
+
+
+@dataclass
+class EvalOptions:
+    """The options of ``eval`` that are not the run's settings (:class:`RunConfig`)."""
+
+    out: Path | None = option(None, "Run directory (default runs/<policy>-<split>-<time>).")
+    resume: bool = option(False, "Continue the run in --out, skipping recorded episodes.")
+    policy_arg: list[str] | None = option(None, "Other policy option key=value.")
+    progress: bool = option(True, "Show a progress bar.")
+
+
+FORWARDED = tuple(f.name for f in fields(PolicyOptions))
 
 
 def register(app: typer.Typer) -> None:
-    app.command("eval")(eval_cmd)
+    app.command("eval")(command(eval_cmd, RunConfig, PolicyOptions, EvalOptions))
 
 
 def parse_policy_args(pairs: list[str] | None) -> dict[str, Any]:
@@ -34,70 +59,7 @@ def parse_policy_args(pairs: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def eval_cmd(
-    policy: Annotated[
-        str,
-        typer.Option("--policy", "-p", help="A registered policy (see `votabench list`) or module:Class."),
-    ],
-    split: Annotated[str, typer.Option(help="seen | unseen | train")] = "seen",
-    types: Annotated[list[str] | None, typer.Option("--types", help=TYPES_HELP)] = None,
-    limit: Annotated[int | None, typer.Option(min=0, help="Run only the first N selected episodes.")] = None,
-    episodes: Annotated[list[str] | None, typer.Option("--episodes", help=EPISODES_HELP)] = None,
-    lanes: Annotated[
-        int, typer.Option(min=1, help="Episodes in flight (one batched policy call per step).")
-    ] = 16,
-    workers: Annotated[
-        int, typer.Option(min=0, help="Worker processes (for heavy backends); 0 = this process.")
-    ] = 0,
-    seed: Annotated[
-        int, typer.Option(help="Layout seed (also given to policies that take one).", show_default=True)
-    ] = 0,
-    out: Annotated[
-        Path | None, typer.Option(help="Run directory (default runs/<policy>-<split>-<time>).")
-    ] = None,
-    resume: Annotated[
-        bool, typer.Option(help="Continue the run in --out, skipping recorded episodes.")
-    ] = False,
-    backend: Annotated[str, typer.Option(help="symbolic | ai2thor")] = "symbolic",
-    rules: Annotated[
-        str,
-        typer.Option(
-            help="Rule flags: reference | strict | free, or e.g. reference:slice_requires_knife=true."
-        ),
-    ] = "reference",
-    observation: Annotated[
-        str | None,
-        typer.Option(help="text | image | both | none (default: what an hf checkpoint records, else text)"),
-    ] = None,
-    model: Annotated[str | None, typer.Option(help="Policy option: model name or path.")] = None,
-    base_url: Annotated[
-        str | None, typer.Option(help="Policy option: server URL (OpenAI-compatible).")
-    ] = None,
-    concurrency: Annotated[int | None, typer.Option(help="Policy option: requests in flight.")] = None,
-    temperature: Annotated[float | None, typer.Option(help="Policy option: sampling temperature.")] = None,
-    max_tokens: Annotated[int | None, typer.Option(help="Policy option: max new tokens.")] = None,
-    prompt_mode: Annotated[str | None, typer.Option(help="Policy option: zero-shot | icl | sft.")] = None,
-    policy_arg: Annotated[
-        list[str] | None, typer.Option("--policy-arg", help="Other policy option key=value.")
-    ] = None,
-    step_timeout: Annotated[
-        float,
-        typer.Option(min=0, help="Seconds a policy call may take; 0 = no limit (the call runs inline)."),
-    ] = 300.0,
-    episode_timeout: Annotated[float | None, typer.Option(help="Seconds an episode may take.")] = None,
-    max_infra_errors: Annotated[
-        int,
-        typer.Option(
-            min=0, help="Stop after this many consecutive episodes fail on infrastructure errors; 0 = never."
-        ),
-    ] = 20,
-    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
-    executor: Executor = "local",
-    ray_address: RayAddress = None,
-    ray_workers: RayWorkers = 2,
-    ray_cpus_per_worker: RayCpus = 1.0,
-    ray_gpus_per_worker: RayGpus = 0.0,
-) -> None:
+def eval_cmd(**values: Any) -> None:
     """Evaluate a policy on VoTa-Bench and write a run directory (manifest, episodes.jsonl, summary)."""
     from rich.console import Console
 
@@ -105,54 +67,42 @@ def eval_cmd(
     from votabench.data import ensure_built
     from votabench.metrics import counts_line, rich_table
     from votabench.policies.recorded import apply_recorded_defaults
-    from votabench.runner import RunConfig, RunError, Runner, default_out_dir, policy_accepts
+    from votabench.runner import RunError, Runner, default_out_dir, policy_accepts
 
+    run = values_of(RunConfig, values)
+    opts = EvalOptions(**values_of(EvalOptions, values))
+    out, resume, policy = opts.out, opts.resume, run["policy"]
     # Bad values fail here, in one line, before the data is built or a run folder exists.
-    split, seed = check.split(split), check.seed(seed)
-    check.seconds(step_timeout, "--step-timeout", zero_means="no limit")
-    check.seconds(episode_timeout, "--episode-timeout")
+    run["split"], run["seed"] = check.split(run["split"]), check.seed(run["seed"])
+    check.seconds(run["step_timeout"], "--step-timeout", zero_means="no limit")
+    check.seconds(run["episode_timeout"], "--episode-timeout")
     check.out_dir(out)
-    check.url(base_url, "--base-url")
+    check.url(values["base_url"], "--base-url")
     console = Console(stderr=True)
     ensure_built()  # fetches or builds the data, or raises with the commands to run
 
-    given = {"model": model, "base_url": base_url, "concurrency": concurrency, "temperature": temperature}
-    given |= {"max_tokens": max_tokens, "prompt_mode": prompt_mode}
+    given = values_of(PolicyOptions, values)
     policy_args = {k: v for k, v in given.items() if v is not None}
-    policy_args |= parse_policy_args(policy_arg)
+    policy_args |= parse_policy_args(opts.policy_arg)
     # A trained checkpoint's prompt and observation modes, where the user set none (recorded in the manifest).
-    policy_args, observation = apply_recorded_defaults(policy, policy_args, observation)
-    seed = 0 if seed is None else seed  # an omitted --seed is seed 0, recorded the same way
+    policy_args, run["observation"] = apply_recorded_defaults(policy, policy_args, run["observation"])
     if "seed" not in policy_args and policy_accepts(policy, "seed"):
-        policy_args["seed"] = seed
+        policy_args["seed"] = run["seed"]
 
-    cfg = RunConfig(
-        policy=policy,
-        policy_args=policy_args,
-        split=split,
-        types=selected_types(types),
-        limit=limit,
-        episodes=episode_ids(episodes),
-        lanes=lanes,
-        workers=workers,
-        seed=seed,
-        backend=backend,
-        rules=rules,
-        observation=observation,
-        step_timeout=step_timeout or None,
-        episode_timeout=episode_timeout,
-        max_infra_errors=max_infra_errors,
-        executor=check.executor(executor),
-        ray_address=ray_address,
-        ray_workers=ray_workers,
-        ray_cpus_per_worker=ray_cpus_per_worker,
-        ray_gpus_per_worker=ray_gpus_per_worker,
-    )
+    run |= {
+        "policy_args": policy_args,
+        "types": selected_types(run["types"]),
+        "episodes": episode_ids(run["episodes"]),
+        "step_timeout": run["step_timeout"] or None,  # 0: no limit
+        "executor": check.executor(run["executor"]),
+    }
+    cfg = RunConfig(**run)
+    split = cfg.split
     if resume and out is None:
         raise typer.BadParameter("--resume needs --out (the run directory to continue)")
     out_dir = out or default_out_dir(policy, split)
     try:
-        res = Runner(cfg, out_dir, resume=resume, progress=progress).run()
+        res = Runner(cfg, out_dir, resume=resume, progress=opts.progress).run()
     except OSError as e:
         if not (is_user_os_error(e) and (out_dir / "episodes.jsonl").is_file()):
             raise

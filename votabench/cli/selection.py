@@ -1,7 +1,7 @@
 """Episode selection options shared by ``eval`` and ``collect``: one spelling, one parser.
 
 ``--types heat,cool --types "Heat & Place"`` and ``--episodes id1,id2 --episodes @ids.txt`` mean the same
-in every command that selects episodes.
+in every command that selects episodes (the options' help is :class:`votabench.runspec.RunConfig`'s).
 """
 
 from __future__ import annotations
@@ -9,12 +9,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-
-TYPES_HELP = (
-    'Task types to keep, comma-separated or repeated: heat,cool, "Heat & Place" or an ALFRED task type.'
-)
-EPISODES_HELP = "Episode ids, comma-separated or repeated; @FILE reads one id per line."
-
 
 def split_list(values: list[str] | None) -> list[str] | None:
     """Repeated and comma-separated values as one list (``--types heat,cool --types clean``)."""

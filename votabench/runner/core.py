@@ -9,17 +9,17 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from votabench.data.models import Episode
 from votabench.policies.base import Policy
 from votabench.records import (
-    READABLE_SCHEMA_VERSIONS,
-    SCHEMA_VERSION,
     EpisodeRecord,
     RunManifest,
+    RunSummary,
+    check_resume,
     data_provenance,
     episodes_digest,
     git_commit,
@@ -165,19 +165,8 @@ class Runner:
 
     # ---------------------------------------------------------------------------------- run folder
     def _manifest(self, episodes: list[Episode]) -> RunManifest:
-        cfg = self.cfg
-        config = {
-            k: v for k, v in asdict(cfg).items() if k not in ("policy", "policy_args", "backend", "rules")
-        }
         return RunManifest(
-            policy=cfg.policy,
-            policy_args=scrub_secrets(cfg.policy_args),
-            backend=cfg.backend,
-            rules=cfg.rules,
-            observation=cfg.observation,
-            seed=cfg.seed,
-            split=cfg.split,
-            config=config,
+            config=replace(self.cfg, policy_args=scrub_secrets(self.cfg.policy_args)),
             episode_ids=[e.id for e in episodes],
             episodes_sha256=episodes_digest(episodes),
             data=data_provenance(),
@@ -204,26 +193,16 @@ class Runner:
             raise RunError(
                 f"{rd.path} has episode records but no {MANIFEST}; cannot check it is the same run"
             )
-        if old.schema_version not in READABLE_SCHEMA_VERSIONS:
-            raise RunError(
-                f"{rd.path} was written with run schema {old.schema_version}; this votabench resumes "
-                f"schema {', '.join(map(str, READABLE_SCHEMA_VERSIONS))}"
-            )
-        keys = ("policy", "policy_args", "backend", "rules", "observation", "seed", "split", "episode_ids")
-        diff = [k for k in keys if getattr(old, k) != getattr(new, k)]
-        for k in ("step_timeout", "episode_timeout"):  # timeouts decide results too (older runs: unchecked)
-            if k in old.config and old.config[k] != new.config.get(k):
-                diff.append(f"{k} (recorded {old.config[k]}, now {new.config.get(k)})")
-        if old.episodes_sha256 != new.episodes_sha256 and "episode_ids" not in diff:
-            diff.append("episode data")
-        if diff:
-            raise RunError(f"cannot resume {rd.path}: {', '.join(diff)} differ from the recorded run")
+        check_resume(
+            old, new, rd.path, error=RunError, also=RunManifest.COMPARED,
+            hint="resume with the recorded options, or choose another --out",
+        )  # fmt: skip
         recorded = read_resumable(rd)
         if any(r.error_kind == "infra" for r in recorded):
             self._n_retried = rd.set_aside_retryable()  # their episodes run again
             recorded = [r for r in recorded if r.error_kind != "infra"]
-        if old.schema_version != SCHEMA_VERSION:
-            rd.write_manifest(old.model_copy(update={"schema_version": SCHEMA_VERSION}))
+        if old.migrated:  # an older layout: rewritten in this one
+            rd.write_manifest(old)
         wanted = set(new.episode_ids)
         self._resumed = [r for r in recorded if r.episode_id in wanted]
         return {r.episode_id for r in self._resumed}
@@ -243,7 +222,7 @@ class Runner:
         if self.stop_reason is not None:
             summary["stop_reason"] = self.stop_reason
         if self.run_dir is not None:
-            self.run_dir.write_summary(summary)
+            self.run_dir.write_summary(RunSummary.model_validate(summary))
         return summary
 
     def _open_dir(self) -> None:
@@ -329,8 +308,7 @@ class Runner:
             return
         manifest = rd.read_manifest()
         if manifest is not None:
-            data = {**manifest.model_dump(), "executor": self.executor_stats}
-            rd.write_manifest(RunManifest.model_validate(data))
+            rd.write_manifest(manifest.model_copy(update={"executor": self.executor_stats}))
 
 
 def run(cfg: RunConfig, out_dir: Path | None = None, **kwargs: Any) -> RunResult:

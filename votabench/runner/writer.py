@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from votabench.io import atomic_write_bytes, atomic_write_text
-from votabench.records import EpisodeRecord, RunManifest, encode_record
+from votabench.records import EpisodeRecord, RunManifest, RunSummary, encode_record
 from votabench.runner.config import RunError
 
 MANIFEST = "manifest.json"
@@ -79,12 +79,13 @@ class RunDir:
         return self.path / SUMMARY
 
     def read_manifest(self) -> RunManifest | None:
+        """The manifest, through the one reader (an older layout migrated)."""
+        from votabench.rundir import RunDirError, read_manifest
+
         try:
-            return RunManifest.model_validate_json(self.manifest_path.read_text())
-        except FileNotFoundError:
-            return None
-        except ValueError as e:
-            raise RunError(f"{self.manifest_path} is not a valid run manifest: {e}") from None
+            return read_manifest(self.path)
+        except RunDirError as e:
+            raise RunError(str(e)) from None
 
     def write_manifest(self, manifest: RunManifest) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
@@ -130,8 +131,8 @@ class RunDir:
             self._fh.close()
             self._fh = None
 
-    def write_summary(self, summary: dict[str, Any]) -> None:
-        text = json.dumps(summary, indent=2) + "\n"
+    def write_summary(self, summary: RunSummary) -> None:
+        text = summary.to_json()
         with contextlib.suppress(OSError):
             if self.summary_path.read_text(encoding="utf-8") == text:
                 return  # unchanged (a finished run resumed): nothing to write, even in a read-only folder
