@@ -466,14 +466,15 @@ def differences(
     old: Mapping[str, Any], new: Mapping[str, Any], free: Collection[str] = (), prefix: str = ""
 ) -> list[str]:
     """``name (was X, now Y)`` for each entry of the JSON mappings ``old`` and ``new`` that differs, but
-    those named in ``free``; nested mappings are compared entry by entry (``policy_args.model``)."""
+    those named in ``free``; nested mappings are compared entry by entry, named by their path
+    (``policy_args.model``; ``free`` may name such a path)."""
     out: list[str] = []
     for key in [*old, *(k for k in new if k not in old)]:
         a, b = old.get(key), new.get(key)
-        if key in free or a == b:
+        if f"{prefix}{key}" in free or a == b:
             continue
         if isinstance(a, Mapping) and isinstance(b, Mapping):
-            out += differences(a, b, (), f"{prefix}{key}.")
+            out += differences(a, b, free, f"{prefix}{key}.")
         else:
             out.append(f"{prefix}{key} (was {_shown(a)}, now {_shown(b)})")
     return out

@@ -194,6 +194,19 @@ def option_names(cls: type) -> tuple[str, ...]:
 
 
 @dataclass(frozen=True)
+class TrainRun:
+    """The training stage's spec as its run file records it (``votabench_train.json``, a
+    :class:`votabench_d2po.rundir.TrainManifest`): what makes two trainings the same run. ``options`` are
+    votabench's options as given (not the whole ``TrainingArguments``); a resume compares them but for
+    those that do not change what is computed (:data:`votabench_d2po.rundir.FREE_OPTIONS`)."""
+
+    method: str  # sft, dpo or d2po
+    base_model: str  # resolved path of the base checkpoint
+    data: str  # resolved path of the data directory or file
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class Preset:
     name: str
     kind: str  # "sft" | "dpo": the config class

@@ -1,12 +1,14 @@
 """A training run's output directory: what it holds, whether a command may write there, what resumes.
 
-``OUT/votabench_train.json`` is written when a run starts (``status: running``) and again when it stops
-(``interrupted`` or ``finished``). It defines the run: method, base model, data and every option that
-changes what is computed. So:
+``OUT/votabench_train.json`` (a :class:`TrainManifest`, the training stage's manifest) is written when a
+run starts (``status: running``) and again when it stops (``interrupted`` or ``finished``). It defines the
+run (a :class:`~votabench_d2po.options.TrainRun`): method, base model, data and every option that changes
+what is computed. So:
 
 * a new run refuses an ``--out`` that holds a run (finished or not) unless ``overwrite``, which first
   removes that run's outputs (checkpoints, metrics, final model);
-* ``--resume`` refuses options that differ from the recorded ones, naming them, as ``eval`` does;
+* ``--resume`` refuses options that differ from the recorded ones, naming them, with the check ``eval``
+  and ``collect`` use (:func:`votabench.records.check_resume`);
 * ``--resume last`` takes the newest *complete* checkpoint. Checkpoints are written into a staging folder
   and renamed into place when complete (:meth:`votabench_d2po.trainers._Base._save_checkpoint`), and one
   without ``trainer_state.json`` is never taken;
@@ -20,12 +22,14 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from dataclasses import asdict, is_dataclass
+from dataclasses import asdict, is_dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from votabench.io import atomic_write_text
-from votabench_d2po.options import ConfigError
+from votabench.records import Manifest, check_resume, git_commit, package_versions
+from votabench.rundir import RunDirError, manifest_from, read_manifest_file
+from votabench_d2po.options import ConfigError, TrainRun
 
 if TYPE_CHECKING:
     from votabench_d2po.config import TrainConfig
@@ -36,10 +40,13 @@ STAGING_DIR = ".checkpoint-staging"
 TRAINER_STATE = "trainer_state.json"
 _CHECKPOINT = re.compile(r"^checkpoint-(\d+)$")
 # Options that do not change what a run computes; a resumed run may set them differently.
+# (A set here, not metadata on the option fields: HfArgumentParser passes every metadata entry to argparse.)
 FREE_OPTIONS = frozenset(
-    {"show_progress", "logging_steps", "save_steps", "save_total_limit", "num_workers", "report_to",
-     "strict_data", "ref_cache_dir", "ref_batch_size", "gradient_checkpointing"}
+    f"options.{name}"
+    for name in ("show_progress", "logging_steps", "save_steps", "save_total_limit", "num_workers",
+                 "report_to", "strict_data", "ref_cache_dir", "ref_batch_size", "gradient_checkpointing")
 )  # fmt: skip
+_ML_PACKAGES = ("torch", "transformers", "accelerate", "peft")
 # What a run writes into OUT (``--overwrite`` removes these, and nothing else).
 _OUTPUT_FILES = (
     RUN_FILE, METRICS_FILE, "votabench.json", "config.json", "generation_config.json", "training_args.bin",
@@ -59,33 +66,42 @@ class Interrupted(ConfigError):
     """Training was stopped (SIGINT/SIGTERM) before it could save anything to resume from."""
 
 
+class TrainManifest(Manifest[TrainRun]):
+    """``votabench_train.json``: the run's :class:`TrainRun`, its status, and what it reported when it
+    stopped (step, data report, ...; kept as they are)."""
+
+    stage: Literal["train"] = "train"
+    status: Literal["running", "interrupted", "finished"] | None = None
+
+
 def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=str))
 
 
+def _resolved(path: str | Path) -> str:
+    return str(Path(path).expanduser().resolve())
+
+
 def definition(method: str, model: str | Path, data: str | Path, cfg: TrainConfig) -> dict[str, Any]:
-    """What makes two runs the same run (compared on ``--resume``)."""
-    return {
-        "method": method,
-        "base_model": str(Path(model).expanduser().resolve()),
-        "data": str(Path(data).expanduser().resolve()),
-        # votabench's options only (not the whole TrainingArguments); FREE_OPTIONS are recorded, not compared
-        "config": _jsonable({k: asdict(v) if is_dataclass(v) else v for k, v in cfg.options().items()}),
-    }
+    """The run's manifest as JSON (what makes two runs the same run, compared on ``--resume``, and where
+    it ran); the run file adds its status."""
+    # votabench's options only (not the whole TrainingArguments); FREE_OPTIONS are recorded, not compared
+    options = _jsonable({k: asdict(v) if is_dataclass(v) else v for k, v in cfg.options().items()})
+    run = TrainRun(method=method, base_model=_resolved(model), data=_resolved(data), options=options)
+    manifest = TrainManifest(config=run, packages=package_versions(_ML_PACKAGES), git_commit=git_commit())
+    return manifest.model_dump(mode="json")
 
 
-def read_run_file(out: Path) -> dict[str, Any] | None:
-    try:
-        info = json.loads((out / RUN_FILE).read_text())
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError):
-        return {}  # unreadable: a run was here, its definition is lost
-    return info if isinstance(info, dict) else {}
+def read_run_file(out: Path) -> TrainManifest | None:
+    """The run file through the one reader (an older layout migrated); None when there is none. An
+    unreadable one raises :class:`votabench.rundir.RunDirError` (a run was here, its definition is lost)."""
+    return read_manifest_file(out / RUN_FILE, TrainManifest)
 
 
 def write_run_file(out: Path, info: dict[str, Any]) -> None:
-    atomic_write_text(out / RUN_FILE, json.dumps(_jsonable(info), indent=2) + "\n")
+    """Write ``info`` (:func:`definition`'s manifest with the status and report) as the run file."""
+    manifest = manifest_from(_jsonable(info), TrainManifest)
+    atomic_write_text(out / RUN_FILE, manifest.model_dump_json(indent=2) + "\n")
 
 
 def checkpoints(out: Path) -> list[tuple[int, Path]]:
@@ -114,19 +130,15 @@ def checkpoint_step(checkpoint: Path) -> int:
     return int(json.loads((checkpoint / TRAINER_STATE).read_text()).get("global_step", 0))
 
 
-def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    diff = []
-    if "method" in old and old["method"] != new["method"]:
-        diff.append(f"method (was {old['method']!r}, now {new['method']!r})")
-    for key in ("base_model", "data"):  # older run files hold the paths as typed
-        if key in old and str(Path(str(old[key])).expanduser().resolve()) != new[key]:
-            diff.append(f"{key} (was {old[key]!r}, now {new[key]!r})")
-    old_cfg, new_cfg = old.get("config") or {}, new["config"]
-    for key in sorted(set(old_cfg) | set(new_cfg)):
-        if key in FREE_OPTIONS or old_cfg.get(key) == new_cfg.get(key):
-            continue
-        diff.append(f"{key} (was {old_cfg.get(key)!r}, now {new_cfg.get(key)!r})")
-    return diff
+def _recorded(data: Any) -> TrainManifest | None:
+    """A run file's or a checkpoint's record of the run (paths as typed in older ones resolved); None when
+    it is not one."""
+    try:
+        m = manifest_from(data, TrainManifest)
+    except ValueError:
+        return None
+    run = replace(m.config, base_model=_resolved(m.config.base_model), data=_resolved(m.config.data))
+    return m.model_copy(update={"config": run})
 
 
 def prepare(
@@ -141,14 +153,18 @@ def prepare(
         raise ConfigError(f"--out {out} is a file; give a directory for the run")
     if resume and overwrite:
         raise ConfigError("--resume continues the run in --out and --overwrite replaces it; give one of them")
-    info = read_run_file(out)
+    try:
+        info = read_run_file(out)
+        lost = False
+    except RunDirError:
+        info, lost = None, True  # a run was here, its definition is lost
     found = checkpoints(out)
-    has_run = info is not None or bool(found) or (out / METRICS_FILE).exists()
+    has_run = info is not None or lost or bool(found) or (out / METRICS_FILE).exists()
     if not resume:
         if has_run and not overwrite:
-            if info and info.get("status", "finished") == "finished":
+            if info is not None and info.status in (None, "finished"):
                 raise ConfigError(
-                    f"{out} holds a finished {info.get('method', 'training')} run; pass --overwrite to "
+                    f"{out} holds a finished {info.config.method} run; pass --overwrite to "
                     "replace it, or choose another --out"
                 )
             if last_complete(out) is None:
@@ -174,19 +190,16 @@ def prepare(
             raise ConfigError(f"--resume {resume}: no such checkpoint directory")
         if not is_complete(checkpoint):
             raise ConfigError(f"--resume {resume}: not a complete checkpoint (it has no {TRAINER_STATE})")
-    recorded = info if info else None
+    recorded = _recorded(info.model_dump(mode="json")) if info is not None else None
     if recorded is None:  # the run file is gone: the checkpoint's own record, if it has one
         from votabench_d2po.meta import read_checkpoint_meta
 
-        recorded = read_checkpoint_meta(checkpoint).get("run")
-    if recorded:
-        diff = _differences(recorded, run)
-        if diff:
-            verb = "differs" if len(diff) == 1 else "differ"
-            raise ConfigError(
-                f"cannot resume {out}: {', '.join(diff)} {verb} from the recorded run; resume with the "
-                "recorded options, or pass --overwrite to start over"
-            )
+        recorded = _recorded(read_checkpoint_meta(checkpoint).get("run"))
+    if recorded is not None:
+        check_resume(
+            recorded, manifest_from(run, TrainManifest), out, error=ConfigError, free=FREE_OPTIONS,
+            hint="resume with the recorded options, or pass --overwrite to start over",
+        )  # fmt: skip
     if write:
         step = checkpoint_step(checkpoint)
         trim_metrics(out / METRICS_FILE, step)

@@ -136,6 +136,11 @@ class CollectConfig(SearchConfig):
     )
     executor: str = same_as(ExecutorOptions, "executor")
 
+    @classmethod
+    def of(cls, search: SearchConfig, **parts: Any) -> CollectConfig:
+        """The collection that runs ``search`` with ``parts`` (policy, judge, split, ...)."""
+        return cls(**{f.name: getattr(search, f.name) for f in fields(SearchConfig)}, **parts)
+
     def search(self) -> SearchConfig:
         """The tree search's own options."""
         return SearchConfig(**{f.name: getattr(self, f.name) for f in fields(SearchConfig)})

@@ -24,14 +24,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from votabench import __version__
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.policies.base import is_privileged, views
+from votabench.records import git_commit, package_versions
 from votabench.workers import die_with_parent, soft_interrupts
-from votabench_treesearch.config import SearchConfig
+from votabench_treesearch.config import CollectConfig, SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows
-from votabench_treesearch.store import CollectError, CollectStore
+from votabench_treesearch.store import CollectError, CollectManifest, CollectStore
 from votabench_treesearch.tree import SearchResult, search_episode
 
 
@@ -353,22 +353,15 @@ class TreeSearchCollector:
         self.workers = workers
         self._stop_asked = False
 
-    def manifest(self, split: str) -> dict[str, Any]:
+    def manifest(self, split: str) -> CollectManifest:
         s = self.spec
-        return {
-            "split": split,
-            "policy": s.policy,
-            "policy_args": _public_args(s.policy_args),
-            "judge": s.judge,
-            "judge_args": _public_args(s.judge_args),
-            "backend": s.backend,
-            "backend_args": _public_args(s.backend_args),
-            "config": self.config.to_dict(),
-            "votabench_version": __version__,
-            "workers": self.workers,
-            "episode_batch": self.episode_batch,
-            "executor": self.executor,
-        }
+        config = CollectConfig.of(
+            self.config, split=split, policy=s.policy, policy_args=_public_args(s.policy_args),
+            judge=s.judge, judge_args=_public_args(s.judge_args), backend=s.backend,
+            backend_args=_public_args(s.backend_args), workers=self.workers,
+            episode_batch=self.episode_batch, executor=self.executor,
+        )  # fmt: skip
+        return CollectManifest(config=config, packages=package_versions(), git_commit=git_commit())
 
     def collect(
         self,

@@ -3,9 +3,9 @@
 Layout (the trainer reads every ``*.jsonl`` at the top, so bookkeeping lives in ``collect/``)::
 
     DIR/sft.jsonl  DIR/action_pairs.jsonl  DIR/state_pairs.jsonl  DIR/images/<episode>/node0003.png
-    DIR/collect/manifest.json   what was asked for (policy, judge, backend, search options, versions)
+    DIR/collect/manifest.json   what was asked for: a CollectManifest (policy, judge, backend, search options)
     DIR/collect/episodes.jsonl  one line per finished episode: status, counts, stats, data-file sizes
-    DIR/collect/summary.json    totals over all finished episodes
+    DIR/collect/summary.json    totals over all finished episodes (a CollectSummary)
 
 Only the parent process writes. An episode's rows are appended and flushed, then its log line; the
 line records the data files' sizes after it. A resumed collection truncates the data files to the
@@ -21,31 +21,73 @@ import contextlib
 import json
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from votabench_d2po.format import PAIR_FILES, SFT_FILE, DataWriter
 
+from pydantic import BaseModel, ConfigDict, Field
+
 from votabench.errors import VotabenchError
 from votabench.io import atomic_write_bytes, atomic_write_text
-from votabench.records import json_safe
+from votabench.records import Manifest, check_resume, json_safe
 from votabench.redact import scrub
+from votabench.rundir import RunDirError, read_manifest_file
 from votabench.rundir_lock import dir_lock
 from votabench.runner import read_records
+from votabench_treesearch.config import CollectConfig
 from votabench_treesearch.extract import EpisodeRows, episode_key
 
 DATA_FILES = (SFT_FILE, PAIR_FILES["action"], PAIR_FILES["state"])
 META_DIR = "collect"
-SCHEMA = "votabench.collect/1"
-# Manifest fields that must match for a resumed collection to continue the same data.
-_RESUME_KEYS = ("split", "policy", "policy_args", "judge", "judge_args", "backend", "backend_args", "config")
+MANIFEST = "manifest.json"
+SUMMARY = "summary.json"
 
 
 class CollectError(VotabenchError):
     """A collection directory that cannot be written or resumed; the message says what to do."""
 
 
+class CollectManifest(Manifest[CollectConfig]):
+    """``collect/manifest.json``: the collection's :class:`CollectConfig` (options without secrets)."""
+
+    stage: Literal["collect"] = "collect"
+
+
+class CollectSummary(BaseModel):
+    """``collect/summary.json``: totals over the collection's finished episodes (of this selection)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    n_episodes: int = 0
+    n_success: int = 0
+    success_rate: float = 0.0
+    status: dict[str, int] = Field(default_factory=dict, description="episodes per status")
+    by_type: dict[str, dict[str, int]] = Field(default_factory=dict, description="n and success per task type")
+    n_sft: int = 0
+    n_action_pairs: int = 0
+    n_state_pairs: int = 0
+    action_pairs_per_episode: float = Field(default=0.0, description="per solved episode")
+    state_pairs_per_episode: float = Field(default=0.0, description="per solved episode")
+    mean_path_length: float = Field(default=0.0, description="of the solved episodes' paths")
+    nodes: int = 0
+    nodes_per_episode: float = 0.0
+    candidates: int = 0
+    judge_calls: int = 0
+    time_s: dict[str, float] = Field(default_factory=dict, description="search, env, policy, judge, other")
+    nodes_per_search_second: float = 0.0
+    wall_s: float | None = None
+    errors: list[dict[str, Any]] = Field(default_factory=list, description="episode_id and error")
+    workers: int | None = None
+    interrupted: bool = False
+
+
+def read_collect_manifest(out: str | Path) -> CollectManifest | None:
+    """A collection's manifest through the one reader (an older layout migrated); None when it has none."""
+    return read_manifest_file(Path(out) / META_DIR / MANIFEST, CollectManifest)
+
+
 class CollectStore:
-    def __init__(self, out: str | Path, manifest: dict[str, Any], resume: bool = False) -> None:
+    def __init__(self, out: str | Path, manifest: CollectManifest, resume: bool = False) -> None:
         self.dir = Path(out)
         self.meta = self.dir / META_DIR
         self.log_path = self.meta / "episodes.jsonl"
@@ -57,7 +99,7 @@ class CollectStore:
             self._lock.close()
             raise
 
-    def _open(self, manifest: dict[str, Any], resume: bool) -> None:
+    def _open(self, manifest: CollectManifest, resume: bool) -> None:
         existing = self.log_path.exists() or any((self.dir / f).exists() for f in DATA_FILES)
         if existing and not resume:
             raise CollectError(
@@ -66,37 +108,28 @@ class CollectStore:
         self.meta.mkdir(parents=True, exist_ok=True)
         self.records: list[dict[str, Any]] = []
         if existing:
-            self._check_manifest(manifest)
+            old = self._check_manifest(manifest)
+            if old is not None:  # the same collection, continued: it began when it was first started
+                manifest = manifest.model_copy(update={"created_at": old.created_at})
             self.records = self._read_log()
             self._truncate_to_log()
             self._drop_orphan_images()
-        (self.meta / "manifest.json").write_text(json.dumps({"schema": SCHEMA, **manifest}, indent=2) + "\n")
+        atomic_write_text(self.meta / MANIFEST, manifest.model_dump_json(indent=2) + "\n")
         self.writer = DataWriter(self.dir)
         self._log = open(self.log_path, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
 
     # ------------------------------------------------------------------------------------------ resume
-    def _check_manifest(self, manifest: dict[str, Any]) -> None:
-        p = self.meta / "manifest.json"
+    def _check_manifest(self, manifest: CollectManifest) -> CollectManifest | None:
+        """The recorded manifest, refused when ``manifest`` changes what it records; None when there is
+        no usable one (nothing to compare: the log still decides what is done)."""
         try:
-            old = json.loads(p.read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
-            return  # no usable manifest: nothing to compare, the log still decides what is done
-        diff = []
-        for k in _RESUME_KEYS:
-            a, b = old.get(k), manifest.get(k)
-            if k not in old or a == b:
-                continue
-            if isinstance(a, dict) and isinstance(b, dict):  # name the options that changed, not the dicts
-                diff += [f"{k}.{s}: was {a.get(s)!r}, now {b.get(s)!r}" for s in sorted(set(a) | set(b))
-                         if a.get(s) != b.get(s)]  # fmt: skip
-            else:
-                diff.append(f"{k}: was {a!r}, now {b!r}")
-        if diff:
-            detail = "; ".join(diff)
-            raise CollectError(
-                f"cannot resume {self.dir}: the collection was started with other settings ({detail}). "
-                "Use the same options, or a new --out."
-            )
+            old = read_collect_manifest(self.dir)
+        except RunDirError:
+            return None
+        if old is not None:
+            hint = "use the same options, or a new --out"
+            check_resume(old, manifest, self.dir, error=CollectError, hint=hint)
+        return old
 
     def _read_log(self) -> list[dict[str, Any]]:
         # eval's reader and repair policy: only an unterminated last line is a torn write (cut off);
@@ -155,8 +188,10 @@ class CollectStore:
         return record
 
     def write_summary(self, summary: dict[str, Any]) -> Path:
-        p = self.meta / "summary.json"
-        atomic_write_text(p, json.dumps(summary, indent=2) + "\n")
+        """Write ``summary`` (checked as a :class:`CollectSummary`) as ``collect/summary.json``."""
+        p = self.meta / SUMMARY
+        typed = CollectSummary.model_validate(summary)
+        atomic_write_text(p, json.dumps(typed.model_dump(mode="json", exclude_unset=True), indent=2) + "\n")
         return p
 
     def close(self) -> None:

@@ -163,7 +163,7 @@ def test_split_is_case_insensitive(tmp_path, capsys):
     out = tmp_path / "run"
     code = run_app(app, ["eval", "-p", "expert", "--split", "Seen", "--limit", "1", "--out", str(out)])
     assert code == 0, capsys.readouterr().err
-    assert json.loads((out / "manifest.json").read_text())["split"] == "seen"
+    assert json.loads((out / "manifest.json").read_text())["config"]["split"] == "seen"
 
 
 # ------------------------------------------------------------------------------- real subprocesses

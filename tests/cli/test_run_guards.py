@@ -168,9 +168,9 @@ def test_resume_refuses_changed_timeouts(tmp_path, capsys):
     base = ["-p", "expert", "--limit", "3", "--out", str(out)]
     assert _eval(*base, "--episode-timeout", "60") == 0
     assert _eval(*base, "--resume", "--episode-timeout", "5") == 2
-    assert "episode_timeout (recorded 60.0, now 5.0)" in capsys.readouterr().err
+    assert "episode_timeout (was 60.0, now 5.0)" in capsys.readouterr().err
     assert _eval(*base, "--resume", "--episode-timeout", "60", "--step-timeout", "9") == 2
-    assert "step_timeout (recorded 300.0, now 9.0)" in capsys.readouterr().err
+    assert "step_timeout (was 300.0, now 9.0)" in capsys.readouterr().err
     assert _eval(*base, "--resume", "--episode-timeout", "60") == 0
 
 

@@ -86,7 +86,7 @@ def test_runs_must_share_their_settings(replay_run: Path, tmp_path: Path) -> Non
     other = tmp_path / "other"
     shutil.copytree(replay_run, other)
     manifest = json.loads((other / "manifest.json").read_text())
-    manifest.update(split="unseen", seed=7)
+    manifest["config"].update(split="unseen", seed=7)
     (other / "manifest.json").write_text(json.dumps(manifest))
     with pytest.raises(SubmissionError, match=r"seed = 7, but .* has 0; one row, one setting"):
         build_submission([replay_run, other], name="mixed")
@@ -131,7 +131,7 @@ def test_submit_publishes_an_allow_list_of_options(replay_run: Path, tmp_path: P
     run = tmp_path / "run"
     shutil.copytree(replay_run, run)
     manifest = json.loads((run / "manifest.json").read_text())
-    manifest["policy_args"] = SECRET_ARGS
+    manifest["config"]["policy_args"] = SECRET_ARGS
     (run / "manifest.json").write_text(json.dumps(manifest))
     out = tmp_path / "sub.json"
     res = CliRunner().invoke(app, ["submit", str(run), "--name", "secretive", "--out", str(out)])

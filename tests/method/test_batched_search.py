@@ -48,7 +48,7 @@ def test_batched_search_gives_the_same_data_in_fewer_calls(tmp_path: Path, monke
     assert max(policy.calls) > 8 and len(policy.calls) < s2["nodes"] / 4
     assert sum(policy.calls) >= s2["nodes"]
     manifest = json.loads((tmp_path / "bat" / "collect" / "manifest.json").read_text())
-    assert manifest["episode_batch"] == 8
+    assert manifest["config"]["episode_batch"] == 8
 
 
 def test_batched_search_resumes_and_records_a_failing_episode(tmp_path: Path, monkeypatch) -> None:

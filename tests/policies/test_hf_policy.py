@@ -52,7 +52,7 @@ def test_five_episode_eval_with_images_end_to_end_batched(
     assert result.exit_code == 0, result.output
     records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert len(records) == 5
-    manifest = json.loads((out / "manifest.json").read_text())
+    manifest = json.loads((out / "manifest.json").read_text())["config"]
     assert manifest["policy"] == "hf" and manifest["observation"] == "image"
     by_reason = {}
     for r in records:

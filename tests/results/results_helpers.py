@@ -35,8 +35,9 @@ def _pl(total: float, n: int) -> float | None:
 
 def assert_frames_match_summary(run_dir: Path) -> None:
     """``groupby`` on ``results.episodes``/``results.steps`` gives the numbers of ``summary.json``."""
-    summary = read_summary(run_dir)
-    assert summary is not None, f"{run_dir} has no summary.json"
+    written = read_summary(run_dir)
+    assert written is not None, f"{run_dir} has no summary.json"
+    summary = written.model_dump()
     eps, st = episodes(run_dir), steps(run_dir)
     _, _, problems = read_run(run_dir)
     assert summary["n_duplicate_records"] == sum(p.kind == "duplicate" for p in problems)

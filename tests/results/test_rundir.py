@@ -37,7 +37,7 @@ def write(path, rows, tail=""):
 def test_a_clean_run_reads_whole(run):
     manifest, records, problems = read_run(run)
     assert manifest.policy == "replay" and len(records) == 6 and problems == []
-    assert metrics.summarize(records)["n_success"] == read_summary(run)["n_success"]
+    assert metrics.summarize(records)["n_success"] == read_summary(run).n_success
 
 
 def test_a_torn_last_line_is_skipped_and_listed_never_fatal(copy):

@@ -87,7 +87,7 @@ def test_user_policy_class_and_forwarded_options(tmp_path):
         "--no-progress",
     )
     assert p.returncode == 0, p.stderr
-    manifest = json.loads((out / "manifest.json").read_text())
+    manifest = json.loads((out / "manifest.json").read_text())["config"]
     assert manifest["policy"] == "userpolicies:FindFirstObject"
     # The layout seed (0 when omitted) goes to every policy that takes one; **options takes anything.
     assert manifest["policy_args"] == {"model": "m1", "temperature": 0.5, "depth": 3, "seed": 0}

@@ -127,7 +127,7 @@ def test_an_existing_run_needs_resume_and_the_same_settings(tmp_path):
 
 def test_record_schemas_export():
     schemas = json_schemas()
-    assert set(schemas) == {"RunManifest", "EpisodeRecord", "StepRecord"}
+    assert set(schemas) == {"RunManifest", "EpisodeRecord", "StepRecord", "RunSummary"}
     assert "episode_id" in schemas["EpisodeRecord"]["properties"]
 
 
@@ -150,6 +150,7 @@ def test_export_json_schemas(tmp_path):
     assert sorted(p.name for p in paths) == [
         "EpisodeRecord.schema.json",
         "RunManifest.schema.json",
+        "RunSummary.schema.json",
         "StepRecord.schema.json",
     ]
     assert json.loads((tmp_path / "EpisodeRecord.schema.json").read_text())["title"] == "EpisodeRecord"

@@ -10,7 +10,7 @@ from votabench.cli.main import app
 
 
 def _manifest(out):
-    return json.loads((out / "manifest.json").read_text())
+    return json.loads((out / "manifest.json").read_text())["config"]
 
 
 def test_omitted_seed_is_recorded_as_seed_zero(tmp_path):

@@ -20,7 +20,8 @@ def test_train_d2po_command_runs_and_reports(tiny_text, text_data, tmp_path):
     assert res.exit_code == 0, res.output
     assert "kept 12 action, 6 state" in res.output and "saved" in res.output
     run = json.loads((out / "votabench_train.json").read_text())
-    assert run["config"]["lam"] == 0.5 and run["config"]["beta"] == 0.2 and run["config"]["max_steps"] == 2
+    options = run["config"]["options"]
+    assert options["lam"] == 0.5 and options["beta"] == 0.2 and options["max_steps"] == 2
     assert (out / "checkpoint-2").is_dir() and (out / "model.safetensors").is_file()
     # resume from the newest checkpoint: nothing left to do at max_steps 2, but it loads and finishes
     res = CliRunner().invoke(app, [*args, "--resume", "last"])

@@ -68,7 +68,7 @@ def test_the_checkpoint_records_its_prompt_mode_and_eval_uses_it(tiny_text, tmp_
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     assert "Loading weights" not in res.output
-    manifest = json.loads((run / "manifest.json").read_text())
+    manifest = json.loads((run / "manifest.json").read_text())["config"]
     assert manifest["policy_args"]["prompt_mode"] == "sft" and manifest["observation"] == "text"
     step = json.loads((run / "episodes.jsonl").read_text().splitlines()[0])["steps"][0]["policy_meta"]
     assert step["prompt_mode"] == "sft"

@@ -39,7 +39,7 @@ def test_dpo_learns_from_ln2_and_the_checkpoint_loads_by_path(tiny_text, text_da
     tok = AutoTokenizer.from_pretrained(res.out_dir)
     assert tok.chat_template and model.config.model_type == "qwen2"
     run = json.loads((res.out_dir / "votabench_train.json").read_text())
-    assert run["method"] == "dpo" and run["data_report"]["kept"] == {"action": 12}
+    assert run["config"]["method"] == "dpo" and run["data_report"]["kept"] == {"action": 12}
     assert (res.out_dir / "metrics.jsonl").read_text().count("\n") >= 6
 
 

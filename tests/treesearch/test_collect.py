@@ -186,7 +186,7 @@ def test_episode_and_type_selection(tmp_path: Path) -> None:
     run_collect(out, "--split", "seen", "--episodes", f"{heat[0].id},{heat[1].id}", "--episode", heat[2].id)
     recs = records(out)
     assert [r["episode_id"] for r in recs] == [e.id for e in heat]
-    assert json.loads((out / "collect" / "manifest.json").read_text())["split"] == "seen"
+    assert json.loads((out / "collect" / "manifest.json").read_text())["config"]["split"] == "seen"
     out2 = tmp_path / "out2"
     run_collect(out2, "--split", "seen", "--types", "cool,Heat & Place", limit=6)
     assert {r["task_type"] for r in records(out2)} <= {

@@ -77,7 +77,7 @@ def test_rerun_without_resume_refuses_and_changed_options_refuse(collection: Pat
     r = subprocess.run(
         collect_cmd(out, "--resume", "--tau", "3"), capture_output=True, text=True, timeout=120
     )
-    assert r.returncode != 0 and "cannot resume" in r.stderr and "config" in r.stderr
+    assert r.returncode != 0 and "cannot resume" in r.stderr and "tau (was 3.75, now 3.0)" in r.stderr
 
 
 def test_two_workers_write_the_same_rows(collection: Path, tmp_path: Path) -> None:

@@ -189,8 +189,10 @@ def _split_result(
 
 
 def _read_summary(run_dir: Path) -> dict[str, Any]:
+    """What ``summary.json`` says ({} without one): only the fields it holds."""
     try:
-        return rundir.read_summary(run_dir) or {}
+        summary = rundir.read_summary(run_dir)
+        return summary.model_dump(exclude_unset=True) if summary is not None else {}
     except rundir.RunDirError as e:
         raise SubmissionError(str(e)) from None
 

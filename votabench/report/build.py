@@ -65,7 +65,7 @@ def build_report(
 
     plot_paths: list[Path] = []
     if plots and run.records:
-        name = run.manifest.get("policy", run.path.name)
+        name = run.setting("policy", run.path.name)
         plot_paths.append(plot_sr_pl(summary, out / "sr_pl.png", title=f"{name}: SR and PL per task type"))
         plot_paths.append(
             plot_step_outcomes(run.records, out / "step_outcomes.png", title=f"{name}: step outcomes")
@@ -104,7 +104,7 @@ def build_report(
     md_path.write_text(md)
     (out / "analysis.json").write_text(json.dumps({"summary": summary, "analysis": result}, indent=1) + "\n")
     return ReportResult(
-        str(run.manifest.get("policy", run.path.name)),
+        str(run.setting("policy", run.path.name)),
         out,
         md_path,
         plot_paths,
@@ -133,7 +133,7 @@ def build_comparison(
         for d in run_dirs
     ]
     names = _row_names(results, run_dirs)
-    splits = sorted({str(load_run(d).manifest.get("split", "?")) for d in run_dirs})
+    splits = sorted({str(load_run(d).setting("split", "?")) for d in run_dirs})
     lines = [f"# votabench comparison: {len(results)} runs", ""]
     if len(splits) > 1:
         lines += [f"**Warning**: the runs are on different splits ({', '.join(splits)}).", ""]

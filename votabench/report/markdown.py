@@ -108,12 +108,7 @@ def render(
     if run.partial:
         lines += [f"> **Partial run**: {md_escape(partial_note(run))}.", ""]
     meta = [
-        ("policy", m.get("policy")),
-        ("split", m.get("split")),
-        ("backend", m.get("backend")),
-        ("rules", m.get("rules")),
-        ("observation", m.get("observation")),
-        ("seed", m.get("seed")),
+        *((k, run.setting(k)) for k in ("policy", "split", "backend", "rules", "observation", "seed")),
         ("created", m.get("created_at")),
         ("git commit", m.get("git_commit")),
     ]
@@ -121,7 +116,7 @@ def render(
     lines += [
         "## Results",
         "",
-        metrics.markdown_table([(str(m.get("policy", "run")), summary)]),
+        metrics.markdown_table([(str(run.setting("policy", "run")), summary)]),
         wilson_markdown(summary),
         metrics.counts_line(summary) + ".",
         "",

@@ -23,6 +23,10 @@ class Run:
     bad_lines: list[int] = field(default_factory=list)  # 1-based numbers of lines that are not records
     outside: list[str] = field(default_factory=list)  # recorded ids that are not in the run's selection
 
+    def setting(self, name: str, default: Any = None) -> Any:
+        """A setting of the run as its manifest records it (in ``config``), else ``default``."""
+        return settings_of(self.manifest).get(name, default)
+
     @property
     def n_selected(self) -> int | None:
         """How many episodes the run set out to do (None when the manifest does not say)."""
@@ -34,6 +38,12 @@ class Run:
         """The run recorded fewer episodes than it selected (interrupted, or still running)."""
         n = self.n_selected
         return n is not None and len(self.records) < n
+
+
+def settings_of(manifest: dict[str, Any]) -> dict[str, Any]:
+    """The run's settings in a manifest as :func:`votabench.rundir.read_manifest_data` gives it."""
+    config = manifest.get("config")
+    return config if isinstance(config, dict) else {}
 
 
 def load_run(run_dir: Path) -> Run:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 from votabench import metrics
 from votabench.errors import VotabenchError
 from votabench.records import EpisodeRecord
+from votabench.report.run import settings_of
 
 if TYPE_CHECKING:
     from PIL.Image import Image
@@ -28,8 +29,9 @@ def replay_frames(
     from votabench.replay import output_of, replay
     from votabench.world.render import draw_view, render_observation, view_of
 
-    episode = get_episode(record.episode_id, record.split or manifest.get("split"))
-    backend = SymbolicBackend(rules=manifest.get("rules", "reference"), observation="none")
+    settings = settings_of(manifest)
+    episode = get_episode(record.episode_id, record.split or settings.get("split"))
+    backend = SymbolicBackend(rules=settings.get("rules", "reference"), observation="none")
     frames: list[Frame] = []
 
     def captions(step: Any) -> tuple[str, str]:
