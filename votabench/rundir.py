@@ -174,7 +174,13 @@ def _train_v0(d: dict[str, Any]) -> dict[str, Any]:
     ``config``, the run's status and report beside them."""
     config = {**{k: d[k] for k in _TRAIN_TOP if k in d}, "options": d.get("config") or {}}
     rest = {k: v for k, v in d.items() if k not in (*_TRAIN_TOP, "config")}
-    return {"created_at": None, **rest, "schema_version": MANIFEST_VERSION, "stage": "train", "config": config}
+    return {
+        "created_at": None,
+        **rest,
+        "schema_version": MANIFEST_VERSION,
+        "stage": "train",
+        "config": config,
+    }
 
 
 _LEGACY: dict[Stage, Callable[[dict[str, Any]], dict[str, Any]]] = {

@@ -79,7 +79,7 @@ class RunConfig:
     policy: str = option(
         help="A registered policy (see `votabench list`) or module:Class.", cli=Cli(flags=("--policy", "-p"))
     )
-    # The constructor options (``eval`` builds them from --model, --policy-arg, ...; recorded without secrets).
+    # The constructor options (eval builds them from --model, --policy-arg, ...); recorded without secrets.
     policy_args: dict[str, Any] = option(factory=dict, help="Options of the policy's constructor.", cli=None)
     split: str = option("seen", "seen | unseen | train")
     # The selection: the manifest records the selected episode ids (compared on resume) instead.
@@ -88,7 +88,9 @@ class RunConfig:
         'Task types to keep, comma-separated or repeated: heat,cool, "Heat & Place" or an ALFRED task type.',
         compared=False,
     )
-    limit: int | None = option(None, "Run only the first N selected episodes.", cli=Cli(min=0), compared=False)
+    limit: int | None = option(
+        None, "Run only the first N selected episodes.", cli=Cli(min=0), compared=False
+    )
     episodes: list[str] | None = option(
         None, "Episode ids, comma-separated or repeated; @FILE reads one id per line.", compared=False
     )

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -39,8 +40,8 @@ def _options(
     strict_data: bool,
     report_to: str | None,
     no_progress: bool,
-) -> dict:
-    opts = {
+) -> dict[str, Any]:
+    opts: dict[str, Any] = {
         "max_steps": max_steps,
         "epochs": epochs,
         "learning_rate": lr,
@@ -68,7 +69,7 @@ def _run(
     data: Path,
     out: Path,
     resume: str | None,
-    opts: dict,
+    opts: dict[str, Any],
     overwrite: bool = False,
     allow_download: bool = False,
 ) -> None:
@@ -142,7 +143,7 @@ METRIC_ROWS = (
 )
 
 
-def metrics_table(last: dict, history: list[dict]):
+def metrics_table(last: dict[str, Any], history: list[dict[str, Any]]) -> Any:
     """The last logged step's metrics, overall and per kind (action / state)."""
     from rich.table import Table
 
@@ -174,7 +175,7 @@ def register(app: typer.Typer) -> None:
         "out": typer.Option(..., "--out", help="Output directory: checkpoints, metrics.jsonl, final model."),
     }
 
-    def make(method: str):
+    def make(method: str) -> Callable[..., None]:
         defaults = PRESETS[method].defaults()
         doc = (
             f"{PRESETS[method].doc}. Defaults: lr {defaults['learning_rate']:g}, {defaults['epochs']:g} "

@@ -78,6 +78,10 @@ def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=str))
 
 
+def _instance(v: Any) -> bool:
+    return is_dataclass(v) and not isinstance(v, type)
+
+
 def _resolved(path: str | Path) -> str:
     return str(Path(path).expanduser().resolve())
 
@@ -86,7 +90,8 @@ def definition(method: str, model: str | Path, data: str | Path, cfg: TrainConfi
     """The run's manifest as JSON (what makes two runs the same run, compared on ``--resume``, and where
     it ran); the run file adds its status."""
     # votabench's options only (not the whole TrainingArguments); FREE_OPTIONS are recorded, not compared
-    options = _jsonable({k: asdict(v) if is_dataclass(v) else v for k, v in cfg.options().items()})
+    given = cfg.options().items()
+    options = _jsonable({k: asdict(v) if _instance(v) else v for k, v in given})
     run = TrainRun(method=method, base_model=_resolved(model), data=_resolved(data), options=options)
     manifest = TrainManifest(config=run, packages=package_versions(_ML_PACKAGES), git_commit=git_commit())
     return manifest.model_dump(mode="json")

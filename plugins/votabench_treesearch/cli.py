@@ -149,7 +149,7 @@ def collect_cmd(**values: Any) -> None:
 
 def _run_with_progress(
     console: Any, collector: Any, eps: list[Any], out: Path, split: str, resume: bool
-) -> dict:
+) -> dict[str, Any]:
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -178,7 +178,7 @@ def _run_with_progress(
         progress.update(task, total=len(eps), completed=already)
         progress.start()
 
-    def on_episode(rec: dict) -> None:
+    def on_episode(rec: dict[str, Any]) -> None:
         state["n"] += 1
         state["ok"] += rec["status"] == "success"
         state["pairs"] += rec["n_action"] + rec["n_state"]
@@ -187,14 +187,15 @@ def _run_with_progress(
             progress.console.print(f"[red]error[/] {rec['episode_id']}: {rec['error']}")
 
     try:
-        return collector.collect(
+        summary: dict[str, Any] = collector.collect(
             eps, out, split=split, resume=resume, on_episode=on_episode, on_start=on_start
         )
+        return summary
     finally:
         progress.stop()
 
 
-def print_summary(console: Any, s: dict, out: Path, log: Any = None) -> None:
+def print_summary(console: Any, s: dict[str, Any], out: Path, log: Any = None) -> None:
     """The summary table on ``console``; the error count on ``log`` (default: the same console)."""
     from rich.table import Table
 

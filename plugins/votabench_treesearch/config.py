@@ -33,7 +33,9 @@ class SearchConfig:
 
     k: int = option(5, "Candidates sampled per node.")
     temperature: float = option(0.8, "Sampling temperature.")
-    alpha: float = option(0.5, "Weight of the judge's score in r_total.")  # r_total = α·r_proc + (1-α)·5·r_env
+    alpha: float = option(
+        0.5, "Weight of the judge's score in r_total."
+    )  # r_total = α·r_proc + (1-α)·5·r_env
     tau: float = option(3.75, "Expand candidates with r_total >= tau.")
     # The final `done` included: the session's limit.
     max_depth: int = option(MAX_OUTPUTS, "Planner outputs per path, done included.")
@@ -126,7 +128,9 @@ class CollectConfig(SearchConfig):
     # Constructor options, recorded without secrets (the command builds them from --model, --policy-arg, ...).
     policy_args: dict[str, Any] = option(factory=dict, help="Options of the policy's constructor.", cli=None)
     judge_args: dict[str, Any] = option(factory=dict, help="Options of the judge's constructor.", cli=None)
-    backend_args: dict[str, Any] = option(factory=dict, help="Options of the backend's constructor.", cli=None)
+    backend_args: dict[str, Any] = option(
+        factory=dict, help="Options of the backend's constructor.", cli=None
+    )
     workers: int = option(1, "Worker processes (episodes in parallel).", cli=Cli(min=1), compared=False)
     episode_batch: int = option(
         1,

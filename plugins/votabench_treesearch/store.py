@@ -23,9 +23,8 @@ import shutil
 from pathlib import Path
 from typing import Any, Literal
 
-from votabench_d2po.format import PAIR_FILES, SFT_FILE, DataWriter
-
 from pydantic import BaseModel, ConfigDict, Field
+from votabench_d2po.format import PAIR_FILES, SFT_FILE, DataWriter
 
 from votabench.errors import VotabenchError
 from votabench.io import atomic_write_bytes, atomic_write_text
@@ -62,7 +61,9 @@ class CollectSummary(BaseModel):
     n_success: int = 0
     success_rate: float = 0.0
     status: dict[str, int] = Field(default_factory=dict, description="episodes per status")
-    by_type: dict[str, dict[str, int]] = Field(default_factory=dict, description="n and success per task type")
+    by_type: dict[str, dict[str, int]] = Field(
+        default_factory=dict, description="n and success per task type"
+    )
     n_sft: int = 0
     n_action_pairs: int = 0
     n_state_pairs: int = 0

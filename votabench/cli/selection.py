@@ -10,6 +10,7 @@ from pathlib import Path
 
 import typer
 
+
 def split_list(values: list[str] | None) -> list[str] | None:
     """Repeated and comma-separated values as one list (``--types heat,cool --types clean``)."""
     if not values:

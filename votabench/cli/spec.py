@@ -49,7 +49,7 @@ def parameter(f: dataclasses.Field[Any], hint: Any, cli: Cli) -> inspect.Paramet
         info["min"] = cli.min
     if cli.show_default is not None:
         info["show_default"] = cli.show_default
-    annotation = Annotated[kind, typer.Option(*cli.flags, **info)]
+    annotation = Annotated[kind, typer.Option(*cli.flags, **info)]  # type: ignore[valid-type]  # built at runtime
     return inspect.Parameter(
         f.name,
         inspect.Parameter.KEYWORD_ONLY,
@@ -69,9 +69,7 @@ def parameters(spec: type, *, exclude: tuple[str, ...] = ()) -> list[inspect.Par
     return out
 
 
-def command(
-    body: Callable[..., None], *sources: type | list[inspect.Parameter]
-) -> Callable[..., None]:
+def command(body: Callable[..., None], *sources: type | list[inspect.Parameter]) -> Callable[..., None]:
     """A typer command running ``body(**values)``, its options the fields of each spec class (or the
     parameters given) in ``sources``, in order; its help is ``body``'s docstring."""
     params = [p for s in sources for p in (parameters(s) if isinstance(s, type) else s)]
@@ -79,11 +77,12 @@ def command(
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
         raise TypeError(f"options declared twice for {body.__name__}: {', '.join(twice)}")
+
     @functools.wraps(body)
     def cmd(**values: Any) -> None:
         body(**values)
 
     cmd.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
     cmd.__annotations__ = {}
-    del cmd.__wrapped__  # type: ignore[attr-defined]  # typer reads the signature above, not body's
+    del cmd.__wrapped__  # typer reads the signature above, not body's
     return cmd
