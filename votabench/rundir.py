@@ -198,9 +198,11 @@ def migrate_manifest(data: dict[str, Any], stage: Stage) -> tuple[dict[str, Any]
         return _LEGACY[stage](data), True
     if found != stage:
         raise ValueError(f"it is a {found} manifest, not a {stage} one")
-    version = data.get("schema_version")
-    if not isinstance(version, int) or version > MANIFEST_VERSION:
-        raise ValueError(f"manifest schema {version!r} is newer than this votabench's ({MANIFEST_VERSION})")
+    version = data.get("schema_version", MANIFEST_VERSION)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ValueError(f"schema_version {version!r} is not a version number")
+    if version > MANIFEST_VERSION:
+        raise ValueError(f"manifest schema {version} is newer than this votabench's ({MANIFEST_VERSION})")
     return data, False
 
 
