@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, NamedTuple, TypeVar
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from votabench.errors import VotabenchError
 from votabench.records import (
@@ -140,6 +140,7 @@ def _parse(line: bytes) -> tuple[EpisodeRecord | None, ProblemKind, str]:
 
 # ------------------------------------------------------------------------------------------ manifests
 M = TypeVar("M", bound=Manifest[Any])
+S = TypeVar("S", bound=BaseModel)
 _WHAT: dict[Stage, str] = {"eval": "run", "collect": "collection", "train": "training"}
 _EVAL_TOP = ("policy", "policy_args", "backend", "rules", "observation", "seed", "split")
 _COLLECT_TOP = (
@@ -270,21 +271,28 @@ def read_manifest_data(run_dir: Path) -> dict[str, Any]:
 # -------------------------------------------------------------------------------------------- summary
 def read_summary(run_dir: Path) -> RunSummary | None:
     """The run's ``summary.json`` as written by the runner, or None when there is none."""
-    path = Path(run_dir) / SUMMARY
+    return read_summary_file(Path(run_dir) / SUMMARY, RunSummary)
+
+
+def read_summary_file(path: Path, model: type[S], what: str = "run summary") -> S | None:
+    """The summary in ``path`` as a ``model`` (a stage's summary: eval's, a collection's); None when
+    there is none; an error naming the file and the first bad field when it is not one."""
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(Path(path).read_text())
     except FileNotFoundError:
         return None
     except (ValueError, UnicodeDecodeError) as e:
         raise RunDirError(f"{path} is not valid JSON ({e})") from None
+    except OSError as e:
+        raise RunDirError(f"{path} cannot be read ({e})") from None
     if not isinstance(data, dict):
-        raise RunDirError(f"{path} is not a run summary (a JSON object)")
+        raise RunDirError(f"{path} is not a {what} (a JSON object)")
     try:
-        return RunSummary.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as e:
         err = e.errors()[0]
         where = ".".join(str(x) for x in err["loc"])
-        raise RunDirError(f"{path} is not a valid run summary ({where}: {err['msg']})") from None
+        raise RunDirError(f"{path} is not a valid {what} ({where}: {err['msg']})") from None
 
 
 def _check_run_dir(run_dir: Path) -> Path:

@@ -30,7 +30,7 @@ from votabench.errors import VotabenchError
 from votabench.io import atomic_write_bytes, atomic_write_text
 from votabench.records import Manifest, check_resume, json_safe
 from votabench.redact import scrub
-from votabench.rundir import RunDirError, read_manifest_file
+from votabench.rundir import RunDirError, read_manifest_file, read_summary_file
 from votabench.rundir_lock import dir_lock
 from votabench.runner import read_records
 from votabench_treesearch.config import CollectConfig
@@ -85,6 +85,11 @@ class CollectSummary(BaseModel):
 def read_collect_manifest(out: str | Path) -> CollectManifest | None:
     """A collection's manifest through the one reader (an older layout migrated); None when it has none."""
     return read_manifest_file(Path(out) / META_DIR / MANIFEST, CollectManifest)
+
+
+def read_collect_summary(out: str | Path) -> CollectSummary | None:
+    """A collection's summary through the one reader; None when it has none."""
+    return read_summary_file(Path(out) / META_DIR / SUMMARY, CollectSummary, "collection summary")
 
 
 class CollectStore:

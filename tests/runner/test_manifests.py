@@ -11,7 +11,13 @@ import pytest
 from votabench_d2po.options import ConfigError, TrainRun
 from votabench_d2po.rundir import TrainManifest, prepare, read_run_file, write_run_file
 from votabench_treesearch.config import CollectConfig, SearchConfig
-from votabench_treesearch.store import CollectError, CollectManifest, CollectStore
+from votabench_treesearch.store import (
+    CollectError,
+    CollectManifest,
+    CollectStore,
+    CollectSummary,
+    read_collect_summary,
+)
 
 from votabench.records import RunManifest, RunSummary, check_resume, episodes_digest
 from votabench.rundir import RunDirError, read_manifest, read_manifest_file, read_summary
@@ -139,6 +145,18 @@ def test_an_older_collection_manifest_is_migrated(tmp_path: Path) -> None:
     (tmp_path / "sft.jsonl").write_text("")
     with pytest.raises(CollectError, match=r"observation \(was 'image', now 'text'\) differs"):
         CollectStore(tmp_path, _collect_manifest(), resume=True)
+
+
+def test_a_collection_s_summary_is_typed(tmp_path: Path) -> None:
+    store = CollectStore(tmp_path, _collect_manifest())
+    store.write_summary({"n_episodes": 2, "n_success": 1, "success_rate": 0.5, "status": {"success": 1}})
+    store.close()
+    summary = read_collect_summary(tmp_path)
+    assert isinstance(summary, CollectSummary) and summary.success_rate == 0.5
+    again = CollectStore(tmp_path, _collect_manifest(), resume=True)
+    with pytest.raises(ValueError, match="n_success"):  # a summary the collector never writes
+        again.write_summary({"n_success": "x"})
+    again.close()
 
 
 # --------------------------------------------------------------------------------------------- train
