@@ -69,6 +69,10 @@ def test_bad_observation_mode_and_rules_are_clear_errors():
         Rules.resolve("reference:knife=true")
     with pytest.raises(ValueError, match="choose one of"):
         Rules.resolve("reference:lamp_visibility=everywhere")
+    with pytest.raises(ValueError, match=r"remap_calls. was removed: .*parse_retries"):
+        Rules.resolve("reference:remap_calls=false")
+    with pytest.raises(ValueError, match="object_list_order' was removed"):
+        Rules.resolve({"object_list_order": "sorted"})
 
 
 def test_rules_presets_and_overrides():

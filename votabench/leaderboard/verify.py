@@ -139,10 +139,10 @@ def verify(
     res = VerifyResult(sub.name)
     if prov.rule_flags is not None:
         from votabench.leaderboard.submit import rule_flags
-        from votabench.world.rules import FLAGS_SINCE
+        from votabench.world.rules import FLAGS_RETIRED, FLAGS_SINCE
 
         now = rule_flags(prov.rules) or {}
-        for flag in sorted(set(prov.rule_flags) | set(now)):
+        for flag in sorted((set(prov.rule_flags) | set(now)) - set(FLAGS_RETIRED)):
             was = prov.rule_flags.get(flag, FLAGS_SINCE.get(flag, "(absent)"))  # a later flag: its old value
             is_ = now.get(flag, "(absent)")
             if was != is_:

@@ -41,10 +41,6 @@ class Rules:
     # the episode leaves its results. "regen": treat the value as missing (the regen follow-up) and go on;
     # "drop": end the episode there, as the reference does. Both mark it `dropped_by_reference`.
     empty_brackets: Literal["regen", "drop"] = "regen"
-    # I.8 Object List order: sorted natural words (the reference's order depends on the hash seed).
-    object_list_order: Literal["sorted"] = "sorted"
-    # I.9 whether model policies make the reference's remap/regen calls on unparsable answers.
-    remap_calls: bool = True
     # I.10 a failed put on a receptacle whose message is longer than 16 characters drops the object and
     # reports success, as the reference does.
     drop_fallback: bool = True
@@ -98,7 +94,6 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "first_step_exception": ("drop", "fail"),
     "exception_feedback": ("stale", "error"),
     "empty_brackets": ("regen", "drop"),
-    "object_list_order": ("sorted",),
 }
 
 
@@ -106,6 +101,8 @@ def _with(base: Rules, pairs: dict[str, Any]) -> Rules:
     known = {f.name: f for f in fields(Rules)}
     out: dict[str, Any] = {}
     for key, value in pairs.items():
+        if key in FLAGS_RETIRED:
+            raise ValueError(f"rule {key!r} was removed: {FLAGS_RETIRED[key]}")
         if key not in known:
             raise ValueError(f"unknown rule {key!r}; rules are {', '.join(known)}")
         if key in _CHOICES:
@@ -125,6 +122,12 @@ REFERENCE = Rules()
 # Flags added after rows were published, with the value that gives the behaviour from before the flag
 # existed: a row recorded without the flag was produced with that value (``leaderboard verify`` reads it).
 FLAGS_SINCE: dict[str, Any] = {"empty_brackets": "regen"}
+# Flags removed after rows were published, and why: none ever changed what a run did (one had a single
+# legal value, one was read by nothing), so ``leaderboard verify`` ignores them in a row's recorded flags.
+FLAGS_RETIRED: dict[str, str] = {
+    "object_list_order": "the Object List is always sorted, the only reproducible order",
+    "remap_calls": "nothing read it; the model policies' option parse_retries (0 = none) sets the follow-ups",
+}
 PRESETS: dict[str, Rules] = {
     "reference": REFERENCE,
     # Closer to ALFRED/ALFWorld's physical preconditions: a knife is needed, nested contents count,
