@@ -33,17 +33,6 @@ if TYPE_CHECKING:
 
 OVERALL = "Overall"
 PL_LENGTHS = ("executed", "outputs")  # the world's rule flag I.1 (``Rules.pl_length``)
-_MISSING = object()
-
-
-def field_of(obj: Any, *names: str, default: Any = None) -> Any:
-    """The first present, non-None field among ``names`` of a mapping or an object (for summaries and
-    other plain data; records are :class:`EpisodeRecord` and are read by their fields)."""
-    for name in names:
-        value = obj.get(name, _MISSING) if isinstance(obj, Mapping) else getattr(obj, name, _MISSING)
-        if value is not _MISSING and value is not None:
-            return value
-    return default
 
 
 def as_record(record: EpisodeRecord | Mapping[str, Any]) -> EpisodeRecord:

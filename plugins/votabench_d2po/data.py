@@ -6,7 +6,6 @@ and those skips are added to the same :class:`DataReport`.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections import Counter
 from dataclasses import dataclass, field
@@ -149,16 +148,3 @@ def load_rows(
             f"in {path}; " + report.summary() + (f"; e.g. {report.examples[0]}" if report.examples else "")
         )
     return rows, report
-
-
-def rows_hash(rows: list[Row]) -> str:
-    """Content hash of the rows and their image files (keys the reference log-prob cache)."""
-    h = hashlib.sha256()
-    image_hashes: dict[Path, str] = {}
-    for r in rows:
-        h.update(json.dumps(r.data, sort_keys=True, ensure_ascii=False).encode())
-        for p in r.image_paths():
-            if p not in image_hashes:
-                image_hashes[p] = hashlib.sha256(p.read_bytes()).hexdigest()
-            h.update(image_hashes[p].encode())
-    return h.hexdigest()

@@ -229,10 +229,6 @@ class ChatClient:
         base, q, query = self.base_url.partition("?")
         return f"{base.rstrip('/')}/{path}" + (q + query if q else "")
 
-    @property
-    def has_api_key(self) -> bool:
-        return self.__api_key is not None
-
     # ------------------------------------------------------------------------------------ loop thread
     def _ensure_loop(self) -> asyncio.AbstractEventLoop:
         with self._lock:

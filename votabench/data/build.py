@@ -7,7 +7,6 @@ older votabench or from other sources is detected as stale and rebuilt.
 from __future__ import annotations
 
 import json
-import os
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
@@ -368,12 +367,6 @@ def build_scenes(source: Path, report: BuildReport) -> list[Scene]:
                 )
     report.counts["scenes"] = len(scenes)
     return scenes
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def split_stats(episodes: list[Episode]) -> dict[str, dict[str, float | int | None]]:

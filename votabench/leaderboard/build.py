@@ -157,10 +157,6 @@ def _ref_no(sub: Submission, refs: dict[tuple[str, str], tuple[int, Citation]]) 
     return None if c is None else refs[(c.title, c.url)][0]
 
 
-def _short_authors(c: Citation) -> str:
-    return c.authors[0] + (" et al." if len(c.authors) > 1 else "")
-
-
 def _grouped_notes(entries: Sequence[Entry]) -> dict[tuple[str, str], list[str]]:
     """Acknowledged published inconsistencies, one line per (check, note) with the rows that share it."""
     out: dict[tuple[str, str], list[str]] = {}
