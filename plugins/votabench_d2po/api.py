@@ -16,11 +16,17 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from votabench.workers import soft_interrupts
-from votabench_d2po.config import ConfigError, DPOConfig, SFTConfig, TrainConfig, preset
+from votabench_d2po.config import ConfigError, DPOConfig, LoraOptions, SFTConfig, TrainConfig, preset
 from votabench_d2po.data import DataError, DataReport, load_rows
+
+if TYPE_CHECKING:
+    import torch
+
+    from votabench_d2po.collators import PreferenceCollator
+    from votabench_d2po.encoding import Example
 
 METHODS = ("sft", "dpo", "d2po")
 
@@ -46,7 +52,7 @@ def _check_method(method: str, cfg: TrainConfig) -> None:
         raise ConfigError("method 'sft' needs an SFTConfig")
     if method != "sft" and not isinstance(cfg, DPOConfig):
         raise ConfigError(f"method {method!r} needs a DPOConfig")
-    if method == "dpo" and tuple(cfg.kinds) != ("action",):
+    if method == "dpo" and isinstance(cfg, DPOConfig) and tuple(cfg.kinds) != ("action",):
         raise ConfigError("method 'dpo' trains on action pairs only; use 'd2po' for state pairs")
 
 
@@ -59,10 +65,9 @@ def load_model(path: str | Path, family: str, dtype: str = "float32") -> Any:
     return cls.from_pretrained(path, dtype=getattr(torch, dtype))
 
 
-def _apply_lora(model: Any, cfg: TrainConfig) -> Any:
+def _apply_lora(model: Any, lo: LoraOptions) -> Any:
     from peft import LoraConfig, get_peft_model
 
-    lo = cfg.lora
     target = lo.target_modules if isinstance(lo.target_modules, str) else list(lo.target_modules)
     return get_peft_model(
         model, LoraConfig(r=lo.r, lora_alpha=lo.alpha, lora_dropout=lo.dropout, target_modules=target)
@@ -122,7 +127,7 @@ def build_trainer(
     pad_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
 
     sft = method == "sft"
-    kinds = ("action", "state") if sft else tuple(cfg.kinds)
+    kinds = tuple(cfg.kinds) if isinstance(cfg, DPOConfig) else ("action", "state")
     rows, report = load_rows(data, "sft" if sft else "pair", kinds, strict=cfg.strict_data)
     settings = data_settings(rows, data)
     encoder = Encoder(processor, vision, cfg.max_length, cfg.truncation, cfg.min_prompt_tokens)
@@ -142,9 +147,10 @@ def build_trainer(
     ref_cache = None
     if sft:
         if cfg.lora:
-            policy = _apply_lora(policy, cfg)
+            policy = _apply_lora(policy, cfg.lora)
         trainer: Any = SFTTrainer(model=policy, data_collator=SFTCollator(vis, pad_id), **common)
     else:
+        assert isinstance(cfg, DPOConfig)  # _check_method
         collator = PreferenceCollator(vis, pad_id)
         ref_model = ref_table = None
         if cfg.reference == "precomputed":
@@ -154,7 +160,7 @@ def build_trainer(
 
             ref_model = frozen_copy(policy)
         if cfg.lora:
-            policy = _apply_lora(policy, cfg)
+            policy = _apply_lora(policy, cfg.lora)
         trainer = PreferenceTrainer(
             model=policy, data_collator=collator, ref_model=ref_model, ref_table=ref_table, **common
         )
@@ -233,7 +239,7 @@ def train(
             rundir.write_run_file(out, record)
         trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)
         history = trainer.state.log_history
-        last = next((h for h in reversed(history) if "loss" in h), {})
+        last: dict[str, float] = next((h for h in reversed(history) if "loss" in h), {})
         steps = (trainer.state.global_step, trainer.state.max_steps)
         if stopper.stopped_at is not None:
             if main:
@@ -257,7 +263,15 @@ def train(
     return TrainResult(out, method, last, report, history, ref_cache, False, None, *steps)
 
 
-def _precomputed(policy, examples, collator, cfg: DPOConfig, model_path: str, out: Path, state) -> tuple:
+def _precomputed(
+    policy: Any,
+    examples: list[Example],
+    collator: PreferenceCollator,
+    cfg: DPOConfig,
+    model_path: str,
+    out: Path,
+    state: Any,
+) -> tuple[torch.Tensor, Path]:
     from rich.progress import Progress
 
     from votabench_d2po.reference import (
@@ -299,7 +313,9 @@ def _precomputed(policy, examples, collator, cfg: DPOConfig, model_path: str, ou
     return table, path
 
 
-def _run_info(record: dict[str, Any], report: DataReport, ref_cache: Path | None, step: int) -> dict:
+def _run_info(
+    record: dict[str, Any], report: DataReport, ref_cache: Path | None, step: int
+) -> dict[str, Any]:
     import torch
     import transformers
 

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from votabench_d2po.options import PRESETS, LoraOptions, help_of
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def _options(
@@ -39,8 +43,8 @@ def _options(
     strict_data: bool,
     report_to: str | None,
     no_progress: bool,
-) -> dict:
-    opts = {
+) -> dict[str, Any]:
+    opts: dict[str, Any] = {
         "max_steps": max_steps,
         "epochs": epochs,
         "learning_rate": lr,
@@ -68,7 +72,7 @@ def _run(
     data: Path,
     out: Path,
     resume: str | None,
-    opts: dict,
+    opts: dict[str, Any],
     overwrite: bool = False,
     allow_download: bool = False,
 ) -> None:
@@ -142,7 +146,7 @@ METRIC_ROWS = (
 )
 
 
-def metrics_table(last: dict, history: list[dict]):
+def metrics_table(last: dict[str, float], history: list[dict[str, Any]]) -> Table:
     """The last logged step's metrics, overall and per kind (action / state)."""
     from rich.table import Table
 
@@ -174,7 +178,7 @@ def register(app: typer.Typer) -> None:
         "out": typer.Option(..., "--out", help="Output directory: checkpoints, metrics.jsonl, final model."),
     }
 
-    def make(method: str):
+    def make(method: str) -> Callable[..., None]:
         defaults = PRESETS[method].defaults()
         doc = (
             f"{PRESETS[method].doc}. Defaults: lr {defaults['learning_rate']:g}, {defaults['epochs']:g} "

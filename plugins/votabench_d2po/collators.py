@@ -70,7 +70,8 @@ class VisionInputs:
             "llava_next": "<image>",
             "mllama": "<|image|>",
         }.get(self.family)
-        return tok.convert_tokens_to_ids(token)
+        token_id: int = tok.convert_tokens_to_ids(token)
+        return token_id
 
     def __call__(self, ids: torch.Tensor, mask: torch.Tensor, images: list[list[Any]]) -> dict[str, Any]:
         out: dict[str, Any] = {}

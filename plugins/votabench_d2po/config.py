@@ -46,8 +46,10 @@ _CKPT = (
 )
 
 
+# misc: TrainOptions narrows gradient_checkpointing, logging_steps, report_to and save_steps to the
+# values votabench accepts; mypy wants a field's type identical in both bases.
 @dataclass
-class TrainConfig(TrainOptions, TrainingArguments):
+class TrainConfig(TrainOptions, TrainingArguments):  # type: ignore[misc]
     """Options shared by SFT and preference training, as ``TrainingArguments``."""
 
     def __post_init__(self) -> None:
@@ -71,7 +73,7 @@ class TrainConfig(TrainOptions, TrainingArguments):
         auto_save = self.save_steps is None  # None: set per run by AutoSaveSteps
         if auto_save:
             self.save_steps = MAX_SAVE_INTERVAL
-        super().__post_init__()
+        super().__post_init__()  # type: ignore[no-untyped-call]  # unannotated in transformers
         if auto_save:
             self.save_steps = None
 
@@ -108,7 +110,7 @@ class SFTConfig(TrainConfig):
 
 
 @dataclass
-class DPOConfig(DPOOptions, TrainConfig):
+class DPOConfig(DPOOptions, TrainConfig):  # type: ignore[misc]  # the same four fields (see TrainConfig)
     __doc__ = DPOOptions.__doc__
 
 

@@ -33,7 +33,8 @@ class Row:
 
     @property
     def kind(self) -> str:
-        return self.data.get("kind", "action")
+        kind: str = self.data.get("kind", "action")  # check_row allows only KINDS
+        return kind
 
     def image_paths(self) -> list[Path]:
         return [self.base_dir / p for p in self.data.get("images", [])]
@@ -45,8 +46,8 @@ class DataReport:
 
     files: list[str] = field(default_factory=list)
     read: int = 0
-    kept: Counter = field(default_factory=Counter)  # by kind
-    skipped: Counter = field(default_factory=Counter)  # by reason
+    kept: Counter[str] = field(default_factory=Counter)  # by kind
+    skipped: Counter[str] = field(default_factory=Counter)  # by reason
     examples: list[str] = field(default_factory=list)  # "file:line: reason"
     ignored_other_type: int = 0  # SFT rows in a preference run and vice versa (not errors)
 

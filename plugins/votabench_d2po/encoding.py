@@ -75,9 +75,10 @@ class Encoder:
 
     # -- text of the conversation
     def _template(self, messages: list[dict[str, Any]], generation_prompt: bool) -> str:
-        return self.processor.apply_chat_template(
+        text: str = self.processor.apply_chat_template(
             _as_parts(messages, self.vision), tokenize=False, add_generation_prompt=generation_prompt
         )
+        return text
 
     def _response_text(
         self, prompt: list[dict[str, Any]], prompt_text: str, answer: list[dict[str, Any]]
@@ -88,7 +89,8 @@ class Encoder:
         return full[len(prompt_text) :]
 
     def _ids(self, text: str) -> list[int]:
-        return self.tokenizer(text, add_special_tokens=False)["input_ids"]
+        ids: list[int] = self.tokenizer(text, add_special_tokens=False)["input_ids"]
+        return ids
 
     def _prompt_ids(self, prompt_text: str, row: Row) -> list[int]:
         paths = row.image_paths()
@@ -98,7 +100,8 @@ class Encoder:
             raise ValueError("row has images but the model is text-only")
         images = load_images(paths)
         enc = self.processor(text=[prompt_text], images=images, return_tensors="pt", add_special_tokens=False)
-        return enc["input_ids"][0].tolist()
+        ids: list[int] = enc["input_ids"][0].tolist()
+        return ids
 
     # -- rows
     def encode_pair(self, row: Row, index: int) -> Example:

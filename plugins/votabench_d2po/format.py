@@ -97,7 +97,16 @@ def state_pair(
     return _pair("state", episode_id, step, prompt, chosen, rejected, images, meta)
 
 
-def _pair(kind, episode_id, step, prompt, chosen, rejected, images, meta) -> dict[str, Any]:
+def _pair(
+    kind: str,
+    episode_id: str,
+    step: int,
+    prompt: list[dict[str, Any]],
+    chosen: str,
+    rejected: str,
+    images: Sequence[str],
+    meta: dict[str, Any],
+) -> dict[str, Any]:
     row = {
         "kind": kind,
         "episode_id": str(episode_id),

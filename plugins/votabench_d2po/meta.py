@@ -45,7 +45,8 @@ def prompt_mode_of(text: str) -> str | None:
 def _planner_prompt(row: dict[str, Any]) -> list[dict[str, Any]] | None:
     """The prompt messages of an SFT row or an action pair (state pairs have no planner prompt)."""
     if "messages" in row:
-        return row["messages"][:-1]
+        messages: list[dict[str, Any]] = row["messages"][:-1]
+        return messages
     if row.get("kind", "action") == "action":
         return row.get("prompt")
     return None

@@ -41,7 +41,7 @@ def help_of(name: str) -> str:
     for cls in (DPOOptions, TrainOptions, LoraOptions):
         for f in dataclasses.fields(cls):
             if f.name == name:
-                return f.metadata["help"]
+                return str(f.metadata["help"])
     raise KeyError(name)
 
 

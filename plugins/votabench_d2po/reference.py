@@ -96,7 +96,8 @@ def load_cache(path: Path, m_hash: str, d_hash: str, n: int) -> torch.Tensor | N
     ok = obj.get("version") == CACHE_VERSION and obj.get("model") == m_hash and obj.get("data") == d_hash
     if not ok or obj["logps"].shape != (n, 2):
         return None
-    return obj["logps"]
+    logps: torch.Tensor = obj["logps"]
+    return logps
 
 
 def frozen_copy(model: Any) -> Any:

@@ -70,7 +70,12 @@ def definition(method: str, model: str | Path, data: str | Path, cfg: TrainConfi
         "base_model": str(Path(model).expanduser().resolve()),
         "data": str(Path(data).expanduser().resolve()),
         # votabench's options only (not the whole TrainingArguments); FREE_OPTIONS are recorded, not compared
-        "config": _jsonable({k: asdict(v) if is_dataclass(v) else v for k, v in cfg.options().items()}),
+        "config": _jsonable(
+            {
+                k: asdict(v) if is_dataclass(v) and not isinstance(v, type) else v
+                for k, v in cfg.options().items()
+            }
+        ),
     }
 
 

@@ -19,6 +19,7 @@ from typing import Any
 import torch
 import transformers
 from torch.utils.data import DataLoader
+from transformers import TrainerControl, TrainerState, TrainingArguments
 
 from votabench_d2po.config import MAX_SAVE_INTERVAL, DPOConfig, TrainConfig
 from votabench_d2po.loss import dpo_loss, forward_logps, pair_weights
@@ -113,7 +114,13 @@ def is_rank0() -> bool:
 class SFTTrainer(_Base):
     """Cross-entropy on the answer tokens (mean over the micro-batch's answer tokens)."""
 
-    def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
+    def compute_loss(
+        self,
+        model: torch.nn.Module,
+        inputs: dict[str, Any],
+        return_outputs: bool = False,
+        num_items_in_batch: torch.Tensor | int | None = None,
+    ) -> torch.Tensor | tuple[torch.Tensor, Any]:
         logps, n_tokens = forward_logps(model, inputs)
         loss = -logps.sum() / n_tokens.sum().clamp(min=1)
         if model.training:
@@ -133,6 +140,8 @@ class PreferenceTrainer(_Base):
     :func:`~votabench_d2po.reference.prepare_reference`), else the policy with its PEFT adapters disabled.
     """
 
+    config: DPOConfig
+
     def __init__(
         self,
         *args: Any,
@@ -150,25 +159,29 @@ class PreferenceTrainer(_Base):
             )
 
     # -- data: fixed action/state composition per micro-batch (balanced mode)
-    def get_train_dataloader(self) -> DataLoader:
-        cfg: DPOConfig = self.config
+    def get_train_dataloader(self) -> DataLoader[Any]:
+        cfg = self.config
         if cfg.loss_mode != "balanced":
             return super().get_train_dataloader()
+        examples = self.train_dataset
+        if not isinstance(examples, list):
+            raise TypeError("the balanced sampler needs the list of Examples that build_trainer gives")
         sampler = KindBalancedBatchSampler(
-            [e.kind for e in self.train_dataset],
+            [e.kind for e in examples],
             cfg.micro_batch_size,
             cfg.state_per_batch,
             seed=self.args.seed,
         )
         self.batch_sampler = sampler
-        loader = DataLoader(
-            self.train_dataset,
+        loader: DataLoader[Any] = DataLoader(
+            examples,  # type: ignore[arg-type]  # torch annotates Dataset only; a list is a map-style dataset
             batch_sampler=sampler,
             collate_fn=self.data_collator,
             num_workers=self.args.dataloader_num_workers,
             pin_memory=self.args.dataloader_pin_memory,
         )
-        return self.accelerator.prepare(loader)
+        prepared: DataLoader[Any] = self.accelerator.prepare(loader)
+        return prepared
 
     def reference_logps(self, model: Any, inputs: dict[str, Any]) -> torch.Tensor:
         if self.ref_table is not None:
@@ -180,8 +193,14 @@ class PreferenceTrainer(_Base):
             with adapter_disabled(model):
                 return forward_logps(model, inputs)[0]
 
-    def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
-        cfg: DPOConfig = self.config
+    def compute_loss(
+        self,
+        model: torch.nn.Module,
+        inputs: dict[str, Any],
+        return_outputs: bool = False,
+        num_items_in_batch: torch.Tensor | int | None = None,
+    ) -> torch.Tensor | tuple[torch.Tensor, Any]:
+        cfg = self.config
         logps, _ = forward_logps(model, inputs)
         ref = self.reference_logps(model, inputs).to(logps.dtype)
         pc, pr = logps.chunk(2)
@@ -214,7 +233,9 @@ class RichProgress(transformers.TrainerCallback):
         self.progress: Any = None
         self.task: Any = None
 
-    def on_train_begin(self, args, state, control, **kwargs):
+    def on_train_begin(
+        self, args: TrainingArguments, state: TrainerState, control: TrainerControl, **kwargs: Any
+    ) -> None:
         if not state.is_world_process_zero:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -231,18 +252,29 @@ class RichProgress(transformers.TrainerCallback):
             "train", total=state.max_steps, completed=state.global_step, info=""
         )
 
-    def on_step_end(self, args, state, control, **kwargs):
+    def on_step_end(
+        self, args: TrainingArguments, state: TrainerState, control: TrainerControl, **kwargs: Any
+    ) -> None:
         if self.progress is not None:
             self.progress.update(self.task, completed=state.global_step)
 
-    def on_log(self, args, state, control, logs=None, **kwargs):
+    def on_log(
+        self,
+        args: TrainingArguments,
+        state: TrainerState,
+        control: TrainerControl,
+        logs: dict[str, float] | None = None,
+        **kwargs: Any,
+    ) -> None:
         if self.progress is None or not logs:
             return
         keys = ("loss", "rewards/accuracies", "rewards/margins", "nll_per_token")
         info = "  ".join(f"{k.split('/')[-1]}={logs[k]:.4g}" for k in keys if k in logs)
         self.progress.update(self.task, info=info)
 
-    def on_train_end(self, args, state, control, **kwargs):
+    def on_train_end(
+        self, args: TrainingArguments, state: TrainerState, control: TrainerControl, **kwargs: Any
+    ) -> None:
         if self.progress is not None:
             self.progress.stop()
             self.progress = None
@@ -259,7 +291,9 @@ def default_save_steps(max_steps: int) -> int:
 class AutoSaveSteps(transformers.TrainerCallback):
     """Sets the save interval from the run's length, once it is known (:func:`default_save_steps`)."""
 
-    def on_train_begin(self, args, state, control, **kwargs):
+    def on_train_begin(
+        self, args: TrainingArguments, state: TrainerState, control: TrainerControl, **kwargs: Any
+    ) -> None:
         state.save_steps = default_save_steps(state.max_steps)
 
 
@@ -275,7 +309,9 @@ class StopOnSignal(transformers.TrainerCallback):
     def request(self) -> None:
         self.requested = True
 
-    def on_step_end(self, args, state, control, **kwargs):
+    def on_step_end(
+        self, args: TrainingArguments, state: TrainerState, control: TrainerControl, **kwargs: Any
+    ) -> TrainerControl:
         stop = self.requested
         if torch.distributed.is_available() and torch.distributed.is_initialized():
             flag = torch.tensor([int(stop)], device=args.device)
@@ -294,7 +330,14 @@ class JsonlLog(transformers.TrainerCallback):
     def __init__(self, path: Path) -> None:
         self.path = path
 
-    def on_log(self, args, state, control, logs=None, **kwargs):
+    def on_log(
+        self,
+        args: TrainingArguments,
+        state: TrainerState,
+        control: TrainerControl,
+        logs: dict[str, float] | None = None,
+        **kwargs: Any,
+    ) -> None:
         if state.is_world_process_zero and logs:
             with open(self.path, "a", encoding="utf-8") as fh:
                 fh.write(json.dumps({"step": state.global_step, "epoch": state.epoch, **logs}) + "\n")

@@ -163,7 +163,7 @@ class LocalModel:
             kwargs["attn_implementation"] = attn
         try:
             self.model = cls.from_pretrained(src, **kwargs)
-            self.model.to(self.device)
+            self.model.to(self.device)  # type: ignore[arg-type]  # transformers' @wraps(Module.to) drops self
         except Exception as e:
             if _is_oom(e):
                 raise ModelLoadError(
@@ -174,7 +174,7 @@ class LocalModel:
             if isinstance(e, (OSError, ValueError, KeyError)):
                 raise ModelLoadError(f"cannot load {model!r} as {cls.__name__}: {e}") from None
             raise
-        self.model.eval()
+        self.model.eval()  # type: ignore[no-untyped-call]  # unannotated in transformers
         self.processor = load_processor(src, vision=self.vision)
         self.tokenizer = self.processor.tokenizer
         self.tokenizer.padding_side = "left"  # decoder-only batches: answers start where prompts end
@@ -199,7 +199,8 @@ class LocalModel:
         msgs = ([{"role": "system", "content": system}] if system else []) + [
             {"role": "user", "content": content}
         ]
-        return self.processor.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True)
+        prompt: str = self.processor.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True)
+        return prompt
 
     # ------------------------------------------------------------------------------------ generation
     def generate(

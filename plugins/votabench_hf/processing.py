@@ -41,7 +41,8 @@ class ImageTokenProcessor:
         return self.tokenizer.apply_chat_template(messages, **kwargs)
 
     def batch_decode(self, *args: Any, **kwargs: Any) -> list[str]:
-        return self.tokenizer.batch_decode(*args, **kwargs)
+        texts: list[str] = self.tokenizer.batch_decode(*args, **kwargs)
+        return texts
 
     def save_pretrained(self, path: str | Path, **kwargs: Any) -> None:
         """Both parts, as a processor saves them (the Trainer's ``processing_class`` calls this)."""
@@ -92,7 +93,8 @@ def _chat_template_file(path: Path) -> str | None:
     if (path / "chat_template.jinja").is_file():
         return (path / "chat_template.jinja").read_text()
     if (path / "chat_template.json").is_file():
-        return json.loads((path / "chat_template.json").read_text()).get("chat_template")
+        template: str | None = json.loads((path / "chat_template.json").read_text()).get("chat_template")
+        return template
     return None
 
 
@@ -112,7 +114,7 @@ def load_processor(path: str | Path, *, vision: bool) -> Any:
         tok.tokenizer = tok  # the same attribute a processor has, so callers need no branch
         return tok
     try:
-        return AutoProcessor.from_pretrained(path)
+        return AutoProcessor.from_pretrained(path)  # type: ignore[no-untyped-call]  # unannotated in transformers
     except ImportError as e:
         if "torchvision" not in str(e).lower():
             raise

@@ -198,7 +198,7 @@ def build_tokenizer(answer: str | None = None, vocab: str = "prompts") -> Any:
         trained = _train_tokenizer()
     else:
         trained = _train_tokenizer(BENCH_VOCAB_SIZE, _bench_corpus())
-    fast = PreTrainedTokenizerFast(
+    fast = PreTrainedTokenizerFast(  # type: ignore[no-untyped-call]  # unannotated in transformers
         tokenizer_object=trained,
         pad_token=PAD,
         eos_token=IM_END,
@@ -278,7 +278,8 @@ def fix_answer(model: Any, tokenizer: Any, answer: str) -> None:
         head.zero_()
 
         def direction(token_id: int) -> torch.Tensor:
-            return lm.norm(emb[token_id][None, None, :])[0, 0]
+            normed: torch.Tensor = lm.norm(emb[token_id][None, None, :])
+            return normed[0, 0]
 
         head[answer_id] = 4.0 * direction(newline_id)
         head[end_id] = 4.0 * direction(answer_id)

@@ -441,7 +441,7 @@ class ChatClient:
     def _delay(self, attempt: int, retry_after: float | None) -> float:
         if retry_after is not None:
             return min(retry_after, self.max_backoff)
-        base = min(self.max_backoff, self.backoff * (2**attempt))
+        base = min(self.max_backoff, self.backoff * (2.0**attempt))
         return base * (0.5 + random.random() / 2)  # jitter: lanes that failed together retry apart
 
     def _read_body(self, r: _Answer, res: ChatResult) -> bool:

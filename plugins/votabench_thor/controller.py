@@ -97,10 +97,12 @@ class ThorSession:
     # ------------------------------------------------------------------------------------ metadata
     @property
     def metadata(self) -> dict[str, Any]:
-        return self.controller.last_event.metadata
+        md: dict[str, Any] = self.controller.last_event.metadata
+        return md
 
     def objects(self) -> list[dict[str, Any]]:
-        return self.metadata["objects"]
+        objs: list[dict[str, Any]] = self.metadata["objects"]
+        return objs
 
     def held(self) -> dict[str, Any] | None:
         inv = self.metadata.get("inventoryObjects") or []
@@ -116,7 +118,7 @@ class ThorSession:
         Raises :class:`ReferenceRaised` where ALFRED's env raises (a faucet turned on with no sink
         basin in view): THOR has executed the action, the sets are unchanged.
         """
-        md = self.controller.step(dict(action=action, **args)).metadata
+        md: dict[str, Any] = self.controller.step(dict(action=action, **args)).metadata
         if md.get("lastActionSuccess"):
             self._update_sets(action, str(args.get("objectId", "")), md)
         return md

@@ -47,7 +47,11 @@ def load_traj_data(episode: Episode, alfred_data: Path | str | None) -> dict[str
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise AI2ThorUnavailableError(f"{p}: not valid JSON ({e}); re-download ALFRED's json_2.1.0") from None
     scene = data.get("scene") if isinstance(data, dict) else None
-    if not isinstance(scene, dict) or not all(k in scene for k in ("object_poses", "init_action")):
+    if (
+        not isinstance(data, dict)
+        or not isinstance(scene, dict)
+        or not all(k in scene for k in ("object_poses", "init_action"))
+    ):
         raise AI2ThorUnavailableError(f"{p}: expected a 'scene' with 'object_poses' and 'init_action'")
     if not isinstance(scene["init_action"], dict) or "action" not in scene["init_action"]:
         raise AI2ThorUnavailableError(f"{p}: 'scene.init_action' must be an action object with an 'action'")

@@ -8,7 +8,7 @@ work with backends that expose one (the symbolic backend). The noisy expert is a
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -214,7 +214,7 @@ class NoisyExpertPolicy:
         rng: random.Random, expert: str, plan: list[str], history: list[str], words: tuple[str, ...]
     ) -> tuple[str, str]:
         exp_action, exp_obj = split_step(expert)
-        makers = []
+        makers: list[tuple[str, Callable[[], str]]] = []
         if history and "done" not in history[-1] and history[-1]:
             makers.append(("repeat", lambda: history[-1]))
         if len(plan) > 1:

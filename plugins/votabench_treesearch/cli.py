@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, cast
 
 import typer
 
 from votabench.cli.executor_options import Executor, RayAddress, RayCpus, RayGpus, RayWorkers
 from votabench.cli.selection import EPISODES_HELP, TYPES_HELP, episode_ids, selected_types
 from votabench.vocab import MAX_OUTPUTS
+
+if TYPE_CHECKING:
+    from votabench.data.models import Episode
+    from votabench_treesearch.search import TreeSearchCollector
 
 
 def register(app: typer.Typer) -> None:
@@ -118,7 +122,7 @@ def collect_cmd(
     check.url(base_url, "--base-url")
     check.url(judge_base_url, "--judge-base-url")
     from votabench.data import load_episodes
-    from votabench_treesearch.config import SearchConfig
+    from votabench_treesearch.config import Observation, RejectedFrom, Render, SearchConfig
     from votabench_treesearch.search import TreeSearchCollector
 
     console = Console(stderr=True)  # progress, hints and errors; stdout keeps only the summary table
@@ -135,10 +139,11 @@ def collect_cmd(
         merge_identical=merge,
         merge_states=merge_states,
         skip_solved_start=skip_solved_start,
-        render=render,  # type: ignore[arg-type]
-        rejected_from=rejected_from,
+        # SearchConfig checks these three (a one-line error), so the casts only name the type
+        render=cast(Render, render),
+        rejected_from=cast(RejectedFrom, rejected_from),
         seed=seed or 0,
-        observation=observation,  # type: ignore[arg-type]
+        observation=cast(Observation, observation),
     )
     policy_args = parse_kv(policy_arg, "--policy-arg")
     if seed is not None:
@@ -197,8 +202,8 @@ def collect_cmd(
 
 
 def _run_with_progress(
-    console: Any, collector: Any, eps: list[Any], out: Path, split: str, resume: bool
-) -> dict:
+    console: Any, collector: TreeSearchCollector, eps: list[Episode], out: Path, split: str, resume: bool
+) -> dict[str, Any]:
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -227,7 +232,7 @@ def _run_with_progress(
         progress.update(task, total=len(eps), completed=already)
         progress.start()
 
-    def on_episode(rec: dict) -> None:
+    def on_episode(rec: dict[str, Any]) -> None:
         state["n"] += 1
         state["ok"] += rec["status"] == "success"
         state["pairs"] += rec["n_action"] + rec["n_state"]
@@ -243,7 +248,7 @@ def _run_with_progress(
         progress.stop()
 
 
-def print_summary(console: Any, s: dict, out: Path, log: Any = None) -> None:
+def print_summary(console: Any, s: dict[str, Any], out: Path, log: Any = None) -> None:
     """The summary table on ``console``; the error count on ``log`` (default: the same console)."""
     from rich.table import Table
 

@@ -17,7 +17,7 @@ import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -29,8 +29,9 @@ from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.policies.base import is_privileged, views
 from votabench.workers import die_with_parent, soft_interrupts
-from votabench_treesearch.config import SearchConfig
+from votabench_treesearch.config import Observation, SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows
+from votabench_treesearch.ray_options import ray_options
 from votabench_treesearch.store import CollectError, CollectStore
 from votabench_treesearch.tree import SearchResult, search_episode
 
@@ -63,7 +64,7 @@ class StartupError(CollectError):
     """A process's first episode failed on a setup problem (missing simulator data, ...): stop."""
 
 
-_NO_IMAGE = {"text": "text", "image": "none", "both": "text", "none": "none"}
+_NO_IMAGE: dict[str, Observation] = {"text": "text", "image": "none", "both": "text", "none": "none"}
 
 
 class NodeRenderer:
@@ -74,7 +75,8 @@ class NodeRenderer:
     """
 
     def __init__(self, backend: Any, seed: int) -> None:
-        self.backend, self.seed, self._episode = backend, seed, None
+        self.backend, self.seed = backend, seed
+        self._episode: str | None = None
 
     def __call__(self, episode: Episode, snapshot: Any) -> Any:
         if self._episode != episode.id:
@@ -334,18 +336,7 @@ class TreeSearchCollector:
         if executor not in ("local", "ray"):
             raise ValueError(f"executor={executor!r} must be one of local, ray")
         self.executor = executor
-        # Ray options: address (None: a local Ray), workers, cpus_per_worker, gpus_per_worker, in_flight.
-        self.ray = {
-            "address": None,
-            "workers": 2,
-            "cpus_per_worker": 1.0,
-            "gpus_per_worker": 0.0,
-            "in_flight": 2,
-        }
-        unknown = set(ray or {}) - set(self.ray)
-        if unknown:
-            raise ValueError(f"unknown Ray option(s) {sorted(unknown)}; accepted: {', '.join(self.ray)}")
-        self.ray.update(ray or {})
+        self.ray = ray_options(ray)  # address (None: a local Ray), workers, cpus/gpus_per_worker, in_flight
         self.config = config if isinstance(config, SearchConfig) else SearchConfig.from_dict(config or {})
         self.spec = PartsSpec(
             policy, judge, backend, dict(policy_args or {}), dict(judge_args or {}), dict(backend_args or {})
@@ -479,7 +470,7 @@ class TreeSearchCollector:
         if self._stop_asked:
             raise KeyboardInterrupt
 
-    def _outcomes(self, todo: list[Episode], parts: Any = None) -> Iterator[EpisodeOutcome]:
+    def _outcomes(self, todo: list[Episode], parts: Any = None) -> Generator[EpisodeOutcome, None, None]:
         if not todo:
             return
         if parts is not None:

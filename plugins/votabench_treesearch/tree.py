@@ -176,7 +176,7 @@ class SampleRequest:
     stats: SearchStats
 
 
-SearchSteps = Generator[SampleRequest, "list[Sequence[PolicyOutput]]", SearchResult]
+SearchSteps = Generator[SampleRequest, "Sequence[Sequence[PolicyOutput]]", SearchResult]
 
 
 def search_episode(
@@ -445,8 +445,8 @@ def _expand(
             res.observation, feedback=cand.feedback, step_index=node.depth + 1
         )
         after = clock.timed("env_s", _true_state_copy, backend)
-        key = getattr(after, "key", None)
-        cand.world_key = key() if callable(key) else None
+        world_key = getattr(after, "key", None)
+        cand.world_key = world_key() if callable(world_key) else None
         if cfg.r_total(5.0, cand.executed) < cfg.tau:
             cand.scored_by = "unjudged"  # no judge score could lift it to tau (a failed step): save the call
             continue

@@ -158,6 +158,34 @@ def test_config_validation(bad) -> None:
         SearchConfig.from_dict({"kk": 1})
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"workers": 0},  # once: no actor started, and the collection ended at once with nothing searched
+        {"in_flight": 0},
+        {"workers": 1.5},
+        {"cpus_per_worker": -1},
+        {"gpus_per_worker": float("nan")},
+        {"address": 6379},
+        {"nodes": 2},
+    ],
+)
+def test_bad_ray_options_fail_when_the_collector_is_made(bad) -> None:
+    with pytest.raises(SearchConfigError, match=next(iter(bad))):
+        TreeSearchCollector(executor="ray", ray=bad)
+
+
+def test_ray_options_fill_in_the_defaults() -> None:
+    coll = TreeSearchCollector(executor="ray", ray={"workers": 3, "cpus_per_worker": 0.5, "address": "auto"})
+    assert coll.ray == {
+        "address": "auto",
+        "workers": 3,
+        "cpus_per_worker": 0.5,
+        "gpus_per_worker": 0.0,
+        "in_flight": 2,
+    }
+
+
 def test_r_total_is_the_papers_mix() -> None:
     cfg = SearchConfig()
     assert cfg.r_total(5, True) == 5.0 and cfg.r_total(2.5, True) == 3.75 and cfg.r_total(5, False) == 2.5
