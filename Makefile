@@ -11,7 +11,7 @@ PYTEST_ARGS ?=
 .PHONY: help check test format
 
 help:
-	@echo "make check   ruff lint + format check, mypy (strict, the core), lint-imports (layer contracts)"
+	@echo "make check   ruff lint + format check, mypy (strict, core and plugins), lint-imports (layer contracts)"
 	@echo "make test    the test suite (python -m pytest -q, $(PYTEST_TIMEOUT) s per test)"
 	@echo "make format  apply ruff format and safe fixes"
 
