@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 from votabench.policies.base import HistoryItem, PolicyOutput, coerce_output
 from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
@@ -38,8 +39,10 @@ from votabench.vocab import MAX_OUTPUTS
 from votabench.world.rules import Rules
 
 if TYPE_CHECKING:
-    from votabench.backends.base import Backend, GoalReport, Observation, StepResult
+    from votabench.backends.base import Backend, GoalReport, Observation, Snapshot, StepResult
     from votabench.data.models import Episode
+
+T = TypeVar("T")
 
 
 def step_feedback(result: StepResult, *, raised: bool, previous: str | None, rules: Rules) -> str:
@@ -79,6 +82,54 @@ class SessionStep:
     record: StepRecord
     observation: Observation
     finished: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ResolvedOutput:
+    """A planner output as the session reads it, before anything is executed: the step text it acts on
+    (unstripped; ``""`` for an unusable output), the policy's or the parser's error, and whether the
+    reference's parser would have raised on it. Two outputs with the same :attr:`key` at the same point
+    of an episode have the same outcome."""
+
+    output: PolicyOutput
+    step: str
+    error: str | None
+    crash: bool
+
+    @property
+    def key(self) -> tuple[str, bool, bool]:
+        return self.step, self.error is not None, self.crash
+
+
+@dataclass(frozen=True, slots=True)
+class SessionSnapshot:
+    """An exact copy of a session's state: the backend's snapshot and the session's own fields."""
+
+    backend: Snapshot
+    steps: tuple[StepRecord, ...]
+    history: tuple[HistoryItem, ...]
+    observation: Observation | None
+    end_reason: EndReason | None
+    error: str | None
+    error_kind: ErrorKind | None
+    reference_parser_crash: bool
+    success: bool | None
+    goal_failures: tuple[str, ...]
+    env_s: float
+
+    @property
+    def finished(self) -> bool:
+        return self.end_reason is not None
+
+
+@dataclass(frozen=True, slots=True)
+class Trial(Generic[T]):
+    """What :meth:`EpisodeSession.try_step` found: the step's outcome, the session as it was right after
+    it (restore it to go on from there), and what the probe read in that state."""
+
+    outcome: SessionStep
+    after: SessionSnapshot
+    probed: T | None = None
 
 
 @dataclass
@@ -140,19 +191,11 @@ class EpisodeSession:
         self.error_kind = None
         return self.observation
 
-    def step(self, action: str | PolicyOutput | None, policy_s: float | None = None) -> SessionStep:
-        """Apply one planner output: a skill text, a raw model response, or a PolicyOutput."""
-        if self.observation is None:
-            raise RuntimeError("EpisodeSession.step() before reset()")
-        if self.finished:
-            raise RuntimeError(f"episode {self.episode.id} already ended ({self.end_reason})")
+    def resolve(self, action: str | PolicyOutput | None) -> ResolvedOutput:
+        """How :meth:`step` reads ``action`` here (nothing is executed; the session is unchanged)."""
         # Coerced before anything is executed: a record that fails to build after the backend stepped
         # would leave the backend one step ahead of the session.
         out = coerce_output(action)
-        index = self.n_outputs
-        prev = self.observation
-        prev_feedback = self.history[-1].feedback if self.history else prev.feedback
-
         # A policy error makes the output unusable whatever text came with it: nothing is executed but
         # the empty step, which fails as the reference's executor does. A step text is executed as it is,
         # unstripped, as the reference dispatches it (" find apple" is no skill; "find " finds nothing).
@@ -165,6 +208,19 @@ class EpisodeSession:
             out.raw = out.raw or step
             step, parse_error, crashed = _parse_raw(step, self.object_words)
             crash = crash or crashed
+        return ResolvedOutput(out, step, parse_error, crash)
+
+    def step(self, action: str | PolicyOutput | None, policy_s: float | None = None) -> SessionStep:
+        """Apply one planner output: a skill text, a raw model response, or a PolicyOutput."""
+        if self.observation is None:
+            raise RuntimeError("EpisodeSession.step() before reset()")
+        if self.finished:
+            raise RuntimeError(f"episode {self.episode.id} already ended ({self.end_reason})")
+        resolved = self.resolve(action)
+        out, step, parse_error, crash = resolved.output, resolved.step, resolved.error, resolved.crash
+        index = self.n_outputs
+        prev = self.observation
+        prev_feedback = self.history[-1].feedback if self.history else prev.feedback
         if crash:
             self.reference_parser_crash = True  # the reference evaluator would drop this episode
         parser_drop = crash and self.rule_set.empty_brackets == "drop"
@@ -222,6 +278,50 @@ class EpisodeSession:
         elif self.n_outputs >= self.max_outputs:
             self._end("step_limit")
         return SessionStep(record=rec, observation=obs, finished=self.finished)
+
+    # ------------------------------------------------------------------------------------ branching
+    def snapshot(self) -> SessionSnapshot:
+        """The session's state, to :meth:`restore` later (the tree search branches from it)."""
+        return SessionSnapshot(
+            self.backend.snapshot(),
+            tuple(self.steps),
+            tuple(self.history),
+            self.observation,
+            self.end_reason,
+            self.error,
+            self.error_kind,
+            self.reference_parser_crash,
+            self._success,
+            tuple(self._goal_failures),
+            self.env_s,
+        )
+
+    def restore(self, snap: SessionSnapshot) -> None:
+        """Return to a snapshot of this session (of this episode, on this backend); it stays valid."""
+        self.backend.restore(snap.backend)
+        self.steps, self.history = list(snap.steps), list(snap.history)
+        self.observation, self.end_reason = snap.observation, snap.end_reason
+        self.error, self.error_kind = snap.error, snap.error_kind
+        self.reference_parser_crash, self._success = snap.reference_parser_crash, snap.success
+        self._goal_failures, self.env_s = list(snap.goal_failures), snap.env_s
+
+    def try_step(
+        self,
+        action: str | PolicyOutput | None,
+        policy_s: float | None = None,
+        probe: Callable[[SessionStep], T] | None = None,
+    ) -> Trial[T]:
+        """What :meth:`step` would do with ``action``, without committing it: the session (and its
+        backend) is left as it was. ``probe(outcome)`` is called in the state right after the step (to
+        read the backend there, e.g. ``backend.describe()``); its result is :attr:`Trial.probed`."""
+        before = self.snapshot()
+        try:
+            outcome = self.step(action, policy_s)
+            probed = probe(outcome) if probe is not None else None
+            after = self.snapshot()
+        finally:
+            self.restore(before)
+        return Trial(outcome, after, probed)
 
     def fail(self, reason: EndReason, error: str, kind: ErrorKind | None = None) -> None:
         """End the episode as a failure because the policy or the backend broke (or timed out); ``kind``

@@ -1,21 +1,20 @@
 """Built-in parts that let the collector run with no model: a noisy expert sampler and an oracle judge.
 
 Both read the simulator's true state (``AgentInput.privileged`` / ``JudgeRequest.privileged``), so they
-work with backends that expose one (the symbolic backend). The noisy expert is a privileged policy
-(``privileged = True``): only such policies get ``AgentInput.privileged`` (the episode and the state).
+work with backends that expose one (the symbolic backend). Both declare ``privileged = True``: only such
+policies and judges get the episode (its upstream plan included) and the true state.
 """
 
 from __future__ import annotations
 
 import random
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 from pydantic import BaseModel, field_validator
 
 from votabench.errors import VotabenchError
-from votabench.policies.base import AgentInput, JudgeRequest, PolicyOutput
+from votabench.policies.base import AgentInput, JudgePrivileged, JudgeRequest, PolicyOutput
 from votabench.validate import validated
 from votabench.vocab import PROMPT_SKILLS, stable_rng
 
@@ -234,14 +233,6 @@ class NoisyExpertPolicy:
         return f"{rng.choice(others)} {exp_obj}", "random"
 
 
-@dataclass(frozen=True)
-class Transition:
-    """The true states around a candidate step; what the collector puts in ``JudgeRequest.privileged``."""
-
-    before: Any
-    after: Any
-
-
 def same_world(a: Any, b: Any) -> bool:
     """Equal worlds, ignoring step counters and feedback (``WorldState.key()`` where there is one)."""
     if a is None or b is None:
@@ -276,10 +267,12 @@ class OracleJudge:
 
     "Before" is the plan the expert is following at that node (see :class:`_PlanBook`), so a step on
     the expert's path always counts as progress even where a fresh plan would be ordered differently.
-    With tau = 3.75 and alpha = 0.5 only executed progress steps are expanded.
+    With tau = 3.75 and alpha = 0.5 only executed progress steps are expanded. A privileged judge: it
+    reads the episode and the true states around the step (``JudgeRequest.privileged``).
     """
 
     name = "oracle"
+    privileged = True
 
     def __init__(
         self,
@@ -301,19 +294,19 @@ class OracleJudge:
 
     def _score_one(self, req: JudgeRequest) -> float:
         t = req.privileged
-        if not isinstance(t, Transition):
+        if not isinstance(t, JudgePrivileged) or t.before is None or t.after is None:
             raise BuiltinPartError(
-                "the oracle judge needs the true states around the step (JudgeRequest.privileged "
-                "as a Transition); use it through the tree-search collector with the symbolic backend"
+                "the oracle judge needs the true states around the step (JudgeRequest.privileged); "
+                "use it through the tree-search collector with the symbolic backend"
             )
         if same_world(t.after, t.before):
             return self.redundant
-        plan = self._book.plan(req.episode, req.history, t.before)
+        plan = self._book.plan(t.episode, req.history, t.before)
         if plan and " ".join(req.step.split()) == plan[0]:
             return self.progress
         if plan and same_world(t.after, _after_step(t.before, plan[0])):
             return self.equivalent
-        after = _solve(t.after, req.episode)
+        after = _solve(t.after, t.episode)
         if after is None:
             return self.regress
         if plan is None or len(after) < len(plan):

@@ -29,6 +29,7 @@ from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.policies.base import is_privileged, views
 from votabench.workers import die_with_parent, soft_interrupts
+from votabench.world.rules import Rules
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows
 from votabench_treesearch.store import CollectError, CollectStore
@@ -54,6 +55,7 @@ class Parts:
     judge: Any
     policy_name: str
     judge_name: str
+    rules: Rules  # the one Rules of the backends and of the episodes' sessions
     renderer: Any = None
     started: bool = False  # an episode of this process got past its start (set by run_episode)
     observation: str = "text"  # what the search backend renders (more backends of a batch do the same)
@@ -84,20 +86,27 @@ class NodeRenderer:
         return self.backend.observe().image
 
 
+def backend_options(spec: PartsSpec, rules: Rules, observation: str) -> dict[str, Any]:
+    """A search backend's options: the spec's, rendering ``observation``, under the resolved ``rules``
+    (the very object the episodes' sessions apply)."""
+    return {"observation": observation, **spec.backend_args, "rules": rules}
+
+
 def build_parts(spec: PartsSpec, cfg: SearchConfig) -> Parts:
     from votabench import registry
 
+    rules = Rules.resolve(spec.backend_args.get("rules"))
     wants_image = cfg.observation in ("image", "both")
     renderer = None
     observation = cfg.observation
     if wants_image and cfg.render == "nodes":
         image_backend = registry.backends.create(
-            spec.backend, **{**spec.backend_args, "observation": "image"}
+            spec.backend, **{**backend_options(spec, rules, "image"), "observation": "image"}
         )
         if callable(getattr(image_backend, "observe", None)):
             renderer = NodeRenderer(image_backend, cfg.seed)
             observation = _NO_IMAGE[cfg.observation]
-    backend = registry.backends.create(spec.backend, **{"observation": observation, **spec.backend_args})
+    backend = registry.backends.create(spec.backend, **backend_options(spec, rules, observation))
     policy = registry.policies.create(spec.policy, **spec.policy_args)
     judge = registry.judges.create(spec.judge, **spec.judge_args)
     if not callable(getattr(policy, "sample", None)):
@@ -113,6 +122,7 @@ def build_parts(spec: PartsSpec, cfg: SearchConfig) -> Parts:
         judge,
         getattr(policy, "name", spec.policy),
         getattr(judge, "name", spec.judge),
+        rules,
         renderer,
         observation=observation,
     )
@@ -130,7 +140,7 @@ def _reset_parts(parts: Parts, episode: Episode) -> None:
     if hasattr(parts.policy, "reset"):
         parts.policy.reset(views([episode]))  # a policy never gets the episode's plan
     if callable(getattr(parts.judge, "reset", None)):  # optional for judges: per-episode caches
-        parts.judge.reset([episode])
+        parts.judge.reset(views([episode]))  # a judge gets the plan only in its privileged requests
 
 
 def _error_outcome(episode: Episode, e: BaseException, t0: float) -> EpisodeOutcome:
@@ -156,7 +166,9 @@ def run_episode(parts: Parts, episode: Episode, cfg: SearchConfig) -> EpisodeOut
     t0 = time.perf_counter()
     try:
         _reset_parts(parts, episode)
-        result = search_episode(parts.backend, episode, parts.policy, parts.judge, cfg, parts.renderer)
+        result = search_episode(
+            parts.backend, episode, parts.policy, parts.judge, cfg, parts.renderer, rules=parts.rules
+        )
         rows = build_rows(result, cfg, parts.judge_name, parts.policy_name)
     except Exception as e:
         if isinstance(e, VotabenchError) and not parts.started:
@@ -236,6 +248,7 @@ def run_batched(
                     parts.judge,
                     cfg,
                     parts.renderer,
+                    rules=parts.rules,
                     level_batch=True,
                     privileged=is_privileged(parts.policy),
                 )
@@ -486,10 +499,10 @@ class TreeSearchCollector:
             if self.episode_batch > 1:
                 from votabench import registry
 
-                spec, obs = self.spec, parts.observation
+                spec, obs, rules = self.spec, parts.observation, parts.rules
 
                 def make_backend() -> Any:
-                    return registry.backends.create(spec.backend, **{"observation": obs, **spec.backend_args})
+                    return registry.backends.create(spec.backend, **backend_options(spec, rules, obs))
 
                 yield from run_batched(parts, todo, self.config, self.episode_batch, make_backend)
                 return

@@ -2,8 +2,13 @@
 
 Breadth-first: every node of a level is expanded before the next level, so the first path found is
 one of the shortest the policy and judge allow; within a level the nodes go best path score first.
-A path ends with a ``done`` output at a node whose state satisfies the goal: the session's semantics
-(the goal is checked when the planner says done).
+A path ends with a ``done`` output at a node whose state satisfies the goal.
+
+Every candidate is applied through the evaluator's own :class:`~votabench.session.EpisodeSession`
+(``try_step`` from the node's session snapshot), so collection runs under exactly the rules an episode
+is evaluated under: the unstripped dispatch, the ``done`` rule, the feedback rule, the first-step-invalid
+and parser-crash ends, the policy-error rule and the output limit, all under one :class:`Rules` given by
+the caller. A candidate the session ended (other than by ``done``) is never expanded.
 """
 
 from __future__ import annotations
@@ -14,45 +19,30 @@ from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from votabench.backends.base import Backend, Observation
+from votabench.backends.base import Backend, Observation, Snapshot
 from votabench.data.models import Episode
 from votabench.policies.base import (
     AgentInput,
     EpisodeView,
     HistoryItem,
     Judge,
+    JudgePrivileged,
     JudgeRequest,
     PolicyOutput,
     Privileged,
     SamplingPolicy,
+    coerce_output,
     is_privileged,
 )
-from votabench.session import looks_like_response, step_feedback
+from votabench.records import EndReason, StepKind, StepRecord
+from votabench.session import EpisodeSession, SessionSnapshot, SessionStep
 from votabench.world.rules import Rules
-from votabench_treesearch.builtin import Transition
 from votabench_treesearch.config import SearchConfig
 
 
-def is_done(step: str) -> bool:
-    """The evaluator stops on the substring ``done`` anywhere in the step (``alfred_evaluator_former.py``)."""
-    return "done" in step
-
-
 def normalize_step(step: str) -> str:
-    """The key under which identical candidates merge: case and spacing do not make a new step."""
+    """Case and spacing folded: two steps that differ only so are one step for the rows' pairs."""
     return " ".join(step.lower().split())
-
-
-def resolve_step(out: PolicyOutput, object_words: Sequence[str]) -> tuple[str, str | None]:
-    """The skill text of a policy output, parsing a raw Reasoning/Action/Object answer as the session does."""
-    step = out.step.strip() if isinstance(out.step, str) else ""
-    text = step if looks_like_response(step) else (out.raw if not step and out.error is None else None)
-    if text:
-        from votabench.policies.parsing import parse_response
-
-        parsed = parse_response(text, list(object_words))
-        return parsed.step, parsed.error
-    return step, out.error
 
 
 @dataclass
@@ -60,12 +50,17 @@ class Candidate:
     """One distinct step proposed at a node, with its execution outcome and scores."""
 
     index: int  # position among the node's candidates
-    step: str
+    step: str  # the step text the session acted on, unstripped ("" for an unusable output)
     raw: str | None  # the policy's response text (reasoning included) of the first sample
-    n_samples: int = 1  # how many of the K samples proposed this step
+    n_samples: int = 1  # how many of the K samples proposed this step (same step, same verdict)
+    # The session's verdict: the output's kind (None for an infrastructure failure, which is not applied)
+    # and the episode's end right after it (None while the episode goes on).
+    kind: StepKind | None = None
+    end_reason: EndReason | None = None
+    success: bool | None = None  # the episode's success where this output ended it (the session's)
     done: bool = False
     executed: bool = False  # r_env: executed successfully (for done: the goal holds)
-    feedback: str = ""
+    feedback: str = ""  # the session's feedback string ("" for done)
     state_text: str | None = None  # describe() of the state the step leads to; None for done
     r_proc: float | None = None  # the judge's score; None when unscored (budget) or unparsable
     # "judge"; "goal" for done (decided by the goal check, not the judge); "unjudged" when no judge score
@@ -73,10 +68,16 @@ class Candidate:
     scored_by: str = "judge"
     r_total: float | None = None
     expanded: bool = False
-    error: str | None = None  # a policy error recorded for this sample
+    error: str | None = None  # the policy's or the parser's error for this sample
     world_key: Any = field(default=None, repr=False)  # hashable key of the world it leads to, if known
     observation: Observation | None = field(default=None, repr=False)
-    snapshot: Any = field(default=None, repr=False)
+    after: SessionSnapshot | None = field(default=None, repr=False)  # the session right after the step
+    record: StepRecord | None = field(default=None, repr=False)  # the session's record of the output
+
+    @property
+    def ended(self) -> bool:
+        """The session ended the episode at this output (``done``, a first-step invalid, ...)."""
+        return self.end_reason is not None
 
     def r_total_bounds(self, cfg: SearchConfig) -> tuple[float, float]:
         """Known score, or its range when the judge never scored it (budget ran out)."""
@@ -93,12 +94,20 @@ class Node:
     depth: int
     parent: Node | None
     via: Candidate | None  # the parent's candidate that led here
-    snapshot: Any = field(repr=False)
-    observation: Observation = field(repr=False)
+    saved: SessionSnapshot = field(repr=False)  # the episode's session at this node
+    observation: Observation = field(repr=False)  # the session's, with the node's image where rendered
     state_text: str = ""
-    history: list[HistoryItem] = field(default_factory=list)
     candidates: list[Candidate] = field(default_factory=list)
     path_score: float = 0.0  # sum of r_total along the path from the root: orders a level's nodes
+
+    @property
+    def snapshot(self) -> Snapshot:
+        """The backend's snapshot of this node's state."""
+        return self.saved.backend
+
+    @property
+    def history(self) -> list[HistoryItem]:
+        return list(self.saved.history)
 
 
 @dataclass
@@ -186,14 +195,23 @@ def search_episode(
     judge: Judge,
     cfg: SearchConfig,
     renderer: Renderer | None = None,
+    *,
+    rules: Rules,
 ) -> SearchResult:
-    """Search one episode; the backend is left in an arbitrary state afterwards.
+    """Search one episode under ``rules`` (the backend's own); the backend is left in an arbitrary state.
 
     With ``renderer``, each expanded node's observation gets the image of its state just before the
     policy sees it (the backend itself then renders nothing: candidates need no images).
     """
     steps = search_steps(
-        backend, episode, judge, cfg, renderer, level_batch=False, privileged=is_privileged(policy)
+        backend,
+        episode,
+        judge,
+        cfg,
+        renderer,
+        rules=rules,
+        level_batch=False,
+        privileged=is_privileged(policy),
     )
     try:
         req = next(steps)
@@ -213,44 +231,49 @@ def search_steps(
     cfg: SearchConfig,
     renderer: Renderer | None = None,
     *,
+    rules: Rules,
     level_batch: bool = True,
     privileged: bool = False,
 ) -> SearchSteps:
     """The search of one episode as a generator: it yields a :class:`SampleRequest` whenever it needs
     the policy, and returns the :class:`SearchResult`. A driver can so batch many episodes' requests.
 
+    ``rules``: the episode's loop rules, the ones the backend was built with (one object for both).
     ``level_batch``: ask for every node of a level in one request (the nodes after a goal node of the
     level are then sampled for nothing); otherwise one request per node, as a one-episode search does.
     The search itself (order, budgets, scores, rows) is the same either way for the same samples.
     The backend is used only between requests, so one backend must serve one search at a time.
     ``privileged``: the policy is a privileged one (``is_privileged``), so its inputs carry the episode
-    and the true state; others see the episode view and the observation only.
+    and the true state; others see the episode view and the observation only. The judge gets the
+    episode and the true states around each step only if it is privileged itself.
     """
     t_start = time.perf_counter()
     stats = SearchStats()
     clock = _Clock(stats)
     deadline = t_start + cfg.max_seconds
 
-    obs = clock.timed("env_s", backend.reset, episode, cfg.seed)
+    session = EpisodeSession(backend, episode, seed=cfg.seed, rules=rules)
+    obs = clock.timed("env_s", session.reset)
     root = Node(
         id=0,
         depth=0,
         parent=None,
         via=None,
-        snapshot=clock.timed("env_s", backend.snapshot),
-        observation=dataclasses.replace(obs, step_index=0),
+        saved=clock.timed("env_s", session.snapshot),
+        observation=obs,
         state_text=clock.timed("env_s", backend.describe),
     )
     if cfg.skip_solved_start and clock.timed("env_s", backend.goal_satisfied):
         stats.total_s = time.perf_counter() - t_start
         return SearchResult(episode=episode, status="solved-at-start", path=[], stats=stats, root=root)
+    expander = _Expander(session, episode, cfg, clock, privileged_judge=is_privileged(judge))
     next_id = 1
     frontier = [root]
     expanded: list[Node] = []
     seen: set[Any] = set()  # world keys of the nodes created so far
-    root_key = getattr(_true_state_copy(backend), "key", None)
-    if callable(root_key):
-        seen.add(root_key())
+    root_key = _world_key(backend)
+    if root_key is not None:
+        seen.add(root_key)
     status = "exhausted"
     path: list[PathStep] = []
 
@@ -263,7 +286,7 @@ def search_steps(
         todo = frontier[: max(0, cfg.max_nodes - stats.nodes)] if level_batch else []
         if todo and time.perf_counter() <= deadline:
             inputs = [
-                _node_input(backend, episode, node, renderer, clock, privileged=privileged) for node in todo
+                _node_input(session, episode, node, renderer, clock, privileged=privileged) for node in todo
             ]
             outs = yield SampleRequest(inputs, cfg.k, cfg.temperature, stats)
             queue = list(zip(todo, outs, strict=True))
@@ -283,9 +306,9 @@ def search_steps(
             if level_batch:
                 outputs = queue[i][1]
             else:
-                inp = _node_input(backend, episode, node, renderer, clock, live=True, privileged=privileged)
+                inp = _node_input(session, episode, node, renderer, clock, live=True, privileged=privileged)
                 (outputs,) = yield SampleRequest([inp], cfg.k, cfg.temperature, stats)
-            goal_node = _expand(backend, episode, outputs, node, cfg, clock, stats, pending)
+            goal_node = expander.expand(node, outputs, pending)
             if goal_node is not None:
                 _score(judge, pending, cfg, stats, clock)
                 path = _backtrack(node, goal_node)
@@ -320,24 +343,24 @@ def search_steps(
         for cand in children:
             parent = owner[id(cand)]
             cand.expanded = True
+            assert cand.after is not None and cand.observation is not None  # an applied, unended step
             frontier.append(
                 Node(
                     id=next_id,
                     depth=depth + 1,
                     parent=parent,
                     via=cand,
-                    snapshot=cand.snapshot,
-                    observation=cand.observation,  # type: ignore[arg-type]
+                    saved=cand.after,
+                    observation=cand.observation,
                     state_text=cand.state_text or "",
-                    history=[*parent.history, HistoryItem(step=cand.step, feedback=cand.feedback)],
                     path_score=parent.path_score + (cand.r_total or 0.0),
                 )
             )
             next_id += 1
-        for n in level:  # only expanded children keep their snapshots and (possibly image) observations
+        for n in level:  # only expanded children keep their sessions and (possibly image) observations
             for c in n.candidates:
                 if not c.expanded:
-                    c.snapshot = c.observation = None
+                    c.after = c.observation = None
         if not frontier:
             status = "exhausted"
             break
@@ -347,7 +370,7 @@ def search_steps(
 
 
 def _node_input(
-    backend: Backend,
+    session: EpisodeSession,
     episode: Episode,
     node: Node,
     renderer: Renderer | None,
@@ -363,16 +386,17 @@ def _node_input(
     if renderer is not None and node.observation.image is None:
         image = clock.timed("env_s", renderer, episode, node.snapshot)
         node.observation = dataclasses.replace(node.observation, image=image)
-    clock.timed("env_s", backend.restore, node.snapshot)
+    clock.timed("env_s", session.restore, node.saved)
     secret = None
     if privileged:  # only a privileged policy (expert-like) gets the episode's plan and the true state
+        backend = session.backend
         state = getattr(backend, "state", None) if live else clock.timed("env_s", _true_state_copy, backend)
         secret = Privileged(episode, state)
     return AgentInput(
         lane=0,
         episode=EpisodeView.of(episode),
         observation=node.observation,
-        history=list(node.history),
+        history=node.history,
         privileged=secret,
     )
 
@@ -391,83 +415,130 @@ def _merge_worlds(children: list[Candidate], seen: set[Any]) -> list[Candidate]:
 
 
 def _selectable(c: Candidate, cfg: SearchConfig) -> bool:
-    return not c.done and c.r_total is not None and c.r_total >= cfg.tau
+    """A child to expand: an output after which the session goes on, scored at least tau."""
+    return not c.ended and c.r_total is not None and c.r_total >= cfg.tau
 
 
-def _expand(
-    backend: Backend,
-    episode: Episode,
-    outputs: Sequence[PolicyOutput],
-    node: Node,
-    cfg: SearchConfig,
-    clock: _Clock,
-    stats: SearchStats,
-    pending: list[tuple[Candidate, JudgeRequest]],
-) -> Candidate | None:
-    """Execute the node's sampled candidates; queue judge requests; return a successful `done`."""
-    clock.timed("env_s", backend.restore, node.snapshot)
-    before = clock.timed("env_s", _true_state_copy, backend)  # the oracle judge's "before"
-    stats.samples += len(outputs)
-    by_key: dict[str, Candidate] = {}
-    words = tuple(node.observation.object_words)
-    for out in outputs:
-        step, error = resolve_step(out, words)
-        key = normalize_step(step) if cfg.merge_identical else f"{len(node.candidates)}|{step}"
-        if key in by_key:
-            by_key[key].n_samples += 1
-            continue
-        cand = Candidate(index=len(node.candidates), step=step, raw=out.raw or out.step, error=error)
-        by_key[key] = cand
-        node.candidates.append(cand)
-    stats.candidates += len(node.candidates)
+@dataclass(frozen=True, slots=True)
+class _After:
+    """What the search reads in the state right after a step (see ``EpisodeSession.try_step``)."""
 
-    goal: Candidate | None = None
-    for cand in node.candidates:
-        clock.timed("env_s", backend.restore, node.snapshot)
-        if is_done(cand.step):
-            cand.done = True
-            cand.scored_by = "goal"
-            cand.executed = bool(clock.timed("env_s", backend.goal_satisfied))
-            cand.feedback = "goal satisfied" if cand.executed else "goal not satisfied"
-            cand.r_proc = 5.0 if cand.executed else 0.0
-            cand.r_total = cfg.r_total(cand.r_proc, cand.executed)
-            if cand.executed and goal is None:
-                goal = cand
-            continue
-        res = clock.timed("env_s", backend.step, cand.step)
-        cand.executed = bool(res.success)
-        # The session's rule; before the first step there is no feedback to repeat, so the error shows.
-        previous = node.history[-1].feedback if node.history else None
-        cand.feedback = step_feedback(res, raised=res.raised, previous=previous, rules=_rules(backend))
-        cand.state_text = clock.timed("env_s", backend.describe)
-        cand.snapshot = clock.timed("env_s", backend.snapshot)
-        cand.observation = dataclasses.replace(
-            res.observation, feedback=cand.feedback, step_index=node.depth + 1
-        )
-        after = clock.timed("env_s", _true_state_copy, backend)
-        key = getattr(after, "key", None)
-        cand.world_key = key() if callable(key) else None
-        if cfg.r_total(5.0, cand.executed) < cfg.tau:
-            cand.scored_by = "unjudged"  # no judge score could lift it to tau (a failed step): save the call
-            continue
-        req = JudgeRequest(
-            episode=episode,
-            history=list(node.history),
-            step=cand.step,
-            executed=cand.executed,
-            feedback=cand.feedback,
-            state_text=cand.state_text,
-            image=res.observation.image,
-            privileged=Transition(before=before, after=after) if after is not None else None,
-        )
-        pending.append((cand, req))
-    return goal
+    state_text: str
+    world_key: Any  # with merge_states only
+    state: Any  # a copy of the true state, for a privileged judge; else None
 
 
-def _rules(backend: Backend) -> Rules:
-    """The backend's rule flags (the symbolic backend has them; others run under the reference's)."""
-    rules = getattr(backend, "rules", None)
-    return rules if isinstance(rules, Rules) else Rules.resolve("reference")
+class _Expander:
+    """Applies a node's sampled candidates through the episode's session and queues judge requests."""
+
+    def __init__(
+        self,
+        session: EpisodeSession,
+        episode: Episode,
+        cfg: SearchConfig,
+        clock: _Clock,
+        *,
+        privileged_judge: bool,
+    ) -> None:
+        self.session, self.backend, self.episode = session, session.backend, episode
+        self.view = EpisodeView.of(episode)
+        self.cfg, self.clock, self.stats = cfg, clock, clock.stats
+        self.privileged_judge = privileged_judge
+
+    def expand(
+        self, node: Node, outputs: Sequence[PolicyOutput], pending: list[tuple[Candidate, JudgeRequest]]
+    ) -> Candidate | None:
+        """Apply the node's candidates; queue their judge requests; return a successful ``done``."""
+        session, clock, cfg = self.session, self.clock, self.cfg
+        clock.timed("env_s", session.restore, node.saved)
+        # The privileged judge's "before"
+        before = clock.timed("env_s", _true_state_copy, self.backend) if self.privileged_judge else None
+        self.stats.samples += len(outputs)
+        by_key: dict[Any, Candidate] = {}
+        todo: list[tuple[Candidate, PolicyOutput]] = []
+        for sample in outputs:
+            out = coerce_output(sample)
+            index = len(node.candidates)
+            if out.error and out.infra:
+                # The server or the network failed, not the model: the evaluator ends such an episode
+                # as an infrastructure error (the runner's rule), so this branch ends unapplied.
+                key: Any = ("infra",)
+                cand = Candidate(index, "", None, end_reason="error", success=False, error=out.error)
+                cand.scored_by = "unjudged"
+            else:
+                # Outputs the session reads alike (the same step text, unstripped, and the same error
+                # and parser-crash flags) have the same outcome here: they are one candidate.
+                r = session.resolve(out)
+                key, cand = r.key, Candidate(index, r.step, out.raw or out.step)
+            if not cfg.merge_identical:
+                key = (index,)
+            if key in by_key:
+                by_key[key].n_samples += 1
+                continue
+            by_key[key] = cand
+            node.candidates.append(cand)
+            if cand.end_reason is None:
+                todo.append((cand, out))
+        self.stats.candidates += len(node.candidates)
+
+        goal: Candidate | None = None
+        for cand, out in todo:
+            trial = clock.timed("env_s", session.try_step, out, None, self._probe)
+            self._take(cand, trial.outcome, trial.after, trial.probed)
+            if cand.done:
+                cand.scored_by = "goal"
+                cand.r_proc = 5.0 if cand.executed else 0.0
+                cand.r_total = cfg.r_total(cand.r_proc, cand.executed)
+                if cand.executed and goal is None:
+                    goal = cand
+                continue
+            if cfg.r_total(5.0, cand.executed) < cfg.tau:
+                cand.scored_by = "unjudged"  # no judge score could lift it to tau (a failed step): no call
+                continue
+            after = trial.probed
+            assert after is not None  # probed for every output but done
+            secret = JudgePrivileged(self.episode, before, after.state) if self.privileged_judge else None
+            req = JudgeRequest(
+                episode=self.view,
+                history=node.history,
+                step=cand.step,
+                executed=cand.executed,
+                feedback=cand.feedback,
+                state_text=after.state_text,
+                image=trial.outcome.observation.image,
+                privileged=secret,
+            )
+            pending.append((cand, req))
+        return goal
+
+    def _probe(self, outcome: SessionStep) -> _After | None:
+        """The state after a step: its text, its world key, and the true state for a privileged judge."""
+        if outcome.record.kind == "done":
+            return None  # `done` is not executed: it leads to no new state
+        b = self.backend
+        state = _true_state_copy(b) if self.privileged_judge else None
+        key = _world_key(b) if self.cfg.merge_states else None
+        return _After(b.describe(), key, state)
+
+    @staticmethod
+    def _take(cand: Candidate, outcome: SessionStep, after: SessionSnapshot, probed: _After | None) -> None:
+        """The session's verdict on the candidate."""
+        rec = outcome.record
+        cand.record, cand.kind, cand.end_reason = rec, rec.kind, after.end_reason
+        cand.success = after.success if after.finished else None
+        cand.done = rec.kind == "done"
+        cand.executed = bool(after.success) if cand.done else rec.success
+        cand.feedback = rec.feedback
+        cand.error = rec.policy_error
+        cand.observation, cand.after = outcome.observation, after
+        if probed is not None:
+            cand.state_text, cand.world_key = probed.state_text, probed.world_key
+
+
+def _world_key(backend: Backend) -> Any:
+    """A hashable key of the backend's true world (``WorldState.key()``), or None where it has none."""
+    key = getattr(getattr(backend, "state", None), "key", None)
+    return key() if callable(key) else None
 
 
 def _true_state_copy(backend: Backend) -> Any:

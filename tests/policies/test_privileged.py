@@ -137,7 +137,14 @@ def test_the_collector_gives_a_plain_sampler_no_plan(episodes) -> None:
 
     Recorder.inputs.clear()
     ep = next(iter(episodes.values()))
-    search_episode(SymbolicBackend(), ep, Sampler(), OracleJudge(), SearchConfig(k=2, max_nodes=3))
+    search_episode(
+        SymbolicBackend(),
+        ep,
+        Sampler(),
+        OracleJudge(),
+        SearchConfig(k=2, max_nodes=3),
+        rules=SymbolicBackend().rules,
+    )
     assert Recorder.inputs
     for inp in Recorder.inputs:
         assert inp.privileged is None

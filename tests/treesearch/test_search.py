@@ -69,9 +69,7 @@ def test_noisy_expert_needs_the_true_state(episodes) -> None:
 
 
 def test_oracle_scores_progress_redundancy_and_regress(episodes) -> None:
-    from votabench_treesearch.builtin import Transition
-
-    from votabench.policies.base import JudgeRequest
+    from votabench.policies.base import JudgePrivileged, JudgeRequest
 
     b = SymbolicBackend(observation="text")
     ep = episodes[0]
@@ -84,20 +82,19 @@ def test_oracle_scores_progress_redundancy_and_regress(episodes) -> None:
         b.restore(snap)
         r = b.step(step)
         feedback = step_feedback(r, raised=r.raised, previous=None, rules=b.rules)
-        return JudgeRequest(
-            ep, [], step, r.success, feedback, b.describe(), None, Transition(before, b.state.copy())
-        )
+        secret = JudgePrivileged(ep, before, b.state.copy())
+        return JudgeRequest(ep, [], step, r.success, feedback, b.describe(), None, secret)
 
     scores = OracleJudge().score([req(plan[0]), req("open nothingness")])
     assert scores == [5.0, 2.0]  # the expert's step progresses; a failed step changes nothing
-    with pytest.raises(Exception, match="Transition"):
+    with pytest.raises(Exception, match="true states"):
         OracleJudge().score([dataclasses.replace(req(plan[0]), privileged=None)])
 
 
 def test_search_finds_a_valid_path_and_merges_duplicates(episodes) -> None:
     cfg = SearchConfig()
     b = SymbolicBackend(observation="text")
-    res = search_episode(b, episodes[1], NoisyExpertPolicy(), OracleJudge(), cfg)
+    res = search_episode(b, episodes[1], NoisyExpertPolicy(), OracleJudge(), cfg, rules=b.rules)
     assert res.success and res.path[-1].chosen.step == "done"
     for ps in res.path:
         steps = [c.step for c in ps.node.candidates]
@@ -119,11 +116,13 @@ def test_search_finds_a_valid_path_and_merges_duplicates(episodes) -> None:
 def test_budgets_stop_the_search(episodes) -> None:
     b = SymbolicBackend(observation="text")
     ep = episodes[2]
-    r = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(max_nodes=1))
+    r = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(max_nodes=1), rules=b.rules)
     assert r.status == "budget-nodes" and r.stats.nodes == 1 and not r.path
-    r = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(max_judge_calls=0))
+    r = search_episode(
+        b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(max_judge_calls=0), rules=b.rules
+    )
     assert r.status == "budget-judge" and r.stats.judge_calls == 0
-    r = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(max_depth=2))
+    r = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(max_depth=2), rules=b.rules)
     assert r.status == "max-depth"
 
 
@@ -132,7 +131,9 @@ def test_temperature_zero_search_is_the_expert_plan(episodes) -> None:
     ep = episodes[3]
     b.reset(ep, 0)
     plan = solve(b.state, ep)
-    r = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(k=3, temperature=0.0))
+    r = search_episode(
+        b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(k=3, temperature=0.0), rules=b.rules
+    )
     assert [ps.chosen.step for ps in r.path] == [*plan, "done"]
     assert r.stats.nodes == len(plan) + 1 and r.stats.judge_calls == len(plan)
     assert r.stats.samples == 3 * (len(plan) + 1) and r.stats.candidates == len(plan) + 1
@@ -207,7 +208,7 @@ class _Unsure:
 
 def test_unparsable_judge_answers_count_as_zero(episodes) -> None:
     b = SymbolicBackend(observation="text")
-    r = search_episode(b, episodes[0], NoisyExpertPolicy(), _Unsure(), SearchConfig())
+    r = search_episode(b, episodes[0], NoisyExpertPolicy(), _Unsure(), SearchConfig(), rules=b.rules)
     assert r.status == "exhausted" and r.stats.nodes == 1  # 2.5 < tau: nothing can be expanded
     judged = [c for c in r.root.candidates if c.scored_by == "judge"]
     assert judged and all(c.r_proc is None and c.r_total == 2.5 for c in judged)
@@ -219,7 +220,7 @@ def test_rejected_from_all_adds_the_good_siblings(episodes) -> None:
     b = SymbolicBackend(observation="text")
     n_below = n_all = 0
     for ep in episodes[:6]:
-        res = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig())
+        res = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(), rules=b.rules)
         below = build_rows(res, SearchConfig(), "oracle", "noisy-expert")
         every = build_rows(res, SearchConfig(rejected_from="all"), "oracle", "noisy-expert")
         assert all(r["rejected_score"] is None or r["rejected_score"] < 3.75 for r in below.action)
@@ -233,14 +234,17 @@ def test_max_frontier_bounds_each_level(episodes) -> None:
     cfg = SearchConfig(merge_states=False, k=8, temperature=1.6)
 
     def wide_levels(ep) -> bool:  # unbounded, some level holds several nodes
-        depths = [n.depth for n in search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), cfg).nodes]
+        depths = [
+            n.depth
+            for n in search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), cfg, rules=b.rules).nodes
+        ]
         return len(depths) > len(set(depths))
 
     # The first episode whose unbounded tree is wide (which ones are depends on layouts and the expert).
     ep = next((e for e in episodes if wide_levels(e)), None)
     assert ep is not None, "no episode gives a tree with several nodes on one level"
     cfg = dataclasses.replace(cfg, max_frontier=1)
-    narrow = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), cfg)
+    narrow = search_episode(b, ep, NoisyExpertPolicy(), OracleJudge(), cfg, rules=b.rules)
     depths = [n.depth for n in narrow.nodes]
     assert len(depths) == len(set(depths)) > 1  # one node per level
 
@@ -256,7 +260,14 @@ def test_an_episode_solved_at_reset_is_skipped(episodes) -> None:
         b.step(step)
     assert b.goal_satisfied()
     pinned = SymbolicBackend(observation="text", layout=b.layout_dict())
-    r = search_episode(pinned, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig())
+    r = search_episode(pinned, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(), rules=pinned.rules)
     assert r.status == "solved-at-start" and not r.path and r.stats.nodes == 0
-    r = search_episode(pinned, ep, NoisyExpertPolicy(), OracleJudge(), SearchConfig(skip_solved_start=False))
+    r = search_episode(
+        pinned,
+        ep,
+        NoisyExpertPolicy(),
+        OracleJudge(),
+        SearchConfig(skip_solved_start=False),
+        rules=pinned.rules,
+    )
     assert r.success and [ps.chosen.step for ps in r.path] == ["done"]

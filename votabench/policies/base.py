@@ -4,7 +4,8 @@ What a policy sees is :class:`AgentInput`: an :class:`EpisodeView` (the episode 
 no upstream expert plan, no plan length, no step-by-step descriptions, no structured goal), the
 observation and the history. Only a **privileged** policy (class attribute ``privileged = True``: the
 expert, replay, the collector's noisy expert) also gets :class:`Privileged`: the whole episode, its
-upstream plan included, and the simulator's true state. ``Policy.reset`` gets views too.
+upstream plan included, and the simulator's true state. ``Policy.reset`` gets views too. Judges follow
+the same rule (:class:`JudgeRequest`, :class:`JudgePrivileged`).
 """
 
 from __future__ import annotations
@@ -59,9 +60,10 @@ class Privileged:
     state: WorldState | None = None
 
 
-def is_privileged(policy: object) -> bool:
-    """Whether ``policy`` declared itself privileged (``privileged = True`` on the class or instance)."""
-    return getattr(policy, "privileged", False) is True
+def is_privileged(part: object) -> bool:
+    """Whether a policy or a judge declared itself privileged (``privileged = True`` on the class or
+    instance)."""
+    return getattr(part, "privileged", False) is True
 
 
 def views(episodes: Sequence[Episode | EpisodeView]) -> list[EpisodeView]:
@@ -146,23 +148,44 @@ class SamplingPolicy(Policy, Protocol):
     def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]: ...
 
 
-@dataclass
-class JudgeRequest:
-    """One candidate step to score: the paper's process-reward inputs."""
+@dataclass(frozen=True, slots=True)
+class JudgePrivileged:
+    """What only privileged judges get (``privileged = True``: the collector's oracle): the whole episode
+    (upstream expert plan and goal parameters included) and independent copies of the simulator's true
+    state before and after the step (None where the backend has none, e.g. AI2-THOR)."""
 
     episode: Episode
+    before: WorldState | None = None
+    after: WorldState | None = None
+
+
+@dataclass
+class JudgeRequest:
+    """One candidate step to score: the paper's process-reward inputs, as a planner could know them."""
+
+    episode: EpisodeView  # an Episode given here is reduced to its view: the plan never rides along
     history: list[HistoryItem]
     step: str
     executed: bool  # r_env: the step executed successfully
     feedback: str
     state_text: str  # describe() of the state the step led to
     image: Any = None
-    privileged: Any = None  # true state after the step, for the oracle judge only
+    # Only for privileged judges (the collector passes it to no other); else None.
+    privileged: JudgePrivileged | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.episode, Episode):
+            self.episode = EpisodeView.of(self.episode)
 
 
 @runtime_checkable
 class Judge(Protocol):
-    """Scores candidate steps 1-5 for goal progress (None when no score could be extracted). Batch-first."""
+    """Scores candidate steps 1-5 for goal progress (None when no score could be extracted). Batch-first.
+
+    A judge sees what a planner could know (:class:`JudgeRequest`: the episode's view, the history, the
+    step and its result); only a judge that declares ``privileged = True`` (:func:`is_privileged`) also
+    gets :class:`JudgePrivileged`. An optional ``reset(episodes)`` gets views, as ``Policy.reset`` does.
+    """
 
     name: str
 
