@@ -30,7 +30,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, NamedTuple, TypeVar
 
 from votabench.policies.base import HistoryItem, PolicyOutput, coerce_output
 from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
@@ -84,8 +84,7 @@ class SessionStep:
     finished: bool
 
 
-@dataclass(frozen=True, slots=True)
-class ResolvedOutput:
+class ResolvedOutput(NamedTuple):
     """A planner output as the session reads it, before anything is executed: the step text it acts on
     (unstripped; ``""`` for an unusable output), the policy's or the parser's error, and whether the
     reference's parser would have raised on it. Two outputs with the same :attr:`key` at the same point
@@ -101,9 +100,9 @@ class ResolvedOutput:
         return self.step, self.error is not None, self.crash
 
 
-@dataclass(frozen=True, slots=True)
-class SessionSnapshot:
-    """An exact copy of a session's state: the backend's snapshot and the session's own fields."""
+class SessionSnapshot(NamedTuple):
+    """An exact copy of a session's state: the backend's snapshot and the session's own fields (a
+    tuple: cheap to make, as the tree search makes one per candidate)."""
 
     backend: Snapshot
     steps: tuple[StepRecord, ...]
@@ -122,7 +121,7 @@ class SessionSnapshot:
         return self.end_reason is not None
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Trial(Generic[T]):
     """What :meth:`EpisodeSession.try_step` found: the step's outcome, the session as it was right after
     it (restore it to go on from there), and what the probe read in that state."""
@@ -210,13 +209,16 @@ class EpisodeSession:
             crash = crash or crashed
         return ResolvedOutput(out, step, parse_error, crash)
 
-    def step(self, action: str | PolicyOutput | None, policy_s: float | None = None) -> SessionStep:
-        """Apply one planner output: a skill text, a raw model response, or a PolicyOutput."""
+    def step(
+        self, action: str | PolicyOutput | ResolvedOutput | None, policy_s: float | None = None
+    ) -> SessionStep:
+        """Apply one planner output: a skill text, a raw model response, or a PolicyOutput (or what
+        :meth:`resolve` made of one at this same point of the episode)."""
         if self.observation is None:
             raise RuntimeError("EpisodeSession.step() before reset()")
         if self.finished:
             raise RuntimeError(f"episode {self.episode.id} already ended ({self.end_reason})")
-        resolved = self.resolve(action)
+        resolved = action if isinstance(action, ResolvedOutput) else self.resolve(action)
         out, step, parse_error, crash = resolved.output, resolved.step, resolved.error, resolved.crash
         index = self.n_outputs
         prev = self.observation
@@ -307,7 +309,7 @@ class EpisodeSession:
 
     def try_step(
         self,
-        action: str | PolicyOutput | None,
+        action: str | PolicyOutput | ResolvedOutput | None,
         policy_s: float | None = None,
         probe: Callable[[SessionStep], T] | None = None,
     ) -> Trial[T]:

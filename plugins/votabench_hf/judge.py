@@ -1,7 +1,8 @@
 """``hf`` judge: a local transformers model rates candidate steps 1-5 for goal progress, batched.
 
 Same prompt and score extraction as the ``openai`` judge (``prompts.build_judge_prompt``,
-``parsing.extract_score``); one greedy ``generate`` for all requests of a call.
+``parsing.extract_score``); one greedy ``generate`` for all requests of a call. Not a privileged judge:
+it sees the episode's view and the step's result, never the upstream plan or the true state.
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@ the resulting state (text, plus the rendered image when the request has one), th
 examples, and the ``Goal Progress Score: [n]`` output line. Scores are extracted as the reference does
 (:func:`votabench.policies.parsing.extract_score`); a failed request or an answer without a number gives
 ``None``. The raw answers of the last ``score`` call are kept in ``last_raw`` for inspection.
+
+Not a privileged judge: it sees what the planner could (the episode's view, the history, the step and
+its result), never the episode's upstream plan or the true state (``JudgeRequest.privileged`` is None).
 """
 
 from __future__ import annotations

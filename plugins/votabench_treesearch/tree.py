@@ -31,11 +31,10 @@ from votabench.policies.base import (
     PolicyOutput,
     Privileged,
     SamplingPolicy,
-    coerce_output,
     is_privileged,
 )
 from votabench.records import EndReason, StepKind, StepRecord
-from votabench.session import EpisodeSession, SessionSnapshot, SessionStep
+from votabench.session import EpisodeSession, ResolvedOutput, SessionSnapshot, SessionStep
 from votabench.world.rules import Rules
 from votabench_treesearch.config import SearchConfig
 
@@ -217,7 +216,9 @@ def search_episode(
         req = next(steps)
         while True:
             t0 = time.perf_counter()
-            outs = [policy.sample(inp, req.k, req.temperature) for inp in req.inputs]
+            outs: list[Sequence[PolicyOutput]] = [
+                policy.sample(inp, req.k, req.temperature) for inp in req.inputs
+            ]
             req.stats.policy_s += time.perf_counter() - t0
             req = steps.send(outs)
     except StopIteration as stop:
@@ -451,14 +452,14 @@ class _Expander:
         """Apply the node's candidates; queue their judge requests; return a successful ``done``."""
         session, clock, cfg = self.session, self.clock, self.cfg
         clock.timed("env_s", session.restore, node.saved)
-        # The privileged judge's "before"
+        # The true state before the step, for a privileged judge only.
         before = clock.timed("env_s", _true_state_copy, self.backend) if self.privileged_judge else None
         self.stats.samples += len(outputs)
         by_key: dict[Any, Candidate] = {}
-        todo: list[tuple[Candidate, PolicyOutput]] = []
+        todo: list[tuple[Candidate, ResolvedOutput]] = []
         for sample in outputs:
-            out = coerce_output(sample)
-            index = len(node.candidates)
+            r = session.resolve(sample)
+            out, index = r.output, len(node.candidates)
             if out.error and out.infra:
                 # The server or the network failed, not the model: the evaluator ends such an episode
                 # as an infrastructure error (the runner's rule), so this branch ends unapplied.
@@ -468,7 +469,6 @@ class _Expander:
             else:
                 # Outputs the session reads alike (the same step text, unstripped, and the same error
                 # and parser-crash flags) have the same outcome here: they are one candidate.
-                r = session.resolve(out)
                 key, cand = r.key, Candidate(index, r.step, out.raw or out.step)
             if not cfg.merge_identical:
                 key = (index,)
@@ -478,12 +478,12 @@ class _Expander:
             by_key[key] = cand
             node.candidates.append(cand)
             if cand.end_reason is None:
-                todo.append((cand, out))
+                todo.append((cand, r))
         self.stats.candidates += len(node.candidates)
 
         goal: Candidate | None = None
-        for cand, out in todo:
-            trial = clock.timed("env_s", session.try_step, out, None, self._probe)
+        for cand, resolved in todo:
+            trial = clock.timed("env_s", session.try_step, resolved, None, self._probe)
             self._take(cand, trial.outcome, trial.after, trial.probed)
             if cand.done:
                 cand.scored_by = "goal"

@@ -1,7 +1,8 @@
-"""Policies never see the answer (issue 12.3): a non-privileged policy's inputs hold no upstream expert plan
-(nor anything else privileged: the whole Episode, its goal parameters, the true state), wherever they
-are built (the runner, the tree-search collector, a hand-made AgentInput); privileged policies (expert,
-replay, the collector's noisy expert) still get the plan and the state, and still work."""
+"""Policies and judges never see the answer (issues 12.3, 20.5): a non-privileged policy's inputs and a
+non-privileged judge's requests hold no upstream expert plan (nor anything else privileged: the whole
+Episode, its goal parameters, the true state), wherever they are built (the runner, the tree-search
+collector, a hand-made AgentInput or JudgeRequest); privileged policies (expert, replay, the collector's
+noisy expert) and privileged judges (the oracle) still get the plan and the state, and still work."""
 
 from __future__ import annotations
 
@@ -12,7 +13,14 @@ import pytest
 
 from votabench.data import load_episodes
 from votabench.data.models import Episode, GoalParams
-from votabench.policies.base import AgentInput, EpisodeView, PolicyOutput, is_privileged
+from votabench.policies.base import (
+    AgentInput,
+    EpisodeView,
+    JudgePrivileged,
+    JudgeRequest,
+    PolicyOutput,
+    is_privileged,
+)
 from votabench.policies.builtin import ExpertPolicy, ReplayPolicy
 from votabench.runner import RunConfig, Runner
 from votabench.world.state import WorldState
@@ -124,31 +132,91 @@ def test_an_agent_input_made_with_an_episode_keeps_only_its_view() -> None:
     assert not hasattr(inp.episode, "expert_plan") and not hasattr(inp.episode, "goal")
 
 
-def test_the_collector_gives_a_plain_sampler_no_plan(episodes) -> None:
-    from votabench_treesearch.builtin import OracleJudge
+class Sampler(Recorder):
+    """The recorder as the collector's sampler."""
+
+    def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
+        return [self.act([inp])[0] for _ in range(k)]
+
+
+class JudgeRecorder:
+    """A judge that keeps everything it is given and rates every step 5 (so the search goes on)."""
+
+    name = "judge-recorder"
+    requests: ClassVar[list[JudgeRequest]] = []
+    resets: ClassVar[list[Any]] = []
+
+    def reset(self, episodes: Sequence[Any]) -> None:
+        type(self).resets.append(list(episodes))
+
+    def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:
+        type(self).requests.extend(requests)
+        return [5.0] * len(requests)
+
+
+class PrivilegedJudgeRecorder(JudgeRecorder):
+    privileged = True
+
+
+def _collect(episodes: list[Episode], judge: Any, batched: bool) -> None:
+    """The collector's own per-episode paths (one search at a time, or a batch of searches)."""
     from votabench_treesearch.config import SearchConfig
-    from votabench_treesearch.tree import search_episode
+    from votabench_treesearch.search import Parts, run_batched, run_episode
 
     from votabench.backends.symbolic import SymbolicBackend
 
-    class Sampler(Recorder):
-        def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
-            return [self.act([inp])[0] for _ in range(k)]
+    backend = SymbolicBackend()
+    parts = Parts(backend, Sampler(), judge, "recorder", judge.name, backend.rules)
+    cfg = SearchConfig(k=2, max_nodes=3)
+    if batched:
+        outcomes = list(run_batched(parts, episodes, cfg, 2, lambda: SymbolicBackend(rules=backend.rules)))
+    else:
+        outcomes = [run_episode(parts, ep, cfg) for ep in episodes]
+    assert [o.record["status"] for o in outcomes] and not any(o.record["error"] for o in outcomes)
 
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_the_collector_gives_a_plain_sampler_and_a_plain_judge_no_plan(episodes, batched) -> None:
     Recorder.inputs.clear()
-    ep = next(iter(episodes.values()))
-    search_episode(
-        SymbolicBackend(),
-        ep,
-        Sampler(),
-        OracleJudge(),
-        SearchConfig(k=2, max_nodes=3),
-        rules=SymbolicBackend().rules,
-    )
-    assert Recorder.inputs
+    JudgeRecorder.requests.clear()
+    JudgeRecorder.resets.clear()
+    eps = list(episodes.values())[:2]
+    _collect(eps, JudgeRecorder(), batched)
+    assert Recorder.inputs and JudgeRecorder.requests
     for inp in Recorder.inputs:
         assert inp.privileged is None
-        assert_no_answer(inp, ep, own_steps=[h.step for h in inp.history])
+        assert_no_answer(inp, episodes[inp.episode.id], own_steps=[h.step for h in inp.history])
+    for req in JudgeRecorder.requests:
+        assert isinstance(req.episode, EpisodeView) and req.privileged is None
+        own = [req.step, *(h.step for h in req.history)]  # the sampler's own steps
+        assert_no_answer(req, episodes[req.episode.id], own_steps=own)
+    views = [v for batch in JudgeRecorder.resets for v in batch]
+    assert sorted(v.id for v in views) == sorted(e.id for e in eps)
+    for v in views:
+        assert_no_answer(v, episodes[v.id])
+
+
+def test_a_privileged_judge_gets_the_episode_and_the_true_states(episodes) -> None:
+    from votabench_treesearch.builtin import OracleJudge
+
+    assert is_privileged(OracleJudge()) and not is_privileged(JudgeRecorder())
+    PrivilegedJudgeRecorder.requests.clear()
+    ep = next(iter(episodes.values()))
+    _collect([ep], PrivilegedJudgeRecorder(), batched=False)
+    assert PrivilegedJudgeRecorder.requests
+    for req in PrivilegedJudgeRecorder.requests:
+        secret = req.privileged
+        assert isinstance(secret, JudgePrivileged) and secret.episode is ep
+        assert isinstance(secret.before, WorldState) and isinstance(secret.after, WorldState)
+        assert secret.before is not secret.after  # independent copies, not the backend's live state
+        assert isinstance(req.episode, EpisodeView)  # the request itself is the plain one
+
+
+def test_a_judge_request_made_with_an_episode_keeps_only_its_view() -> None:
+    e = load_episodes("seen")[0]
+    req = JudgeRequest(e, [], "find apple", True, "success ", "the apple is in view")  # type: ignore[arg-type]
+    assert type(req.episode) is EpisodeView
+    assert_no_answer(req, e, own_steps=["find apple"])
 
 
 @pytest.mark.parametrize("policy", ["replay", "expert"])

@@ -179,3 +179,57 @@ def test_one_output_coercion_for_runner_and_session():
     assert (out.step, out.meta, out.error) == ("find apple", {}, "ValueError('e')")
     out = coerce_output(PolicyOutput(step="find apple", raw=b"x"))  # type: ignore[arg-type]
     assert (out.step, out.raw, out.error) == ("", None, "policy output's raw is bytes, not str")
+
+
+def _state(s: EpisodeSession) -> tuple:
+    """Everything a session is: its record, history, observation and the backend's world."""
+    rec = s.record().model_dump(exclude={"timings"})
+    return rec, list(s.history), s.observation, s.finished, s.backend.describe(), s.backend.snapshot()
+
+
+@pytest.mark.parametrize(
+    "output",
+    ["find apple", " find apple", "Action: []", "", "done", PolicyOutput(step="x", error="broke")],
+)
+@pytest.mark.parametrize("at", [0, 1])
+def test_try_step_is_step_without_committing(episode, output, at):
+    s, committed = new_session(episode), new_session(episode)
+    for step in episode.expert_plan[:at]:
+        s.step(step)
+        committed.step(step)
+    before = _state(s)
+    trial = s.try_step(output, probe=lambda outcome: s.backend.describe())
+    assert _state(s) == before  # nothing was committed
+    want = committed.step(output)
+    assert trial.outcome.record == want.record and trial.outcome.observation == want.observation
+    assert trial.outcome.finished == want.finished == trial.after.finished
+    assert trial.probed == committed.backend.describe()  # the probe saw the state after the step
+    s.restore(trial.after)  # going on from there is committing it
+    assert _state(s) == _state(committed) and s.success == committed.success
+
+
+def test_a_snapshot_stays_valid_and_restores_every_field(episode):
+    s = new_session(episode)
+    s.step(episode.expert_plan[0])
+    snap, want = s.snapshot(), _state(s)
+    for _ in range(2):  # the snapshot survives a restore and later steps
+        s.step("fly to the moon")
+        s.step("done")
+        assert s.finished and s.end_reason == "done"
+        s.restore(snap)
+        assert _state(s) == want and not s.finished and s.n_outputs == 1
+    first = new_session(episode)
+    first.step("fly to the moon")  # the first output is invalid: the session ends it
+    ended = first.snapshot()
+    assert ended.finished and ended.end_reason == "first_step_invalid" and ended.success is False
+
+
+def test_resolve_reads_outputs_as_step_does(episode):
+    s = new_session(episode)
+    assert s.resolve(" find apple").key == (" find apple", False, False)  # unstripped
+    assert s.resolve(PolicyOutput(step="find apple", error="broke")).key == ("", True, False)
+    assert s.resolve("Action: []").crash and s.resolve("Action: []").step == ""
+    word = s.object_words[0]
+    raw = s.resolve(PolicyOutput(step="", raw=f"Reasoning: go.\nAction: find\nObject: {word}"))
+    assert raw.key == (f"find {word}", False, False) and raw.output.raw is not None
+    assert s.n_outputs == 0  # nothing was applied
