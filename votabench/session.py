@@ -1,4 +1,6 @@
-"""The reference evaluator's loop rules, in one place: the env and the runner both drive episodes with it.
+"""The reference evaluator's loop rules, in one place: the env and the runner drive episodes with it, and
+the tree-search collector applies every candidate through it (``snapshot``/``restore``, ``try_step``),
+so training data is collected under exactly the semantics it is evaluated under.
 
 Rules (the reference's ``alfred_evaluator_former.py``; docs/metrics.md), per planner output:
 
