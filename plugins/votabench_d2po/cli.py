@@ -10,11 +10,14 @@ import contextlib
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from votabench_d2po.options import PRESETS, LoraOptions, help_of
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def _options(
@@ -143,7 +146,7 @@ METRIC_ROWS = (
 )
 
 
-def metrics_table(last: dict[str, Any], history: list[dict[str, Any]]) -> Any:
+def metrics_table(last: dict[str, float], history: list[dict[str, Any]]) -> Table:
     """The last logged step's metrics, overall and per kind (action / state)."""
     from rich.table import Table
 

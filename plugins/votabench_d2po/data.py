@@ -6,7 +6,6 @@ and those skips are added to the same :class:`DataReport`.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections import Counter
 from dataclasses import dataclass, field
@@ -33,7 +32,8 @@ class Row:
 
     @property
     def kind(self) -> str:
-        return self.data.get("kind", "action")
+        kind: str = self.data.get("kind", "action")  # check_row allows only KINDS
+        return kind
 
     def image_paths(self) -> list[Path]:
         return [self.base_dir / p for p in self.data.get("images", [])]
@@ -45,8 +45,8 @@ class DataReport:
 
     files: list[str] = field(default_factory=list)
     read: int = 0
-    kept: Counter = field(default_factory=Counter)  # by kind
-    skipped: Counter = field(default_factory=Counter)  # by reason
+    kept: Counter[str] = field(default_factory=Counter)  # by kind
+    skipped: Counter[str] = field(default_factory=Counter)  # by reason
     examples: list[str] = field(default_factory=list)  # "file:line: reason"
     ignored_other_type: int = 0  # SFT rows in a preference run and vice versa (not errors)
 
@@ -149,16 +149,3 @@ def load_rows(
             f"in {path}; " + report.summary() + (f"; e.g. {report.examples[0]}" if report.examples else "")
         )
     return rows, report
-
-
-def rows_hash(rows: list[Row]) -> str:
-    """Content hash of the rows and their image files (keys the reference log-prob cache)."""
-    h = hashlib.sha256()
-    image_hashes: dict[Path, str] = {}
-    for r in rows:
-        h.update(json.dumps(r.data, sort_keys=True, ensure_ascii=False).encode())
-        for p in r.image_paths():
-            if p not in image_hashes:
-                image_hashes[p] = hashlib.sha256(p.read_bytes()).hexdigest()
-            h.update(image_hashes[p].encode())
-    return h.hexdigest()

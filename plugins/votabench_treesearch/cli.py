@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -42,6 +42,10 @@ class CollectOptions:
 
 
 _SEARCH = tuple(f.name for f in fields(SearchConfig))
+
+if TYPE_CHECKING:
+    from votabench.data.models import Episode
+    from votabench_treesearch.search import TreeSearchCollector
 
 
 def register(app: typer.Typer) -> None:
@@ -148,7 +152,7 @@ def collect_cmd(**values: Any) -> None:
 
 
 def _run_with_progress(
-    console: Any, collector: Any, eps: list[Any], out: Path, split: str, resume: bool
+    console: Any, collector: TreeSearchCollector, eps: list[Episode], out: Path, split: str, resume: bool
 ) -> dict[str, Any]:
     from rich.progress import (
         BarColumn,

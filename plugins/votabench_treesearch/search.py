@@ -17,7 +17,7 @@ import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -29,8 +29,10 @@ from votabench.errors import VotabenchError
 from votabench.policies.base import is_privileged, views
 from votabench.records import git_commit, package_versions
 from votabench.workers import die_with_parent, soft_interrupts
-from votabench_treesearch.config import CollectConfig, SearchConfig
+from votabench.world.rules import Rules
+from votabench_treesearch.config import CollectConfig, Observation, SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows
+from votabench_treesearch.ray_options import ray_options
 from votabench_treesearch.store import CollectError, CollectManifest, CollectStore
 from votabench_treesearch.tree import SearchResult, search_episode
 
@@ -54,6 +56,7 @@ class Parts:
     judge: Any
     policy_name: str
     judge_name: str
+    rules: Rules  # the one Rules of the backends and of the episodes' sessions
     renderer: Any = None
     started: bool = False  # an episode of this process got past its start (set by run_episode)
     observation: str = "text"  # what the search backend renders (more backends of a batch do the same)
@@ -63,7 +66,7 @@ class StartupError(CollectError):
     """A process's first episode failed on a setup problem (missing simulator data, ...): stop."""
 
 
-_NO_IMAGE = {"text": "text", "image": "none", "both": "text", "none": "none"}
+_NO_IMAGE: dict[str, Observation] = {"text": "text", "image": "none", "both": "text", "none": "none"}
 
 
 class NodeRenderer:
@@ -74,7 +77,8 @@ class NodeRenderer:
     """
 
     def __init__(self, backend: Any, seed: int) -> None:
-        self.backend, self.seed, self._episode = backend, seed, None
+        self.backend, self.seed = backend, seed
+        self._episode: str | None = None
 
     def __call__(self, episode: Episode, snapshot: Any) -> Any:
         if self._episode != episode.id:
@@ -84,20 +88,27 @@ class NodeRenderer:
         return self.backend.observe().image
 
 
+def backend_options(spec: PartsSpec, rules: Rules, observation: str) -> dict[str, Any]:
+    """A search backend's options: the spec's, rendering ``observation``, under the resolved ``rules``
+    (the very object the episodes' sessions apply)."""
+    return {"observation": observation, **spec.backend_args, "rules": rules}
+
+
 def build_parts(spec: PartsSpec, cfg: SearchConfig) -> Parts:
     from votabench import registry
 
+    rules = Rules.resolve(spec.backend_args.get("rules"))
     wants_image = cfg.observation in ("image", "both")
     renderer = None
     observation = cfg.observation
     if wants_image and cfg.render == "nodes":
         image_backend = registry.backends.create(
-            spec.backend, **{**spec.backend_args, "observation": "image"}
+            spec.backend, **{**backend_options(spec, rules, "image"), "observation": "image"}
         )
         if callable(getattr(image_backend, "observe", None)):
             renderer = NodeRenderer(image_backend, cfg.seed)
             observation = _NO_IMAGE[cfg.observation]
-    backend = registry.backends.create(spec.backend, **{"observation": observation, **spec.backend_args})
+    backend = registry.backends.create(spec.backend, **backend_options(spec, rules, observation))
     policy = registry.policies.create(spec.policy, **spec.policy_args)
     judge = registry.judges.create(spec.judge, **spec.judge_args)
     if not callable(getattr(policy, "sample", None)):
@@ -113,6 +124,7 @@ def build_parts(spec: PartsSpec, cfg: SearchConfig) -> Parts:
         judge,
         getattr(policy, "name", spec.policy),
         getattr(judge, "name", spec.judge),
+        rules,
         renderer,
         observation=observation,
     )
@@ -130,7 +142,7 @@ def _reset_parts(parts: Parts, episode: Episode) -> None:
     if hasattr(parts.policy, "reset"):
         parts.policy.reset(views([episode]))  # a policy never gets the episode's plan
     if callable(getattr(parts.judge, "reset", None)):  # optional for judges: per-episode caches
-        parts.judge.reset([episode])
+        parts.judge.reset(views([episode]))  # a judge gets the plan only in its privileged requests
 
 
 def _error_outcome(episode: Episode, e: BaseException, t0: float) -> EpisodeOutcome:
@@ -156,7 +168,9 @@ def run_episode(parts: Parts, episode: Episode, cfg: SearchConfig) -> EpisodeOut
     t0 = time.perf_counter()
     try:
         _reset_parts(parts, episode)
-        result = search_episode(parts.backend, episode, parts.policy, parts.judge, cfg, parts.renderer)
+        result = search_episode(
+            parts.backend, episode, parts.policy, parts.judge, cfg, parts.renderer, rules=parts.rules
+        )
         rows = build_rows(result, cfg, parts.judge_name, parts.policy_name)
     except Exception as e:
         if isinstance(e, VotabenchError) and not parts.started:
@@ -236,6 +250,7 @@ def run_batched(
                     parts.judge,
                     cfg,
                     parts.renderer,
+                    rules=parts.rules,
                     level_batch=True,
                     privileged=is_privileged(parts.policy),
                 )
@@ -334,18 +349,7 @@ class TreeSearchCollector:
         if executor not in ("local", "ray"):
             raise ValueError(f"executor={executor!r} must be one of local, ray")
         self.executor = executor
-        # Ray options: address (None: a local Ray), workers, cpus_per_worker, gpus_per_worker, in_flight.
-        self.ray = {
-            "address": None,
-            "workers": 2,
-            "cpus_per_worker": 1.0,
-            "gpus_per_worker": 0.0,
-            "in_flight": 2,
-        }
-        unknown = set(ray or {}) - set(self.ray)
-        if unknown:
-            raise ValueError(f"unknown Ray option(s) {sorted(unknown)}; accepted: {', '.join(self.ray)}")
-        self.ray.update(ray or {})
+        self.ray = ray_options(ray)  # address (None: a local Ray), workers, cpus/gpus_per_worker, in_flight
         self.config = config if isinstance(config, SearchConfig) else SearchConfig.from_dict(config or {})
         self.spec = PartsSpec(
             policy, judge, backend, dict(policy_args or {}), dict(judge_args or {}), dict(backend_args or {})
@@ -472,17 +476,17 @@ class TreeSearchCollector:
         if self._stop_asked:
             raise KeyboardInterrupt
 
-    def _outcomes(self, todo: list[Episode], parts: Any = None) -> Iterator[EpisodeOutcome]:
+    def _outcomes(self, todo: list[Episode], parts: Any = None) -> Generator[EpisodeOutcome, None, None]:
         if not todo:
             return
         if parts is not None:
             if self.episode_batch > 1:
                 from votabench import registry
 
-                spec, obs = self.spec, parts.observation
+                spec, obs, rules = self.spec, parts.observation, parts.rules
 
                 def make_backend() -> Any:
-                    return registry.backends.create(spec.backend, **{"observation": obs, **spec.backend_args})
+                    return registry.backends.create(spec.backend, **backend_options(spec, rules, obs))
 
                 yield from run_batched(parts, todo, self.config, self.episode_batch, make_backend)
                 return
