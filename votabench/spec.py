@@ -1,13 +1,14 @@
 """Options declared once: a dataclass field carries its default, its help and how a command shows it.
 
-A stage's spec (``RunConfig`` for ``eval``, the collector's ``CollectConfig``, the trainer's options) is a
-dataclass whose fields are declared with :func:`option`. The command-line options are generated from
+A stage's spec (``RunConfig`` for ``eval``, the collector's ``CollectConfig``) is a dataclass whose fields
+are declared with :func:`option`. The command-line options are generated from
 those fields (:mod:`votabench.cli.spec`), the manifest records the spec, and a resume compares the fields
 marked ``compared`` (:func:`not_compared` lists the others). This module imports nothing of votabench and
 nothing heavy, so configs and plugins can use it without loading a CLI.
 
-``metadata["help"]`` is the help text (the key ``HfArgumentParser`` reads); the rest of what the CLI
-needs is one :class:`Cli` under ``metadata["cli"]``, absent for a field that is no option.
+``metadata["help"]`` is the help text; the rest of what the CLI needs is one :class:`Cli` under
+``metadata["cli"]``, absent for a field that is no option. (The trainer's options keep ``help`` alone in
+their metadata, since ``HfArgumentParser`` hands every entry to argparse; :func:`help_of` reads them too.)
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class Cli:
     show_default: bool | None = None
 
 
-AN_OPTION = Cli()  # the usual case: --field-name, the field's default
+_AN_OPTION = Cli()  # the usual case: --field-name, the field's default
 
 
 def option(
@@ -51,7 +52,7 @@ def option(
     help: str = "",
     *,
     factory: Callable[[], Any] | None = None,
-    cli: Cli | None = AN_OPTION,
+    cli: Cli | None = _AN_OPTION,
     compared: bool = True,
 ) -> Any:
     """A dataclass field with its help text; ``cli=None`` keeps it off the command line, ``compared=False``

@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from votabench import spec
 from votabench.errors import VotabenchError
 
 
@@ -38,10 +39,11 @@ def opt(default: Any, help: str, **kw: Any) -> Any:
 
 def help_of(name: str) -> str:
     """The help text of option ``name`` (the one source the CLI reads)."""
-    for cls in (DPOOptions, TrainOptions, LoraOptions):
-        for f in dataclasses.fields(cls):
-            if f.name == name:
-                return str(f.metadata["help"])
+    for cls in (DPOOptions, LoraOptions):  # DPOOptions holds TrainOptions' fields too
+        try:
+            return spec.help_of(cls, name)
+        except KeyError:
+            continue
     raise KeyError(name)
 
 
