@@ -1,18 +1,22 @@
-"""No import cycles inside ``votabench`` (issue 12.5), checked on the source with the stdlib alone.
+"""No import cycles inside ``votabench`` (issues 12.5 and 20), checked on the source with the stdlib alone.
 
 The graph has one node per module of the package (found by walking its files; nothing is imported) and
 an edge for every import statement naming another module of the package, wherever it is written: at
-module level, in class bodies and in function bodies. Function-level imports count because that is where
-cycles hide: a call made at import time runs them (``import votabench`` registering the envs, a prompt
-module building examples with the expert), and a cycle that only shows at runtime is still a cycle. Left
-out are ``if TYPE_CHECKING:`` blocks (they never run) and dynamic imports of a string
+module level, in class bodies, in function bodies and in ``if TYPE_CHECKING:`` blocks. Function-level
+imports count because that is where cycles hide: a call made at import time runs them (``import
+votabench`` registering the envs, a prompt module building examples with the expert), and a cycle that
+only shows at runtime is still a cycle. Annotation-only imports count too, so that turning one into a
+runtime import can never close a loop. Left out are dynamic imports of a string
 (``importlib.import_module``: the registries and the CLI's command list), which no source reader sees.
 
-Edges follow grimp (import-linter's graph): ``from pkg import name`` is an edge to ``pkg.name`` when that
-is a module, else to ``pkg``; ``import a.b.c`` is an edge to ``a.b.c`` alone (the parent packages it
-initialises are not edges, or every package ``__init__`` re-exporting a submodule would be a cycle).
+Edges: ``from pkg import name`` is an edge to ``pkg`` (it runs ``pkg/__init__`` first) and, when
+``pkg.name`` is a module, to that module too; ``import a.b.c`` is an edge to ``a.b.c`` alone (the parent
+packages it initialises are not edges, or every package ``__init__`` re-exporting a submodule would be
+a cycle). This is the graph of the project's shared ``cycles.py`` check; import-linter's (grimp) is a
+subgraph of it.
 
-``python tests/test_import_graph.py [--module-level]`` prints the cycles (strongly connected components).
+``python tests/test_import_graph.py [--module-level] [--runtime]`` prints the cycles (strongly connected
+components) of the graph, of its module-level imports only, or without ``TYPE_CHECKING`` blocks.
 """
 
 from __future__ import annotations
@@ -40,7 +44,9 @@ def _is_type_checking(test: ast.expr) -> bool:
     )
 
 
-def _imports(body: list[ast.stmt], function_level: bool) -> list[ast.Import | ast.ImportFrom]:
+def _imports(
+    body: list[ast.stmt], function_level: bool, type_checking: bool
+) -> list[ast.Import | ast.ImportFrom]:
     out: list[ast.Import | ast.ImportFrom] = []
     for node in body:
         if isinstance(node, (ast.Import, ast.ImportFrom)):
@@ -48,27 +54,30 @@ def _imports(body: list[ast.stmt], function_level: bool) -> list[ast.Import | as
             continue
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and not function_level:
             continue
-        if isinstance(node, ast.If) and _is_type_checking(node.test):
-            out.extend(_imports(node.orelse, function_level))
+        if isinstance(node, ast.If) and _is_type_checking(node.test) and not type_checking:
+            out.extend(_imports(node.orelse, function_level, type_checking))
             continue
         # Any other compound statement: its nested blocks (if/try/with/for/while/match, class and
         # function bodies, except handlers).
         for child in ast.iter_child_nodes(node):
             if isinstance(child, ast.stmt):
-                out.extend(_imports([child], function_level))
+                out.extend(_imports([child], function_level, type_checking))
             elif isinstance(child, (ast.ExceptHandler, ast.match_case)):
-                out.extend(_imports(child.body, function_level))
+                out.extend(_imports(child.body, function_level, type_checking))
     return out
 
 
-def import_graph(root: Path, package: str, function_level: bool = True) -> dict[str, set[str]]:
+def import_graph(
+    root: Path, package: str, function_level: bool = True, type_checking: bool = True
+) -> dict[str, set[str]]:
     """Module -> the package's modules it imports (see the module docstring for what counts)."""
     modules = module_files(root, package)
     graph: dict[str, set[str]] = {}
     for name, (path, is_pkg) in modules.items():
         here = name.split(".") if is_pkg else name.split(".")[:-1]  # the package relative imports start at
         targets: set[str] = set()
-        for node in _imports(ast.parse(path.read_text(), str(path)).body, function_level):
+        tree = ast.parse(path.read_text(), str(path))
+        for node in _imports(tree.body, function_level, type_checking):
             if isinstance(node, ast.Import):
                 targets.update(a.name for a in node.names if a.name in modules)
                 continue
@@ -77,11 +86,9 @@ def import_graph(root: Path, package: str, function_level: bool = True) -> dict[
                 source = ".".join([*base, node.module] if node.module else base)
             else:
                 source = node.module or ""
-            for alias in node.names:
-                if f"{source}.{alias.name}" in modules:
-                    targets.add(f"{source}.{alias.name}")
-                elif source in modules:
-                    targets.add(source)
+            if source in modules:
+                targets.add(source)
+            targets.update(f"{source}.{a.name}" for a in node.names if f"{source}.{a.name}" in modules)
         targets.discard(name)
         graph[name] = targets
     return graph
@@ -130,6 +137,9 @@ def _explain(graph: dict[str, set[str]], component: list[str]) -> str:
 def test_votabench_has_no_import_cycles() -> None:
     graph = import_graph(ROOT, "votabench")
     assert "votabench.world.state" in graph and "votabench.cli.main" in graph  # the walk found the package
+    # Every kind of import is in it: an annotation-only one and a function-level one.
+    assert "votabench.data.models" in graph["votabench.world.layout"]
+    assert "votabench.data" in graph["votabench.policies.prompts"]
     found = cycles(graph)
     assert not found, "import cycles:\n" + "\n\n".join(_explain(graph, c) for c in found)
 
@@ -142,8 +152,8 @@ def _write(root: Path, files: dict[str, str]) -> None:
 
 
 def test_the_graph_sees_every_kind_of_import(tmp_path: Path) -> None:
-    # The checker itself: a cycle through a function-level import, a relative one, one through a package
-    # attribute, and a TYPE_CHECKING-only "cycle" that is not one.
+    # The checker itself: a cycle through a function-level import, through a package's __init__, a
+    # relative one, and one that only a TYPE_CHECKING block closes.
     _write(
         tmp_path,
         {
@@ -160,18 +170,28 @@ def test_the_graph_sees_every_kind_of_import(tmp_path: Path) -> None:
     )
     graph = import_graph(tmp_path, "pkg")
     assert graph["pkg"] == {"pkg.a"}
-    assert graph["pkg.a"] == {"pkg.b"}  # `from pkg import b`: the module, not the package
+    assert graph["pkg.a"] == {"pkg", "pkg.b"}  # `from pkg import b`: the module, and pkg's __init__ first
     assert graph["pkg.b"] == {"pkg.a"}  # counted although it is inside a function
-    assert graph["pkg.c"] == set()  # TYPE_CHECKING blocks never run
-    assert graph["pkg.sub.e"] == {"pkg.sub.f"} and graph["pkg.sub.f"] == {"pkg.sub.e"}
+    assert graph["pkg.c"] == {"pkg.d"}  # counted although only a type checker reads it
+    assert graph["pkg.d"] == {"pkg.c"}  # `import pkg.c`: that module alone
+    assert graph["pkg.sub.e"] == {"pkg.sub", "pkg.sub.f"} and graph["pkg.sub.f"] == {"pkg.sub.e"}
     assert graph["pkg.v"] == {"pkg"}  # a name of the package root: an edge to the root
-    assert cycles(graph) == [["pkg.a", "pkg.b"], ["pkg.sub.e", "pkg.sub.f"]]
+    triangle, pair, sub = ["pkg", "pkg.a", "pkg.b"], ["pkg.c", "pkg.d"], ["pkg.sub.e", "pkg.sub.f"]
+    assert cycles(graph) == [triangle, pair, sub]
     module_level = import_graph(tmp_path, "pkg", function_level=False)
-    assert module_level["pkg.b"] == set() and cycles(module_level) == [["pkg.sub.e", "pkg.sub.f"]]
+    assert module_level["pkg.b"] == set() and cycles(module_level) == [["pkg", "pkg.a"], pair, sub]
+    runtime = import_graph(tmp_path, "pkg", type_checking=False)
+    assert runtime["pkg.c"] == set() and cycles(runtime) == [triangle, sub]
 
 
 if __name__ == "__main__":
-    g = import_graph(ROOT, "votabench", function_level="--module-level" not in sys.argv[1:])
+    flags = sys.argv[1:]
+    g = import_graph(
+        ROOT,
+        "votabench",
+        function_level="--module-level" not in flags,
+        type_checking="--runtime" not in flags,
+    )
     n_edges = sum(map(len, g.values()))
     found = cycles(g)
     print(f"{len(g)} modules, {n_edges} edges, {len(found)} cycle(s)")

@@ -21,8 +21,8 @@ def test_prompts_parsing_analysis_simulator_and_plugins_share_one_skill_list():
     from votabench_thor import skills as thor_skills
     from votabench_treesearch import builtin as ts_builtin
 
-    from votabench import analysis
-    from votabench.policies import builtin, parsing, prompts
+    from votabench import analysis, answer
+    from votabench.policies import builtin, prompts
     from votabench.world import skills
 
     assert skills.SKILLS is vocab.SKILLS  # the simulator's dispatch
@@ -30,7 +30,7 @@ def test_prompts_parsing_analysis_simulator_and_plugins_share_one_skill_list():
     assert analysis.SKILLS is vocab.SKILLS  # error analysis
     assert builtin.SKILLS is vocab.SKILLS  # the random policy
     assert prompts.ACTIONS is vocab.ACTION_LIST  # the prompt's Action List
-    assert frozenset(vocab.ACTION_LIST) == parsing._VALID_ACTIONS  # what the response parser accepts
+    assert frozenset(vocab.ACTION_LIST) == answer._VALID_ACTIONS  # what the response parser accepts
     assert ts_builtin.ACTIONS is vocab.PROMPT_SKILLS  # the tree-search sampler
     # The two orders are the reference's two orders of the same eight words.
     assert sorted(vocab.PROMPT_SKILLS) == sorted(vocab.SKILLS) and len(set(vocab.SKILLS)) == 8
@@ -57,6 +57,33 @@ def test_the_output_limit_and_observation_modes_have_one_home():
     assert ts_config.Observation is vocab.ObservationMode
 
 
+def test_the_default_observation_and_prompt_modes_have_one_home():
+    import inspect
+
+    from votabench_openai.policy import OpenAIPolicy
+    from votabench_treesearch.config import SearchConfig
+    from votabench_treesearch.search import Parts
+
+    from votabench.backends.symbolic import SymbolicBackend
+    from votabench.env import VoTaBenchEnv
+    from votabench.policies.prompts import PromptBuilder
+    from votabench.policies.recorded import apply_recorded_defaults
+    from votabench.records import RunManifest
+
+    assert vocab.DEFAULT_OBSERVATION == "text" and vocab.DEFAULT_PROMPT_MODE == "icl"
+    for fn in (SymbolicBackend, VoTaBenchEnv):
+        assert inspect.signature(fn).parameters["observation"].default is vocab.DEFAULT_OBSERVATION
+    assert SearchConfig().observation is vocab.DEFAULT_OBSERVATION
+    assert Parts.__dataclass_fields__["observation"].default is vocab.DEFAULT_OBSERVATION
+    assert RunManifest.model_fields["observation"].default is vocab.DEFAULT_OBSERVATION
+    assert apply_recorded_defaults("random", {}, None)[1] is vocab.DEFAULT_OBSERVATION
+    for fn in (PromptBuilder, OpenAIPolicy):
+        assert inspect.signature(fn).parameters["prompt_mode" if fn is OpenAIPolicy else "mode"].default is (
+            vocab.DEFAULT_PROMPT_MODE
+        )
+    assert PromptBuilder().mode == vocab.DEFAULT_PROMPT_MODE
+
+
 def _sources() -> list[Path]:
     files = [*(ROOT / "votabench").rglob("*.py"), *(ROOT / "plugins").rglob("*.py")]
     return [p for p in files if p != ROOT / "votabench" / "vocab.py"]
@@ -70,19 +97,26 @@ _COPIES = {
     "observation modes": re.compile(r"""["']text["']\s*,\s*["']image["']\s*,\s*["']both["']"""),
     "boolean words": re.compile(r"""["']true["']\s*,\s*["']yes["']|["']1["']\s*,\s*["']true["']"""),
     "seed hash": re.compile(r"int\.from_bytes\(\s*digest"),
+    # A default observation or prompt mode written as a literal (a declaration or a signature's default;
+    # a call's explicit argument, ``observation="text"``, is no copy).
+    "default modes": re.compile(
+        r"""(?i:observation|prompt_mode)\w*(?:\s*:[^\n]*)?\s+=\s*["'](?:text|icl)["']\s*(?:[,)#]|$)""", re.M
+    ),
 }
 
 
-# runner.py is being split on another branch; its check of the observation mode moves to vocab there
-# (issue 12.1). Strict: once the copy is gone, this entry must go too.
-_PENDING: dict[str, list[str]] = {}
+# The run and collect CLIs are being generated from typed specs on another branch (issue 20, build 2);
+# their defaults move to votabench.vocab there. Strict: once a copy is gone, its entry must go too.
+_PENDING: dict[str, list[str]] = {
+    "default modes": ["plugins/votabench_treesearch/cli.py", "votabench/runner/config.py"],
+}
 
 
 @pytest.mark.parametrize("what", sorted(_COPIES))
 def test_no_module_writes_its_own_copy(what):
     pattern = _COPIES[what]
     found = [p.relative_to(ROOT).as_posix() for p in _sources() if pattern.search(p.read_text("utf-8"))]
-    assert found == _PENDING.get(what, []), f"{what} written outside votabench/vocab.py: {found}"
+    assert sorted(found) == _PENDING.get(what, []), f"{what} written outside votabench/vocab.py: {found}"
     assert pattern.search((ROOT / "votabench" / "vocab.py").read_text("utf-8"))  # the pattern is live
 
 
@@ -159,11 +193,10 @@ def test_one_option_rule_for_every_factory():
 
 
 def test_the_step_readers_agree_on_every_skill_of_the_vocabulary():
-    """The executor's reference parser, error analysis and the tree-search formatter read each skill of
-    the one list the same way (they differ, on purpose, only on text that is not a plain skill step)."""
-    from votabench_treesearch.builtin import split_step
-
-    from votabench import analysis
+    """The executor's reference parser, error analysis and the answer writer read each skill of the one
+    list the same way, through one splitter (they differ, on purpose, only on text that is not a plain
+    skill step)."""
+    from votabench import analysis, answer
     from votabench.world import skills
 
     for skill in vocab.SKILLS:
@@ -171,6 +204,8 @@ def test_the_step_readers_agree_on_every_skill_of_the_vocabulary():
         parsed = skills.parse_step(text)
         assert parsed is not None and parsed.skill == skill and parsed.name == "Apple"
         assert analysis.parse_step(text) == (skill, "Apple")
-        assert split_step(text) == (skill, "apple")
+        assert answer.split_step(text) == (skill, "apple")
+        assert answer.action_object(text) == (skill, "apple")
     assert skills.parse_step("dance apple") is None and analysis.parse_step("dance apple")[0] is None
-    assert split_step(vocab.DONE) == (vocab.DONE, "none")
+    assert answer.split_step("dance apple") is None
+    assert answer.action_object(vocab.DONE) == (vocab.DONE, "none")

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from typing import Any
 
+from votabench.answer import split_step
 from votabench.data.models import LABEL_ORDER
 from votabench.metrics import as_record, is_done_step, is_invalid_step, type_label
 from votabench.records import EpisodeRecord
@@ -102,15 +103,19 @@ def default_facts() -> AffordanceFacts:
 
 # ------------------------------------------------------------------------------------------ parsing
 def parse_step(text: str) -> tuple[str | None, str]:
-    """``"pick up the apple"`` -> ``("pick up", "Apple")``; an unknown verb gives ``(None, text)``."""
+    """``"pick up the apple"`` -> ``("pick up", "Apple")``; an unknown verb gives ``(None, text)``.
+
+    The executor's prefix dispatch (:func:`votabench.answer.split_step`), read leniently as error
+    analysis needs: any case, surrounding spaces, a bare verb (``"Open"``) and ``drop``.
+    """
     t = text.strip()
-    low = t.lower()
-    for verb in (*SKILLS, "drop"):
-        if low == verb or low.startswith(verb + " "):
-            rest = t[len(verb) :].strip()
-            rest = re.sub(r"^(?:a|an|the)\s+", "", rest, flags=re.IGNORECASE)
-            return verb, _canonical(ithor_name(rest)) if rest else ""
-    return None, t
+    hit = split_step(t.lower() + " ", (*SKILLS, "drop"))  # the added space lets a bare verb match
+    if hit is None:
+        return None, t
+    verb = hit[0]
+    rest = t[len(verb) :].strip()
+    rest = re.sub(r"^(?:a|an|the)\s+", "", rest, flags=re.IGNORECASE)
+    return verb, _canonical(ithor_name(rest)) if rest else ""
 
 
 @lru_cache(maxsize=1)

@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from votabench.vocab import OBSERVATION_MODES
+from votabench.vocab import DEFAULT_OBSERVATION, OBSERVATION_MODES
 
 if TYPE_CHECKING:  # the session and the backends load with the env, not at ``import votabench``
     from votabench.backends.base import Backend, Observation
@@ -74,7 +74,7 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
         split: str = "seen",
         backend: str = "symbolic",
         rules: str = "reference",
-        observation: str = "text",
+        observation: str = DEFAULT_OBSERVATION,
         render_mode: str | None = None,
         episodes: list[str] | None = None,
         types: list[str] | None = None,

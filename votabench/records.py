@@ -27,6 +27,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from votabench.vocab import DEFAULT_OBSERVATION
+
 # 2: EpisodeRecord.error_kind (absent in version-1 records, which read as before).
 SCHEMA_VERSION = 2
 READABLE_SCHEMA_VERSIONS = (1, 2)  # a run written with one of these can be resumed
@@ -335,7 +337,7 @@ class RunManifest(BaseModel):
     )
     backend: str = "symbolic"
     rules: str = "reference"
-    observation: str = "text"
+    observation: str = DEFAULT_OBSERVATION
     seed: int = 0
     split: str
     config: dict[str, Any] = Field(

@@ -34,6 +34,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Generic, NamedTuple, TypeVar
 
+from votabench.answer import is_done, parse
 from votabench.policies.base import HistoryItem, PolicyOutput, coerce_output
 from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
 from votabench.redact import scrub
@@ -66,9 +67,7 @@ def step_feedback(result: StepResult, *, raised: bool, previous: str | None, rul
 def _parse_raw(text: str, object_words: tuple[str, ...]) -> tuple[str, str | None, bool]:
     """The step text of a raw model response, the parser's error (None when it parsed), and whether the
     reference's parser would have raised on it."""
-    from votabench.policies.parsing import parse_response
-
-    parsed = parse_response(text, object_words)
+    parsed = parse(text, object_words)
     return parsed.step, parsed.error, parsed.reference_crash
 
 
@@ -240,7 +239,7 @@ class EpisodeSession:
                 "Object, or no text) and drops the episode"
             )
             parse_error = parse_error or message
-        elif "done" in step:  # the reference's substring rule: "done apple" and "undone" stop too
+        elif is_done(step):  # the reference's substring rule: "done apple" and "undone" stop too
             kind, success, message, feedback, obs = "done", True, "", "", prev
         else:
             t0 = time.perf_counter()

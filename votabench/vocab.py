@@ -1,5 +1,5 @@
-"""The benchmark's vocabulary, in one place: skills, the output limit, observation modes, option booleans,
-and process-independent seeds.
+"""The benchmark's vocabulary, in one place: skills, the output limit, observation and prompt modes and
+their defaults, option booleans, and process-independent seeds.
 
 A leaf module: it imports nothing from the rest of votabench, so ``world/``, ``data/``, the policies and
 the plugins can all read it. Change a rule here and every reader follows (issue 12.1).
@@ -26,6 +26,12 @@ MAX_OUTPUTS = 25
 
 ObservationMode = Literal["text", "image", "both", "none"]
 OBSERVATION_MODES: tuple[str, ...] = get_args(ObservationMode)
+DEFAULT_OBSERVATION: ObservationMode = "text"  # what a backend renders when no one says otherwise
+
+# The planner prompt's modes (votabench.policies.prompts); a model policy given none uses the default.
+PromptMode = Literal["zero-shot", "icl", "sft"]
+PROMPT_MODES: tuple[PromptMode, ...] = get_args(PromptMode)
+DEFAULT_PROMPT_MODE: PromptMode = "icl"
 
 _TRUE = frozenset({"1", "true", "yes", "on"})
 _FALSE = frozenset({"0", "false", "no", "off"})
@@ -69,12 +75,16 @@ def stable_rng(*parts: object, sep: str = "\x1f", byteorder: ByteOrder = "little
 
 __all__ = [
     "ACTION_LIST",
+    "DEFAULT_OBSERVATION",
+    "DEFAULT_PROMPT_MODE",
     "DONE",
     "MAX_OUTPUTS",
     "OBSERVATION_MODES",
+    "PROMPT_MODES",
     "PROMPT_SKILLS",
     "SKILLS",
     "ObservationMode",
+    "PromptMode",
     "parse_bool",
     "seed_hash",
     "stable_rng",

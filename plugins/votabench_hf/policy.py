@@ -20,10 +20,9 @@ from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
-from votabench.vocab import parse_bool
+from votabench.vocab import DEFAULT_PROMPT_MODE, parse_bool
 
 FOLLOW_UP_SYSTEM = "You are a helpful assistant."  # the reference's system message for follow-ups
-DEFAULT_PROMPT_MODE = "icl"
 OPT_IN = "--policy-arg allow_download=true"
 CHECKPOINT_FILE = "votabench.json"  # written by `votabench train` beside the weights
 

@@ -1,26 +1,17 @@
 """Stop generating once a planner answer is complete: its ``Action:`` and ``Object:`` lines are final.
 
-The parser (:func:`votabench.policies.parsing.parse_response`) reads the *first* ``Action:`` and the first
-``Object:`` match, each value running to the end of its line. Once both first matches exist and are
-followed by a newline, no further text can change them, so stopping there gives exactly the step that
-generating to ``max_tokens`` would give (only the recorded raw text is shorter). An answer that never
-completes its fields runs to ``max_tokens`` or end-of-sequence as before.
+The parser (:func:`votabench.answer.parse`) reads the *first* ``Action:`` and the first ``Object:``
+match, each value running to the end of its line. Once both first matches exist and are followed by a
+newline, no further text can change them (:func:`votabench.answer.is_complete`), so stopping there gives
+exactly the step that generating to ``max_tokens`` would give (only the recorded raw text is shorter). An
+answer that never completes its fields runs to ``max_tokens`` or end-of-sequence as before.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from votabench.policies.parsing import _ACTION_RE, _OBJECT_RE
-
-
-def answer_complete(text: str) -> bool:
-    """True when more text could not change the Action and Object that the parser reads from ``text``."""
-    for pattern in (_ACTION_RE, _OBJECT_RE):
-        m = pattern.search(text)
-        if m is None or m.end() >= len(text):  # absent, or the value may still grow (it ends at the end)
-            return False
-    return True
+from votabench.answer import is_complete as answer_complete
 
 
 def answer_stopping_criteria(tokenizer: Any, prompt_len: int) -> Any:

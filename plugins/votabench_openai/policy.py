@@ -21,6 +21,7 @@ from pydantic import field_validator
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
+from votabench.vocab import DEFAULT_PROMPT_MODE
 from votabench_openai.client import (
     DEFAULT_MAX_RESPONSE_BYTES,
     RETRY_STATUS,
@@ -100,7 +101,7 @@ class OpenAIPolicy:
         base_url: str | None = None,
         temperature: float = 0.0,
         max_tokens: int = 1024,
-        prompt_mode: str = "icl",
+        prompt_mode: str = DEFAULT_PROMPT_MODE,
         template: str | None = None,
         concurrency: int = 8,
         timeout: float = 60.0,

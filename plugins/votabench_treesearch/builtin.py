@@ -13,6 +13,7 @@ from typing import Any
 
 from pydantic import BaseModel, field_validator
 
+from votabench import answer
 from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, JudgePrivileged, JudgeRequest, PolicyOutput
 from votabench.validate import validated
@@ -64,24 +65,6 @@ _REASONS: dict[str, tuple[str, ...]] = {
 
 class BuiltinPartError(VotabenchError):
     """A built-in sampler or judge was used where the simulator's true state is not available."""
-
-
-def split_step(step: str) -> tuple[str, str]:
-    """``"pick up apple"`` -> ``("pick up", "apple")``; ``"done"`` -> ``("done", "none")``."""
-    s = step.strip()
-    if "done" in s:  # the evaluator stops on the substring, whatever else the text says
-        return "done", "none"
-    for a in ACTIONS:
-        if s.startswith(a + " "):
-            return a, s[len(a) + 1 :].strip()
-    head, _, rest = s.partition(" ")
-    return head, rest or "none"
-
-
-def format_response(reasoning: str, step: str) -> str:
-    """The SFT response format: ``Reasoning:`` / ``Action:`` / ``Object:`` lines."""
-    action, obj = split_step(step)
-    return f"Reasoning: {reasoning}\nAction: {action}\nObject: {obj}"
 
 
 def _stable_rng(*parts: object) -> random.Random:
@@ -199,12 +182,10 @@ class NoisyExpertPolicy:
                 step, kind = self._wrong_step(rng, expert, plan, history, words)
             else:
                 step, kind = expert, "expert"
-            action, obj = split_step(step)
+            action, obj = answer.action_object(step)
             reasoning = rng.choice(_REASONS.get(action, _REASONS["find"])).format(obj=obj)
             out.append(
-                PolicyOutput(
-                    step=step, raw=format_response(reasoning, step), meta={"kind": kind, "sample": i}
-                )
+                PolicyOutput(step=step, raw=answer.format(step, reasoning), meta={"kind": kind, "sample": i})
             )
         return out
 
@@ -212,9 +193,9 @@ class NoisyExpertPolicy:
     def _wrong_step(
         rng: random.Random, expert: str, plan: list[str], history: list[str], words: tuple[str, ...]
     ) -> tuple[str, str]:
-        exp_action, exp_obj = split_step(expert)
+        exp_action, exp_obj = answer.action_object(expert)
         makers: list[tuple[str, Callable[[], str]]] = []
-        if history and "done" not in history[-1] and history[-1]:
+        if history and not answer.is_done(history[-1]) and history[-1]:
             makers.append(("repeat", lambda: history[-1]))
         if len(plan) > 1:
             makers.append(("skip-ahead", lambda: plan[rng.randrange(1, min(len(plan), 3))]))

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from votabench.errors import VotabenchError
-from votabench.vocab import MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
+from votabench.vocab import DEFAULT_OBSERVATION, MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
 
 RejectedFrom = Literal["below-tau", "all"]
 Observation = ObservationMode
@@ -48,7 +48,7 @@ class SearchConfig:
     # "solved-at-start") rather than write rows from a start state no real task has.
     skip_solved_start: bool = True
     seed: int = 0  # layout seed of the backend (the same world on every machine)
-    observation: Observation = "text"  # what the backend renders into observations
+    observation: Observation = DEFAULT_OBSERVATION  # what the backend renders into observations
     save_images: bool = True  # write the node images as files when the backend renders them
     # Which states get an image (with observation image/both): "nodes" renders the expanded nodes only
     # (what the policy sees and the rows show; fast), "all" also every candidate's resulting state, so

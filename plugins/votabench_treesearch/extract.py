@@ -16,11 +16,9 @@ from typing import Any
 
 from votabench_d2po.format import action_pair, sft_row, state_pair, user_turn
 
-from votabench_treesearch.builtin import format_response
+from votabench import answer
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.tree import Candidate, Node, PathStep, SearchResult, normalize_step
-
-_REASONING = re.compile(r"Reasoning:\s*(.*?)(?=\n\s*Action:|\Z)", re.S | re.I)
 
 
 @dataclass
@@ -34,8 +32,8 @@ class EpisodeRows:
 
 
 def reasoning_of(cand: Candidate) -> str:
-    m = _REASONING.search(cand.raw or "")
-    return " ".join(m.group(1).split()) if m else ""
+    """The reasoning of the candidate's raw answer, as the parser reads it, on one line ("" if none)."""
+    return " ".join((answer.reasoning_of(cand.raw) or "").split())
 
 
 def response_text(cand: Candidate, reasoning: bool = True) -> str | None:
@@ -46,8 +44,7 @@ def response_text(cand: Candidate, reasoning: bool = True) -> str | None:
     ``reasoning=False`` (a prompt that asks for no reasoning line): ``Action:`` / ``Object:`` only.
     """
     if cand.step.strip():
-        text = format_response(reasoning_of(cand), cand.step)
-        return text if reasoning else text.split("\n", 1)[1]
+        return answer.format(cand.step, reasoning_of(cand) if reasoning else None)
     raw = (cand.raw or "").strip()
     return raw or None
 

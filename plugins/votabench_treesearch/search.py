@@ -28,6 +28,7 @@ from votabench import __version__
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.policies.base import is_privileged, views
+from votabench.vocab import DEFAULT_OBSERVATION
 from votabench.workers import die_with_parent, soft_interrupts
 from votabench.world.rules import Rules
 from votabench_treesearch.config import Observation, SearchConfig
@@ -59,7 +60,7 @@ class Parts:
     rules: Rules  # the one Rules of the backends and of the episodes' sessions
     renderer: Any = None
     started: bool = False  # an episode of this process got past its start (set by run_episode)
-    observation: str = "text"  # what the search backend renders (more backends of a batch do the same)
+    observation: str = DEFAULT_OBSERVATION  # what the search backend renders (every backend of a batch)
 
 
 class StartupError(CollectError):

@@ -163,8 +163,9 @@ def test_first_use_without_network_fails_with_the_commands(fresh_home, monkeypat
 
 def test_build_writes_versioned_files(tmp_path, upstream_dir):
     report = build(upstream_dir, tmp_path)
-    assert report.counts == {"seen": 549, "unseen": 646, "train": 14529, "scenes": 120}
-    for name in ("episodes-seen.json", "episodes-unseen.json", "episodes-train.json", "scenes.json"):
+    assert report.counts == {"seen": 549, "unseen": 646, "train": 14529, "scenes": 120, "icl_examples": 5}
+    files = ("episodes-seen.json", "episodes-unseen.json", "episodes-train.json", "scenes.json")
+    for name in (*files, "icl-examples.json"):
         head = json.loads((tmp_path / name).read_text())
         assert load.is_current(head)
     meta = json.loads((tmp_path / "build.json").read_text())

@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from votabench.policies.parsing import ParsedStep, RetryFlow, extract_score, parse_response
+from votabench.answer import ParsedAnswer
+from votabench.policies.parsing import RetryFlow, extract_score, parse_response
 from votabench.policies.prompts import ACTIONS
 
 OBJECTS = ["CD", "apple", "counter top", "fridge"]
@@ -44,7 +45,7 @@ def test_reference_cases(text: str, step: str, retry: str | None) -> None:
 
 def test_fields_are_kept_as_written() -> None:
     p = parse_response("Reasoning: first line\nsecond line\nAction: Find\nObject: Apple", OBJECTS)
-    assert p == ParsedStep(
+    assert p == ParsedAnswer(
         step="find apple", action="Find", object="Apple", reasoning="first line\nsecond line"
     )
     assert parse_response(None, OBJECTS).error == "empty response"  # type: ignore[arg-type]

@@ -6,16 +6,16 @@ from pathlib import Path
 
 import pytest
 
+from votabench.data import ExamplePlan, load_icl_examples
 from votabench.policies.base import HistoryItem
 from votabench.policies.prompts import (
     ACTIONS,
-    ExamplePlan,
     PromptBuilder,
     PromptError,
     build_judge_prompt,
     build_prompt,
+    format_examples,
     format_history,
-    icl_examples,
     load_template,
 )
 
@@ -111,19 +111,25 @@ def test_values_are_not_rescanned_for_placeholders() -> None:
 
 
 def test_icl_examples_come_from_the_expert_on_train_episodes() -> None:
-    from votabench.data import get_episode
+    from votabench.data import all_scenes, get_episode, load_episodes
+    from votabench.data.examples import plan_icl_examples
 
-    examples = icl_examples()
+    examples = load_icl_examples()
     assert len(examples) == 5
     assert len({get_episode(ex.episode_id, "train").task_type for ex in examples}) == 5  # five task types
     for ex in examples:
         assert ex.steps[-1] == "done" and len(ex.steps) >= 3
         assert all(s.split()[0] in {a.split()[0] for a in ACTIONS} for s in ex.steps)
         assert get_episode(ex.episode_id, "train").instruction == ex.goal
-    assert icl_examples() == examples  # deterministic (and cached)
-    # The default ICL prompt uses them.
+    # The built plans are what the expert plans today (a simulator change shows here, not in old caches).
+    assert plan_icl_examples(load_episodes("train"), all_scenes()) == examples
+    # The default ICL prompt formats them, in both worlds, and plans nothing itself.
     text = PromptBuilder("icl").template
     assert "{examples}" in text
+    block = format_examples(examples)
+    assert block.startswith("Example 1\nGoal: ") and block.count("\nPlan:\n1. ") == 5
+    for visible in (None, "an apple on the counter top"):
+        assert block in build_prompt("icl", "Heat it.", [], OBJECTS, visible=visible)
 
 
 def test_judge_prompt_structure() -> None:

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from votabench.backends.base import GoalCondition, GoalReport, Observation, StepOutcome, StepResult
-from votabench.vocab import OBSERVATION_MODES
+from votabench.vocab import DEFAULT_OBSERVATION, OBSERVATION_MODES
 from votabench.world.describe import describe as _describe
 from votabench.world.goals import Goal, goal_for
 from votabench.world.layout import InitialWorld, build_world
@@ -39,7 +39,7 @@ class SymbolicBackend:
     def __init__(
         self,
         rules: str | Rules | dict[str, Any] | None = "reference",
-        observation: str = "text",
+        observation: str = DEFAULT_OBSERVATION,
         layout: str | Path | dict[str, Any] | None = None,
     ) -> None:
         if observation not in OBSERVATION_MODES:

@@ -1,12 +1,20 @@
-"""Pinned upstream data: download, build and load VoTa-Bench episodes and scenes."""
+"""Pinned upstream data: download, build and load VoTa-Bench episodes, scenes and the ICL example plans."""
 
-from votabench.data.load import all_scenes, ensure_built, get_episode, load_episodes, load_scene
+from votabench.data.load import (
+    all_scenes,
+    ensure_built,
+    get_episode,
+    load_episodes,
+    load_icl_examples,
+    load_scene,
+)
 from votabench.data.models import (
     LABEL_ORDER,
     SPLITS,
     TASK_TYPES,
     TYPE_LABELS,
     Episode,
+    ExamplePlan,
     GoalParams,
     ReceptacleInstance,
     Scene,
@@ -18,6 +26,7 @@ __all__ = [
     "TASK_TYPES",
     "TYPE_LABELS",
     "Episode",
+    "ExamplePlan",
     "GoalParams",
     "ReceptacleInstance",
     "Scene",
@@ -25,5 +34,6 @@ __all__ = [
     "ensure_built",
     "get_episode",
     "load_episodes",
+    "load_icl_examples",
     "load_scene",
 ]

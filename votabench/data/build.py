@@ -1,4 +1,5 @@
-"""Build the benchmark's episode and scene files from verified upstream files.
+"""Build the benchmark's episode and scene files, and the ICL prompt's example plans, from verified
+upstream files.
 
 The built files carry ``FORMAT_VERSION`` and the digest of the pinned sources, so a build made by an
 older votabench or from other sources is detected as stale and rebuilt.
@@ -39,7 +40,10 @@ from votabench.io import atomic_write_text
 from votabench.vocab import MAX_OUTPUTS
 from votabench.world.facts import natural_word
 
-FORMAT_VERSION = 2  # 2: build.json carries per-type stats and typed anomaly details
+# 2: build.json carries per-type stats and typed anomaly details; 3: icl-examples.json (the ICL prompt's
+# example plans) is built beside the episodes.
+FORMAT_VERSION = 3
+ICL_EXAMPLES_FILE = "icl-examples.json"
 EXCLUDED_TASK_TYPE = "pick_two_obj_and_place"
 DEC14_KEYS: dict[Split, str] = {"seen": "valid_seen", "unseen": "valid_unseen", "train": "train"}
 
@@ -383,8 +387,10 @@ def split_stats(episodes: list[Episode]) -> dict[str, dict[str, float | int | No
 
 
 def build(source: Path, out: Path, *, verify: bool = True) -> BuildReport:
-    """Verify ``source``, then write ``episodes-<split>.json``, ``scenes.json`` and ``build.json``."""
+    """Verify ``source``, then write ``episodes-<split>.json``, ``scenes.json``, ``icl-examples.json``
+    and ``build.json``."""
     from votabench._version import __version__
+    from votabench.data.examples import ICL_SEED, plan_icl_examples  # the simulator, only when building
 
     source = Path(source)
     if verify:
@@ -398,6 +404,12 @@ def build(source: Path, out: Path, *, verify: bool = True) -> BuildReport:
             out / f"episodes-{split}.json", json.dumps({**header, "episodes": [e.to_dict() for e in eps]})
         )
     atomic_write_text(out / "scenes.json", json.dumps({**header, "scenes": [s.to_dict() for s in scenes]}))
+    examples = plan_icl_examples(episodes["train"], {s.number: s for s in scenes})
+    report.counts["icl_examples"] = len(examples)
+    atomic_write_text(
+        out / ICL_EXAMPLES_FILE,
+        json.dumps({**header, "seed": ICL_SEED, "examples": [x.to_dict() for x in examples]}, indent=1),
+    )
     meta = {
         **header,
         "votabench_version": __version__,

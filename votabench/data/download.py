@@ -26,7 +26,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from votabench.data import paths
+from votabench.data.paths import upstream_dir
 from votabench.data.sources import UPSTREAM_COMMIT, UPSTREAM_REPO, SourceFile, sha256_file, source_files
 from votabench.errors import DataIntegrityError, VotabenchError
 
@@ -265,7 +265,7 @@ def download(
     Files fail independently; after all were tried, one error lists the ones that failed (the others
     stay downloaded, so a rerun only fetches what is missing).
     """
-    dest = Path(dest) if dest is not None else paths.upstream_dir()
+    dest = Path(dest) if dest is not None else upstream_dir()
     base = base_url(base_url_override)
     report = DownloadReport(dest=dest, base_url=base)
     todo: list[SourceFile] = []
@@ -375,7 +375,7 @@ def _run(
 
 def partial_files(dest: Path | None = None) -> list[Path]:
     """Leftover ``.part`` files of an interrupted download (resumed by the next download)."""
-    dest = Path(dest) if dest is not None else paths.upstream_dir()
+    dest = Path(dest) if dest is not None else upstream_dir()
     if not dest.is_dir():
         return []
     return sorted(dest.rglob(f"*{PART_SUFFIX}"))

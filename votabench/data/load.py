@@ -17,9 +17,9 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
-from votabench.data import paths
-from votabench.data.build import FORMAT_VERSION, build, verify_sources
-from votabench.data.models import LABEL_ORDER, SPLITS, TASK_TYPES, Episode, Scene
+from votabench.data.build import FORMAT_VERSION, ICL_EXAMPLES_FILE, build, verify_sources
+from votabench.data.models import LABEL_ORDER, SPLITS, TASK_TYPES, Episode, ExamplePlan, Scene
+from votabench.data.paths import built_dir, env_source, upstream_dir
 from votabench.data.sources import source_files, sources_digest
 from votabench.errors import (
     DataIntegrityError,
@@ -50,12 +50,12 @@ NO_DATA_HELP = (
 
 
 def no_data_help() -> str:
-    return NO_DATA_HELP.format(home=paths.upstream_dir())
+    return NO_DATA_HELP.format(home=upstream_dir())
 
 
 def build_status(out: Path | None = None) -> dict[str, Any] | None:
     """The ``build.json`` of a current build, or None when there is none or it is stale."""
-    p = (out or paths.built_dir()) / "build.json"
+    p = (out or built_dir()) / "build.json"
     try:
         meta = json.loads(p.read_text())
     except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
@@ -72,7 +72,7 @@ def is_current(header: dict[str, Any]) -> bool:
 
 def downloaded_complete() -> bool:
     """Every pinned file is in the download cache (the downloader only ever names verified files)."""
-    up = paths.upstream_dir()
+    up = upstream_dir()
     return all((up / f.path).is_file() for f in source_files())
 
 
@@ -83,14 +83,14 @@ def _auto_download() -> Path:
     from votabench.data.download import download
 
     print(
-        f"votabench: no VoTa-Bench data yet; downloading the pinned files into {paths.upstream_dir()}",
+        f"votabench: no VoTa-Bench data yet; downloading the pinned files into {upstream_dir()}",
         file=sys.stderr,
     )
     try:
         download(retries=2, backoff=0.5, timeout=15.0, progress=sys.stderr.isatty())
     except VotabenchError as e:
         raise DataNotFoundError(f"automatic download failed: {e}. " + no_data_help()) from None
-    return paths.upstream_dir()
+    return upstream_dir()
 
 
 def ensure_built() -> Path:
@@ -100,15 +100,15 @@ def ensure_built() -> Path:
     automatic download (skipped with ``$VOTABENCH_OFFLINE=1``). Without any of them the error names
     the commands to run.
     """
-    out = paths.built_dir()
+    out = built_dir()
     if build_status(out) is not None:
         return out
     with _lock:
         if build_status(out) is not None:
             return out
-        src = paths.env_source()
+        src = env_source()
         if src is None:
-            src = paths.upstream_dir() if downloaded_complete() else _auto_download()
+            src = upstream_dir() if downloaded_complete() else _auto_download()
         verify_sources(src)
         build(src, out, verify=False)
         _clear_caches()
@@ -116,7 +116,7 @@ def ensure_built() -> Path:
 
 
 def _sources_at_hand() -> bool:
-    return paths.env_source() is not None or downloaded_complete()
+    return env_source() is not None or downloaded_complete()
 
 
 def _read_built(name: str, parse: Callable[[dict[str, Any]], T]) -> T:
@@ -193,15 +193,28 @@ def _episode_index(split: str) -> dict[str, Episode]:
     return {e.id: e for e in _episodes(split)}
 
 
+def _parse_examples(data: dict[str, Any]) -> tuple[ExamplePlan, ...]:
+    examples = tuple(_entries(data, "examples", ExamplePlan))
+    if not examples:
+        raise _Damaged("no ICL examples")
+    return examples
+
+
 @cache
 def _scenes() -> dict[int, Scene]:
     return _read_built("scenes.json", _parse_scenes)
+
+
+@cache
+def _icl_examples() -> tuple[ExamplePlan, ...]:
+    return _read_built(ICL_EXAMPLES_FILE, _parse_examples)
 
 
 def _clear_caches() -> None:
     _episodes.cache_clear()
     _episode_index.cache_clear()
     _scenes.cache_clear()
+    _icl_examples.cache_clear()
 
 
 def load_episodes(
@@ -263,3 +276,8 @@ def load_scene(n: int) -> Scene:
 
 def all_scenes() -> dict[int, Scene]:
     return dict(_scenes())
+
+
+def load_icl_examples() -> tuple[ExamplePlan, ...]:
+    """The ICL prompt's worked example plans, built with the episodes (:mod:`votabench.data.examples`)."""
+    return _icl_examples()

@@ -84,6 +84,18 @@ class Episode:
 
 
 @dataclass(frozen=True, slots=True)
+class ExamplePlan:
+    """A worked example for the ICL prompt: a goal and its complete skill sequence (ending with done)."""
+
+    goal: str
+    steps: tuple[str, ...]
+    episode_id: str = ""  # the train episode it was planned on
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True, slots=True)
 class ReceptacleInstance:
     """A static receptacle of a scene, with the agent's interaction pose from the scene layout."""
 

@@ -5,7 +5,8 @@ holding the latest image and this text. Modes:
 
 * ``zero-shot``: instructions, ``Main Goal``, ``Previous Step Details``, ``Action List``, ``Object List``,
   rules, and the ``Reasoning:`` / ``Action:`` / ``Object:`` answer format.
-* ``icl``: the same with 5 worked example plans, made by the project's expert on train episodes.
+* ``icl``: the same with 5 worked example plans, made by the project's expert on train episodes when the
+  data is built (:func:`votabench.data.load_icl_examples`; this module only formats them).
 * ``sft``: the short format of the paper's appendix (``### Goal``, ``### Previous Steps``, lists, format).
 
 Each mode has two built-in wordings, one per *world*: ``image`` (the scene is the image, as the
@@ -41,25 +42,24 @@ from __future__ import annotations
 import hashlib
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from votabench.errors import VotabenchError
-from votabench.vocab import ACTION_LIST, seed_hash
+from votabench.vocab import ACTION_LIST, DEFAULT_PROMPT_MODE, PROMPT_MODES, PromptMode
 
 if TYPE_CHECKING:
-    from votabench.data.models import Episode
+    from votabench.data.models import ExamplePlan
     from votabench.policies.base import AgentInput, HistoryItem
 
 ACTIONS = ACTION_LIST  # the prompt's Action List, in the reference planner's order (votabench.vocab)
 
-Mode = Literal["zero-shot", "icl", "sft"]
+Mode = PromptMode
 World = Literal["image", "text"]
 WORLDS: tuple[World, ...] = ("image", "text")
-MODES: tuple[Mode, ...] = ("zero-shot", "icl", "sft")
+MODES: tuple[Mode, ...] = PROMPT_MODES
 _MODE_ALIASES = {
     **dict.fromkeys(("zero-shot", "zero_shot", "zeroshot", "zs"), "zero-shot"),
     **dict.fromkeys(("icl", "few-shot", "5-shot"), "icl"),
@@ -72,7 +72,6 @@ PLANNER_PLACEHOLDERS = (
 JUDGE_PLACEHOLDERS = ("goal", "history", "step", "result", "state", "examples")
 STATE_PLACEHOLDERS = ("state", "step")
 NO_HISTORY = "(no steps yet)"
-N_ICL_EXAMPLES = 5
 RECENT_STEPS = 4  # outputs shown by ``{recent}``: the text-world state says the rest (what is held, where)
 
 
@@ -172,15 +171,6 @@ def format_recent(history: Sequence[HistoryItem], n: int = RECENT_STEPS) -> str:
     return "\n".join(lines) if lines else "none"
 
 
-@dataclass(frozen=True)
-class ExamplePlan:
-    """A worked example for the ICL prompt: a goal and its complete skill sequence (ending with done)."""
-
-    goal: str
-    steps: tuple[str, ...]
-    episode_id: str = ""
-
-
 def format_examples(examples: Sequence[ExamplePlan]) -> str:
     blocks = []
     for n, ex in enumerate(examples, 1):
@@ -190,44 +180,10 @@ def format_examples(examples: Sequence[ExamplePlan]) -> str:
     return "\n\n".join(blocks)
 
 
-@cache
-def icl_examples(n: int = N_ICL_EXAMPLES, seed: int = 0) -> tuple[ExamplePlan, ...]:
-    """``n`` example plans of different task types, planned by the expert on train episodes.
+def _built_examples() -> tuple[ExamplePlan, ...]:
+    from votabench.data import load_icl_examples  # lazy: only an ICL prompt reads the built data
 
-    Deterministic for a given ``seed`` (and simulator version): the task types are taken in the
-    benchmark's column order starting at ``seed``; for each, the first train episode with a human-written
-    goal (in a seed-dependent order) that the expert solves from the episode's seed-0 layout.
-    """
-    from votabench.backends.symbolic import SymbolicBackend
-    from votabench.data import TASK_TYPES, load_episodes
-    from votabench.expert import solve
-
-    train = load_episodes("train")
-    by_type: dict[str, list[Episode]] = {}
-    for e in train:
-        by_type.setdefault(e.task_type, []).append(e)
-    types = [TASK_TYPES[(seed + i) % len(TASK_TYPES)] for i in range(len(TASK_TYPES))]
-    backend = SymbolicBackend()
-    out: list[ExamplePlan] = []
-    for i in range(n):
-        tt = types[i % len(types)]
-        # Human-written goals first: they are what the benchmark's episodes look like.
-        candidates = sorted(
-            by_type.get(tt, []),
-            key=lambda e: (e.instruction_source != "human", seed_hash("icl", seed, e.id)),
-        )
-        used = {x.episode_id for x in out}
-        for e in candidates[:50]:
-            if e.id in used:
-                continue
-            backend.reset(e, seed=0)
-            plan = solve(backend.state, e)
-            if plan:
-                out.append(ExamplePlan(goal=e.instruction, steps=(*plan, "done"), episode_id=e.id))
-                break
-    if len(out) < n:
-        raise PromptError(f"the expert planned only {len(out)} of {n} ICL examples from the train split")
-    return tuple(out)
+    return load_icl_examples()
 
 
 # ------------------------------------------------------------------------------------------ planner
@@ -246,7 +202,8 @@ def build_prompt(
 
     ``template`` is a template's TEXT (see :func:`load_template`); default: the mode's built-in one of
     ``world``, which defaults to ``text`` when ``visible`` is given and ``image`` otherwise.
-    ``examples`` are the ICL plans; default: :func:`icl_examples` when the template uses ``{examples}``.
+    ``examples`` are the ICL plans; default: the built ones (:func:`votabench.data.load_icl_examples`)
+    when the template uses ``{examples}``.
     """
     m = normalize_mode(mode)
     if template is None:
@@ -263,7 +220,7 @@ def build_prompt(
         "visible": (visible or "").strip(),
     }
     if "{examples}" in text:
-        values["examples"] = format_examples(examples if examples is not None else icl_examples())
+        values["examples"] = format_examples(examples if examples is not None else _built_examples())
     return fill(text, values)
 
 
@@ -277,9 +234,8 @@ class PromptBuilder:
 
     def __init__(
         self,
-        mode: str = "icl",
+        mode: str = DEFAULT_PROMPT_MODE,
         template: str | Path | None = None,
-        icl_seed: int = 0,
         world: str | None = None,
     ) -> None:
         self.mode: Mode = normalize_mode(mode)
@@ -288,7 +244,6 @@ class PromptBuilder:
         self.template = (
             load_template(template) if template is not None else builtin_template(self.mode, world or "image")
         )
-        self.icl_seed = icl_seed
         self._examples: tuple[ExamplePlan, ...] | None = None
         self.hash = template_hash(self.template)
         self.template_name = "custom" if self.custom else template_name(self.mode, world or "image")
@@ -307,7 +262,7 @@ class PromptBuilder:
             uses = "{examples}" in self.template or (
                 not self.custom and "{examples}" in builtin_template(self.mode, "text")
             )
-            self._examples = icl_examples(N_ICL_EXAMPLES, self.icl_seed) if uses else ()
+            self._examples = _built_examples() if uses else ()
         return self._examples
 
     def __call__(self, inp: AgentInput) -> str:

@@ -11,9 +11,9 @@ from __future__ import annotations
 from typing import Any
 
 from votabench.errors import VotabenchError
+from votabench.vocab import DEFAULT_OBSERVATION
 
 KEYS = ("prompt_mode", "observation")
-DEFAULT_OBSERVATION = "text"
 
 
 def recorded_defaults(policy: str, options: dict[str, Any]) -> dict[str, str]:

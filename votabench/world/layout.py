@@ -44,7 +44,7 @@ import random
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
-from votabench import vocab
+import votabench.vocab as vocab
 from votabench.world import facts
 from votabench.world.builder import Builder, freeze_layout, make_id
 from votabench.world.goal_guard import GoalGuard, settle

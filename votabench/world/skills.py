@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Protocol
 
+from votabench.answer import split_step
 from votabench.vocab import SKILLS
 from votabench.wording import a_an
 from votabench.world import facts
@@ -72,7 +73,6 @@ _STRIP: dict[str, tuple[str, ...]] = {
     "find": ("find a ", "find an ", "find "),
     **{v: (f"{v} the ", f"{v} ") for v in SKILLS[1:]},
 }
-_PREFIXES = tuple((f"{v} ", v) for v in SKILLS)
 
 
 def parse_step(text: str) -> ParsedStep | None:
@@ -84,12 +84,13 @@ def parse_step(text: str) -> ParsedStep | None:
 
 @lru_cache(maxsize=8192)
 def _parse(text: str) -> ParsedStep | None:
-    for prefix, skill in _PREFIXES:
-        if text.startswith(prefix):
-            word = text
-            for s in _STRIP[skill]:
-                word = word.replace(s, "")
-            return ParsedStep(skill, facts.ithor_name(word), word)
+    hit = split_step(text)
+    if hit is not None:
+        skill = hit[0]
+        word = text  # the reference strips the verb and articles from the whole text, not from the rest
+        for s in _STRIP[skill]:
+            word = word.replace(s, "")
+        return ParsedStep(skill, facts.ithor_name(word), word)
     if text.startswith("drop"):
         return ParsedStep("drop", "", "")
     return None
