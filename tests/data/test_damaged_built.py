@@ -44,6 +44,17 @@ def test_a_scene_missing_a_field_is_rebuilt_when_the_sources_are_at_hand(
     assert "room_type" in json.loads((out / "scenes.json").read_text())["scenes"][0]  # repaired
 
 
+def test_a_build_without_the_icl_examples_gets_them_when_the_sources_are_at_hand(
+    fresh_home, upstream_dir, monkeypatch
+):
+    out = built(fresh_home, upstream_dir, monkeypatch)
+    examples = load.load_icl_examples()
+    (out / "icl-examples.json").unlink()  # as a build of an older votabench, or a deleted file
+    load._clear_caches()
+    monkeypatch.setenv("VOTABENCH_SOURCE", str(upstream_dir))
+    assert load.load_icl_examples() == examples and (out / "icl-examples.json").is_file()
+
+
 @pytest.mark.parametrize(
     ("name", "change", "expected"),
     [
@@ -52,16 +63,22 @@ def test_a_scene_missing_a_field_is_rebuilt_when_the_sources_are_at_hand(
         ("episodes-seen.json", lambda d: d["episodes"].__setitem__(0, 5), "episodes[0]"),
         ("episodes-seen.json", lambda d: d.pop("episodes"), "no 'episodes' list"),
         ("episodes-seen.json", lambda d: d["episodes"][1]["goal"].pop("object"), "episodes[1.goal.object]"),
+        ("icl-examples.json", lambda d: d["examples"][2].pop("steps"), "examples[2.steps]: Field required"),
+        ("icl-examples.json", lambda d: d.update(examples=[]), "no ICL examples"),
     ],
-    ids=["scene-missing-field", "episode-bad-type", "episode-not-an-object", "no-list", "goal-missing"],
+    ids=[
+        *["scene-missing-field", "episode-bad-type", "episode-not-an-object", "no-list", "goal-missing"],
+        *["example-missing-steps", "no-examples"],
+    ],
 )
 def test_without_sources_a_damaged_file_stops_loading_naming_it(
     fresh_home, upstream_dir, monkeypatch, name, change, expected
 ):
     out = built(fresh_home, upstream_dir, monkeypatch)
     edit(out / name, change)
+    read = {"scenes.json": lambda: load.load_scene(1), "icl-examples.json": load.load_icl_examples}
     with pytest.raises(DataIntegrityError) as e:
-        load.load_scene(1) if name == "scenes.json" else load.load_episodes("seen")
+        read.get(name, lambda: load.load_episodes("seen"))()
     msg = str(e.value)
     assert str(out / name) in msg and expected in msg and "votabench data build --force" in msg, msg
 

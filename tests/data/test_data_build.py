@@ -163,7 +163,7 @@ def test_first_use_without_network_fails_with_the_commands(fresh_home, monkeypat
 
 def test_build_writes_versioned_files(tmp_path, upstream_dir):
     report = build(upstream_dir, tmp_path)
-    assert report.counts == {"seen": 549, "unseen": 646, "train": 14529, "scenes": 120, "icl_examples": 5}
+    assert report.counts == {"seen": 549, "unseen": 646, "train": 14529, "scenes": 120}
     files = ("episodes-seen.json", "episodes-unseen.json", "episodes-train.json", "scenes.json")
     for name in (*files, "icl-examples.json"):
         head = json.loads((tmp_path / name).read_text())

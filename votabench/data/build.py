@@ -405,7 +405,6 @@ def build(source: Path, out: Path, *, verify: bool = True) -> BuildReport:
         )
     atomic_write_text(out / "scenes.json", json.dumps({**header, "scenes": [s.to_dict() for s in scenes]}))
     examples = plan_icl_examples(episodes["train"], {s.number: s for s in scenes})
-    report.counts["icl_examples"] = len(examples)
     atomic_write_text(
         out / ICL_EXAMPLES_FILE,
         json.dumps({**header, "seed": ICL_SEED, "examples": [x.to_dict() for x in examples]}, indent=1),
