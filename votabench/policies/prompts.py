@@ -33,8 +33,8 @@ Templates are text files with placeholders, replaced by name (any other text, br
                 (``none`` before the first step; used by the compact text-world ``sft`` template)
 
 Pass ``template=PATH`` (``--policy-arg template=PATH``) to use another wording; ``mode`` still decides the
-history line format and whether example plans are built. Judge templates use ``{goal}``, ``{history}``,
-``{step}``, ``{result}``, ``{state}`` and ``{examples}``.
+history line format and whether the example plans are filled in. Judge templates use ``{goal}``,
+``{history}``, ``{step}``, ``{result}``, ``{state}`` and ``{examples}``.
 """
 
 from __future__ import annotations
