@@ -13,11 +13,11 @@ from collections.abc import Sequence
 from typing import Any
 
 import pytest
-from votabench_treesearch.builtin import format_response
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.search import PartsSpec, build_parts
 from votabench_treesearch.tree import Candidate, SearchResult, search_episode
 
+from votabench import answer
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
 from votabench.data.models import Episode
@@ -41,7 +41,7 @@ def outputs(expert: str) -> list[str | PolicyOutput]:
         expert,  # the expert's step: executed (the only output that can succeed here)
         " " + expert,  # the reference dispatches it unstripped: no skill
         expert.upper(),  # the same words folded to upper case: no skill either
-        format_response("It is next.", expert),  # a Reasoning/Action/Object answer: parsed
+        answer.format(expert, "It is next."),  # a Reasoning/Action/Object answer: parsed
         "Action: []",  # the reference's parser raises on it
         PolicyOutput(step="", raw="Reasoning: hm\nAction: []\nObject: []"),
         "",  # an empty answer
