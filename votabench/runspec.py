@@ -16,7 +16,7 @@ from typing import Any
 
 from votabench.errors import VotabenchError
 from votabench.spec import Cli, option, same_as
-from votabench.vocab import OBSERVATION_MODES
+from votabench.vocab import DEFAULT_OBSERVATION, OBSERVATION_MODES
 
 
 class RunError(VotabenchError):
@@ -107,7 +107,7 @@ class RunConfig:
     )
     # On the command line "not given": what an hf checkpoint records, else text.
     observation: str = option(
-        "text",
+        DEFAULT_OBSERVATION,
         "text | image | both | none (default: what an hf checkpoint records, else text)",
         cli=Cli(default=None),
     )

@@ -12,7 +12,7 @@ from typing import Any, Literal
 from votabench.errors import VotabenchError
 from votabench.runspec import ExecutorOptions
 from votabench.spec import Cli, option, same_as
-from votabench.vocab import MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
+from votabench.vocab import DEFAULT_OBSERVATION, MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
 
 RejectedFrom = Literal["below-tau", "all"]
 Observation = ObservationMode
@@ -59,7 +59,7 @@ class SearchConfig:
     skip_solved_start: bool = option(True, "Skip episodes whose goal already holds at reset (no rows).")
     # The same world on every machine. On the command line "not given": 0, and no seed for the policy.
     seed: int = option(0, "Layout seed (default 0); also passed to the policy.", cli=Cli(default=None))
-    observation: Observation = option("text", "Backend observation: text, image, both, none.")
+    observation: Observation = option(DEFAULT_OBSERVATION, "Backend observation: text, image, both, none.")
     save_images: bool = option(
         True, "Write the node images as files when the backend renders them.", cli=None
     )
