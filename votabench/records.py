@@ -27,6 +27,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from votabench.recipe import Recipe
+
 # 2: EpisodeRecord.error_kind (absent in version-1 records, which read as before).
 SCHEMA_VERSION = 2
 READABLE_SCHEMA_VERSIONS = (1, 2)  # a run written with one of these can be resumed
@@ -336,6 +338,9 @@ class RunManifest(BaseModel):
     backend: str = "symbolic"
     rules: str = "reference"
     observation: str = "text"
+    recipe: Recipe | None = Field(
+        default=None, description="how the policy's prompts are made (votabench.recipe); None: no prompts"
+    )
     seed: int = 0
     split: str
     config: dict[str, Any] = Field(

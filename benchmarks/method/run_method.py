@@ -214,8 +214,9 @@ class Pipeline:
 
     def hf_args(self, model: Path) -> dict[str, Any]:
         ev = self.p["eval"]
-        args: dict[str, Any] = {"model": str(model), "prompt_mode": "sft", "max_tokens": ev["max_tokens"],
-                                "device": "cpu", "dtype": "float32", "parse_retries": 0}  # fmt: skip
+        # No prompt_mode: the checkpoint's recipe (votabench.json) gives the SFT prompt it was trained on.
+        args: dict[str, Any] = {"model": str(model), "max_tokens": ev["max_tokens"], "device": "cpu",
+                                "dtype": "float32", "parse_retries": 0}  # fmt: skip
         if ev.get("batch_size"):
             args["batch_size"] = ev["batch_size"]
         return args

@@ -4,10 +4,10 @@ These are the ``votabench.trainers`` entry points (``sft``, ``dpo``, ``d2po``): 
 and a base checkpoint in, a checkpoint out that loads by path with ``AutoModel*`` (and so with the
 ``hf`` policy). Under LoRA the adapters are merged into the saved final model; intermediate
 checkpoints hold the adapters (PEFT format) and the trainer state for resuming. Every checkpoint has a
-``votabench.json`` with the prompt and observation modes of its data (:mod:`votabench_d2po.meta`), which
-the ``hf`` policy uses by default. The output directory's rules (refusing to overwrite a run, resume
-checks, complete checkpoints only): :mod:`votabench_d2po.rundir`. SIGINT/SIGTERM stop after the current
-step with a checkpoint to resume from.
+``votabench.json`` with the recipe of its data (prompt mode, template, observation mode:
+:mod:`votabench_d2po.meta`), which the ``hf`` policy uses by default. The output directory's rules
+(refusing to overwrite a run, resume checks, complete checkpoints only): :mod:`votabench_d2po.rundir`.
+SIGINT/SIGTERM stop after the current step with a checkpoint to resume from.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from votabench.recipe import Recipe
 from votabench.workers import soft_interrupts
 from votabench_d2po.config import ConfigError, DPOConfig, SFTConfig, TrainConfig, preset
 from votabench_d2po.data import DataError, DataReport, load_rows
@@ -79,7 +80,7 @@ class Built:
     examples: list[Any]
     model_path: str
     ref_cache: Path | None
-    settings: dict[str, str] = field(default_factory=dict)  # prompt_mode / observation of the data
+    recipe: Recipe | None = None  # how the checkpoints' prompts are made (the data's, or the base model's)
 
 
 def build_trainer(
@@ -104,7 +105,7 @@ def build_trainer(
 
     from votabench_d2po.collators import PreferenceCollator, SFTCollator, VisionInputs, family_of
     from votabench_d2po.encoding import Encoder
-    from votabench_d2po.meta import checkpoint_meta, data_settings
+    from votabench_d2po.meta import checkpoint_meta, data_recipe, resolve_recipe
     from votabench_d2po.rundir import definition
     from votabench_d2po.trainers import AutoSaveSteps, JsonlLog, PreferenceTrainer, RichProgress, SFTTrainer
 
@@ -124,7 +125,7 @@ def build_trainer(
     sft = method == "sft"
     kinds = ("action", "state") if sft else tuple(cfg.kinds)
     rows, report = load_rows(data, "sft" if sft else "pair", kinds, strict=cfg.strict_data)
-    settings = data_settings(rows, data)
+    recipe = resolve_recipe(data_recipe(rows, data), data, model_path)  # refuses a contradiction early
     encoder = Encoder(processor, vision, cfg.max_length, cfg.truncation, cfg.min_prompt_tokens)
     examples = encoder.encode_all(rows, sft, report)
     if not examples:
@@ -173,10 +174,10 @@ def build_trainer(
     for cb in callbacks or ():
         trainer.add_callback(cb)
     trainer.checkpoint_meta = {
-        **checkpoint_meta(settings, model_path, method),
+        **checkpoint_meta(recipe, model_path, method),
         "run": definition(method, model_path, data, cfg),
     }
-    return Built(trainer, cfg, report, examples, model_path, ref_cache, settings)
+    return Built(trainer, cfg, report, examples, model_path, ref_cache, recipe)
 
 
 def train(
@@ -228,7 +229,7 @@ def train(
         trainer, report, ref_cache = built.trainer, built.report, built.ref_cache
         if stopper.requested:
             raise rundir.Interrupted("interrupted before the first training step; nothing was saved")
-        record = {**run, "status": "running", **built.settings}
+        record = {**run, "status": "running", "recipe": trainer.checkpoint_meta["recipe"]}
         if main:
             rundir.write_run_file(out, record)
         trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)

@@ -11,7 +11,6 @@ extra ``generate`` per retry round for the lanes that need it, recorded in ``met
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,23 +19,12 @@ from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
+from votabench.recipe import Recipe, read_checkpoint_recipe
 from votabench.vocab import parse_bool
 
 FOLLOW_UP_SYSTEM = "You are a helpful assistant."  # the reference's system message for follow-ups
 DEFAULT_PROMPT_MODE = "icl"
 OPT_IN = "--policy-arg allow_download=true"
-CHECKPOINT_FILE = "votabench.json"  # written by `votabench train` beside the weights
-
-
-def recorded_settings(checkpoint: Path) -> dict[str, str]:
-    """``prompt_mode`` and ``observation`` from a checkpoint's ``votabench.json`` (those it records)."""
-    try:
-        info = json.loads((Path(checkpoint) / CHECKPOINT_FILE).read_text())
-    except (OSError, ValueError):
-        return {}
-    if not isinstance(info, dict):
-        return {}
-    return {k: info[k] for k in ("prompt_mode", "observation") if isinstance(info.get(k), str)}
 
 
 def _coerce(name: str, value: Any, kind: type) -> Any:
@@ -85,7 +73,8 @@ class HFPolicy:
         allow = _coerce("allow_download", allow_download, bool)
         source = resolve_model(str(model), allow, OPT_IN)
         if prompt_mode is None:
-            prompt_mode = recorded_settings(source).get("prompt_mode") or DEFAULT_PROMPT_MODE
+            recipe = read_checkpoint_recipe(source)
+            prompt_mode = (recipe.prompt_mode if recipe is not None else None) or DEFAULT_PROMPT_MODE
         self.prompts = PromptBuilder(prompt_mode, template)
         self.max_tokens = _coerce("max_tokens", max_tokens, int)
         self.temperature = _coerce("temperature", temperature, float)
@@ -106,18 +95,18 @@ class HFPolicy:
         self._torch_seed()
 
     @staticmethod
-    def recorded_defaults(options: dict[str, Any]) -> dict[str, str]:
-        """What the checkpoint in ``options["model"]`` records about how it was trained (``prompt_mode``,
-        ``observation``), for ``votabench eval`` to use where the user set nothing. Reads one small file."""
+    def recorded_recipe(options: dict[str, Any]) -> Recipe | None:
+        """The recipe the checkpoint in ``options["model"]`` was trained with (its ``votabench.json``),
+        for ``votabench eval`` to use where the user set nothing. Reads one small file."""
         from votabench_hf.engine import cached_snapshot
 
         model = options.get("model")
         if not model:
-            return {}
+            return None
         path = Path(str(model)).expanduser()
         if not path.is_dir():  # a hub id: only if it is in the local cache (looked up locally)
             path = cached_snapshot(str(model)) or path
-        return recorded_settings(path) if path.is_dir() else {}
+        return read_checkpoint_recipe(path) if path.is_dir() else None
 
     def __repr__(self) -> str:
         return f"HFPolicy({self.lm!r}, prompt_mode={self.prompts.mode!r})"

@@ -16,6 +16,7 @@ from typing import Any
 
 from votabench_d2po.format import action_pair, sft_row, state_pair, user_turn
 
+from votabench.recipe import Recipe
 from votabench_treesearch.builtin import format_response
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.tree import Candidate, Node, PathStep, SearchResult, normalize_step
@@ -52,6 +53,15 @@ def response_text(cand: Candidate, reasoning: bool = True) -> str | None:
     return raw or None
 
 
+ROW_PROMPT_MODE = "sft"  # the planner prompt of every row
+
+
+def rows_recipe(observation: str) -> Recipe:
+    """The recipe of the rows built here (the collector records it beside them): the built-in ``sft``
+    template of the observation's world, as :func:`sft_prompt` fills it."""
+    return Recipe.builtin(ROW_PROMPT_MODE, observation)
+
+
 def sft_prompt(node: Node, episode: Any) -> str:
     """The SFT-mode planner prompt at ``node``: exactly what an SFT-mode policy is shown there.
 
@@ -63,7 +73,7 @@ def sft_prompt(node: Node, episode: Any) -> str:
 
     obs = node.observation
     return build_prompt(
-        "sft",
+        ROW_PROMPT_MODE,
         obs.instruction or episode.instruction,
         list(node.history),
         list(obs.object_words),
@@ -76,7 +86,7 @@ def sft_reasoning(node: Node) -> bool:
     from votabench.policies.prompts import builtin_template, wants_reasoning
 
     return wants_reasoning(
-        builtin_template("sft", "text" if node.observation.visible_text is not None else "image")
+        builtin_template(ROW_PROMPT_MODE, "text" if node.observation.visible_text is not None else "image")
     )
 
 

@@ -30,7 +30,7 @@ from votabench.errors import VotabenchError
 from votabench.policies.base import is_privileged, views
 from votabench.workers import die_with_parent, soft_interrupts
 from votabench_treesearch.config import SearchConfig
-from votabench_treesearch.extract import EpisodeRows, build_rows
+from votabench_treesearch.extract import EpisodeRows, build_rows, rows_recipe
 from votabench_treesearch.store import CollectError, CollectStore
 from votabench_treesearch.tree import SearchResult, search_episode
 
@@ -364,6 +364,7 @@ class TreeSearchCollector:
             "backend": s.backend,
             "backend_args": _public_args(s.backend_args),
             "config": self.config.to_dict(),
+            "recipe": rows_recipe(self.config.observation).model_dump(mode="json"),  # read by the trainer
             "votabench_version": __version__,
             "workers": self.workers,
             "episode_batch": self.episode_batch,

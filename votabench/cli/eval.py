@@ -121,7 +121,9 @@ def eval_cmd(
     policy_args = {k: v for k, v in given.items() if v is not None}
     policy_args |= parse_policy_args(policy_arg)
     # A trained checkpoint's prompt and observation modes, where the user set none (recorded in the manifest).
-    policy_args, observation = apply_recorded_defaults(policy, policy_args, observation)
+    policy_args, observation, notes = apply_recorded_defaults(policy, policy_args, observation)
+    for note in notes:
+        console.print(f"[yellow]note[/]: {note}", soft_wrap=True)
     seed = 0 if seed is None else seed  # an omitted --seed is seed 0, recorded the same way
     if "seed" not in policy_args and policy_accepts(policy, "seed"):
         policy_args["seed"] = seed

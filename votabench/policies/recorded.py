@@ -1,45 +1,83 @@
-"""Run settings that a policy's model records about its training, used where the user set nothing.
+"""The recipe a policy's model was trained with (:mod:`votabench.recipe`), used where the user set nothing.
 
 A checkpoint trained by ``votabench train`` records the prompt mode and observation mode of its data;
 evaluating it with another prompt silently lowers its score. A policy factory may offer
-``recorded_defaults(options) -> {"prompt_mode": ..., "observation": ...}`` (the ``hf`` policy reads the
-checkpoint's ``votabench.json``); explicit options always win. Nothing heavy is imported here.
+``recorded_recipe(options) -> Recipe | None`` (the ``hf`` policy reads the checkpoint's
+``votabench.json``); explicit options always win. Nothing heavy is imported here.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 from votabench.errors import VotabenchError
+from votabench.recipe import Recipe
 
-KEYS = ("prompt_mode", "observation")
 DEFAULT_OBSERVATION = "text"
 
 
-def recorded_defaults(policy: str, options: dict[str, Any]) -> dict[str, str]:
-    """What ``policy``'s model records (``prompt_mode``, ``observation``), or {} when it records nothing."""
+def recorded_recipe(policy: str, options: dict[str, Any]) -> Recipe | None:
+    """The recipe ``policy``'s model records, or None when it records none. A recipe that cannot be read
+    raises its error (it names the file); a hook that fails otherwise counts as recording nothing."""
     from votabench.registry import policies
 
     try:
-        hook = getattr(policies.get(policy), "recorded_defaults", None)
+        hook = getattr(policies.get(policy), "recorded_recipe", None)
     except VotabenchError:  # an unknown policy fails later, with the runner's own message
-        return {}
+        return None
     if not callable(hook):
-        return {}
+        return None
     try:
-        found = hook(dict(options)) or {}
-    except Exception:  # a defaults hook must never be what stops a run
-        return {}
-    return {k: v for k, v in dict(found).items() if k in KEYS and isinstance(v, str) and v}
+        found = hook(dict(options))
+    except VotabenchError:
+        raise
+    except Exception:  # a broken hook of a third-party policy must not be what stops a run
+        return None
+    return found if isinstance(found, Recipe) else None
 
 
-def apply_recorded_defaults(
-    policy: str, options: dict[str, Any], observation: str | None
-) -> tuple[dict[str, Any], str]:
-    """``options`` with the recorded ``prompt_mode`` filled in when not given, and the observation mode:
-    the explicit one, else the recorded one, else ``text``. The result is what the manifest records."""
-    found = recorded_defaults(policy, options)
+class Applied(NamedTuple):
+    """Options as a run records them: ``prompt_mode`` filled from the recipe, the observation mode, and
+    notes on explicit options that differ from what the model was trained with."""
+
+    options: dict[str, Any]
+    observation: str
+    notes: list[str]
+
+
+def apply_recorded_defaults(policy: str, options: dict[str, Any], observation: str | None) -> Applied:
+    """``options`` with the recorded ``prompt_mode`` where none is given, and the observation mode: the
+    explicit one, else the recorded one, else ``text``."""
+    found = recorded_recipe(policy, options)
     out = dict(options)
-    if "prompt_mode" in found and out.get("prompt_mode") is None:
-        out["prompt_mode"] = found["prompt_mode"]
-    return out, observation or found.get("observation") or DEFAULT_OBSERVATION
+    notes: list[str] = []
+    if found is not None:
+        trained = f"the model was trained with {found.describe()}"
+        given_mode = out.get("prompt_mode")
+        if found.prompt_mode is not None and given_mode is None:
+            out["prompt_mode"] = found.prompt_mode
+        elif found.prompt_mode is not None and str(given_mode).strip().lower() != found.prompt_mode:
+            notes.append(f"{trained}; this run uses --prompt-mode {given_mode} as asked")
+        if observation is None:
+            observation = found.observation
+        elif observation != found.observation:
+            notes.append(f"{trained}; this run uses --observation {observation} as asked")
+    return Applied(out, observation or DEFAULT_OBSERVATION, notes)
+
+
+def run_recipe(policy: str, options: dict[str, Any], observation: str) -> Recipe | None:
+    """The recipe a run uses, for its manifest: the prompt mode (and ``template``) of ``options``, else
+    the mode the policy's model records, in ``observation``'s world. None when neither names a mode (a
+    policy without prompts, or one left at its own default) or when they are unusable (the policy then
+    reports that itself when it is built)."""
+    found = recorded_recipe(policy, options)
+    mode = options.get("prompt_mode") or (found.prompt_mode if found is not None else None)
+    if mode is None:
+        return None
+    template = options.get("template")
+    try:
+        if template is not None:
+            return Recipe.custom(str(mode), observation, str(template))
+        return Recipe.builtin(str(mode), observation)
+    except (VotabenchError, ValueError):
+        return None

@@ -15,6 +15,7 @@ from typing import Any
 
 from votabench.data.models import Episode
 from votabench.policies.base import Policy
+from votabench.policies.recorded import run_recipe
 from votabench.records import (
     READABLE_SCHEMA_VERSIONS,
     SCHEMA_VERSION,
@@ -175,6 +176,7 @@ class Runner:
             backend=cfg.backend,
             rules=cfg.rules,
             observation=cfg.observation,
+            recipe=run_recipe(cfg.policy, cfg.policy_args, cfg.observation),
             seed=cfg.seed,
             split=cfg.split,
             config=config,
