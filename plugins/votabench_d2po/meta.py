@@ -116,8 +116,9 @@ def read_checkpoint_meta(path: str | Path) -> dict[str, Any]:
 
 def resolve_recipe(data: Recipe | None, data_path: str | Path, base_model: str | Path) -> Recipe | None:
     """The recipe of a model trained on ``data`` from ``base_model``: the data's, else the base model's
-    (a D²PO run from an SFT checkpoint on pairs that record none keeps the SFT prompt). Data whose recipe
-    contradicts the base model's is refused: the model would learn one prompt and be scored with one."""
+    (a D²PO run from an SFT checkpoint on pairs that record none, or whose prompts are no built-in
+    template, keeps the SFT prompt). Data whose recipe contradicts the base model's is refused: the model
+    would learn two prompts and be scored with one."""
     base = read_checkpoint_recipe(base_model) if Path(base_model).is_dir() else None
     if data is None or base is None:
         return data or base
@@ -129,7 +130,7 @@ def resolve_recipe(data: Recipe | None, data_path: str | Path, base_model: str |
             f"(its {CHECKPOINT_FILE}). Train on data collected with the base model's settings, or from a "
             "base model that records no recipe"
         )
-    return data
+    return base if data.prompt_mode is None else data
 
 
 def checkpoint_meta(recipe: Recipe | None, base_model: str | Path, method: str) -> dict[str, Any]:

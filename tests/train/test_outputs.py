@@ -21,17 +21,20 @@ from votabench_d2po.format import DataWriter, sft_row, user_turn
 
 from votabench.policies.base import HistoryItem
 from votabench.policies.prompts import build_prompt, builtin_template, template_hash
+from votabench.recipe import Recipe
 
 FAST = dict(batch_size=2, micro_batch_size=2, warmup_ratio=0.0, show_progress=False, learning_rate=1e-3)
 
 
 def _sft_data(out: Path) -> Path:
-    """SFT rows whose prompts are the built-in SFT prompt, as the collector writes them."""
+    """SFT rows whose prompts are the built-in text-world SFT prompt (the collector's default
+    ``--observation text``), in a folder with no collect manifest: data from before recipes."""
     objects = ["apple", "fridge", "knife"]
+    seen = "You are at the counter top. You see an apple."
     with DataWriter(out) as w:
         for i in range(4):
             history = [HistoryItem("find apple", "success ")] * i
-            prompt = build_prompt("sft", "Put a chilled apple on the table.", history, objects)
+            prompt = build_prompt("sft", "Put a chilled apple on the table.", history, objects, visible=seen)
             w.write(sft_row(f"ep{i}", i, user_turn(prompt), "Reasoning: next.\nAction: find\nObject: apple"))
     return out
 
@@ -60,7 +63,9 @@ def test_the_checkpoint_records_its_prompt_mode_and_eval_uses_it(tiny_text, tmp_
     train("sft", tiny_text, _sft_data(tmp_path / "data"), ckpt, preset("sft").replace(max_steps=2, **FAST))
     for where in (ckpt, ckpt / "checkpoint-2"):
         meta = json.loads((where / "votabench.json").read_text())
-        assert (meta["prompt_mode"], meta["observation"], meta["method"]) == ("sft", "text", "sft")
+        recipe = meta["recipe"]
+        assert (recipe["prompt_mode"], recipe["observation"], meta["method"]) == ("sft", "text", "sft")
+        assert recipe["template_sha256"] == template_hash(builtin_template("sft", "text"))
 
     run = tmp_path / "eval"
     args = ["eval", "--policy", "hf", "--model", str(ckpt), "--split", "seen", "--limit", "1", "--lanes", "1",
@@ -87,15 +92,16 @@ def test_the_checkpoint_records_its_prompt_mode_and_eval_uses_it(tiny_text, tmp_
     assert texts[0] == build_prompt("sft", ep.instruction, [], ("apple",))
     assert HFPolicy(model=str(ckpt), prompt_mode="zero-shot", max_tokens=2).prompts.mode == "zero-shot"
     # Recorded observation modes too, and explicit values win over them.
-    meta["observation"] = "none"
+    meta["recipe"] = Recipe.builtin("sft", "none").model_dump()
     (ckpt / "votabench.json").write_text(json.dumps(meta))
     assert apply_recorded_defaults("hf", {"model": str(ckpt)}, None) == (
         {"model": str(ckpt), "prompt_mode": "sft"},
         "none",
+        [],
     )
     given = apply_recorded_defaults("hf", {"model": str(ckpt), "prompt_mode": "icl"}, "image")
-    assert given == ({"model": str(ckpt), "prompt_mode": "icl"}, "image")
-    assert apply_recorded_defaults("expert", {}, None) == ({}, "text")
+    assert given[:2] == ({"model": str(ckpt), "prompt_mode": "icl"}, "image") and len(given.notes) == 2
+    assert apply_recorded_defaults("expert", {}, None) == ({}, "text", [])
 
 
 # ------------------------------------------------------------------------------ interrupts (11.5)

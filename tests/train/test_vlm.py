@@ -42,7 +42,7 @@ def test_qwen2_vl_trains_with_images(tiny_vlm, vlm_data, tmp_path):
     assert model.config.model_type == "qwen2_vl"
     assert (res.out_dir / "preprocessor_config.json").is_file()
     # image prompts: the checkpoint says so, and `eval --policy hf` then defaults to --observation image
-    assert json.loads((res.out_dir / "votabench.json").read_text())["observation"] == "image"
+    assert json.loads((res.out_dir / "votabench.json").read_text())["recipe"]["observation"] == "image"
 
 
 def _examples(proc, data, vision=True):
