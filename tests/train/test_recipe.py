@@ -57,8 +57,9 @@ def test_the_readme_chain_evaluates_a_checkpoint_with_the_prompt_it_learned(
     image = observation == "image"
     base, data, ckpt, run = (tmp_path / name for name in ("base", "data", "sft", "eval"))
     _invoke("tiny-model", "vlm" if image else "text", "--out", base)
-    _invoke("collect", "--policy", "noisy-expert", "--judge", "oracle", "--split", "train", "--limit", 40,
-            "--out", data, *(["--observation", "image"] if image else []))  # fmt: skip
+    _invoke("collect", "--policy", "noisy-expert", "--judge", "oracle", "--split", "train",
+            "--limit", 20 if image else 40, "--out", data,
+            *(["--observation", "image"] if image else []))  # fmt: skip
     _invoke("train", "sft", "--model", base, "--data", data, "--out", ckpt, "--max-steps", 30,
             "--batch-size", 8, "--micro-batch-size", 8, "--lr", "1e-2", "--save-steps", 15,
             "--no-progress")  # fmt: skip
@@ -246,6 +247,12 @@ def test_a_d2po_run_on_pairs_of_no_recipe_inherits_the_sft_checkpoints(
     for where in (d2po, d2po / "checkpoint-1", d2po / "checkpoint-2"):
         assert read_checkpoint_recipe(where) == Recipe.builtin("sft", "text")
     assert json.loads((d2po / "votabench_train.json").read_text())["recipe"]["template"] == "sft-text"
+    # Data collected in the image world, on top of the text-world SFT model: refused before any step.
+    image = _rows(tmp_path / "image", "image")
+    _manifest(image, recipe=Recipe.builtin("sft", "image").model_dump())
+    with pytest.raises(ConfigError, match=r"the data's prompt and observation differ from the base model's"):
+        train("sft", sft, image, tmp_path / "more", preset("sft").replace(max_steps=1, **fast))
+    assert not (tmp_path / "more" / "votabench.json").exists()
 
 
 # ------------------------------------------------------------------------------ eval

@@ -49,14 +49,12 @@ def apply_recorded_defaults(policy: str, options: dict[str, Any], observation: s
     """``options`` with the recorded ``prompt_mode`` where none is given, and the observation mode: the
     explicit one, else the recorded one, else ``text``."""
     found = recorded_recipe(policy, options)
-    out = dict(options)
+    out = _with_recorded_mode(options, found)
     notes: list[str] = []
     if found is not None:
         trained = f"the model was trained with {found.describe()}"
-        given_mode = out.get("prompt_mode")
-        if found.prompt_mode is not None and given_mode is None:
-            out["prompt_mode"] = found.prompt_mode
-        elif found.prompt_mode is not None and str(given_mode).strip().lower() != found.prompt_mode:
+        given_mode = options.get("prompt_mode")
+        if given_mode is not None and found.prompt_mode not in (None, str(given_mode).strip().lower()):
             notes.append(f"{trained}; this run uses --prompt-mode {given_mode} as asked")
         if observation is None:
             observation = found.observation
@@ -65,13 +63,33 @@ def apply_recorded_defaults(policy: str, options: dict[str, Any], observation: s
     return Applied(out, observation or DEFAULT_OBSERVATION, notes)
 
 
+def run_settings(
+    policy: str, options: dict[str, Any], observation: str
+) -> tuple[dict[str, Any], Recipe | None]:
+    """What a run's manifest records: ``options`` with the prompt mode of the policy's recorded recipe
+    where none is given (the mode the policy then uses, as ``votabench eval`` fills it in), and the
+    recipe the run uses (:func:`run_recipe`)."""
+    out = _with_recorded_mode(options, recorded_recipe(policy, options))
+    return out, _recipe(out, observation)
+
+
+def _with_recorded_mode(options: dict[str, Any], found: Recipe | None) -> dict[str, Any]:
+    out = dict(options)
+    if out.get("prompt_mode") is None and found is not None and found.prompt_mode is not None:
+        out["prompt_mode"] = found.prompt_mode
+    return out
+
+
 def run_recipe(policy: str, options: dict[str, Any], observation: str) -> Recipe | None:
-    """The recipe a run uses, for its manifest: the prompt mode (and ``template``) of ``options``, else
-    the mode the policy's model records, in ``observation``'s world. None when neither names a mode (a
-    policy without prompts, or one left at its own default) or when they are unusable (the policy then
-    reports that itself when it is built)."""
-    found = recorded_recipe(policy, options)
-    mode = options.get("prompt_mode") or (found.prompt_mode if found is not None else None)
+    """The recipe a run uses: the prompt mode (and ``template``) of ``options``, else the mode the
+    policy's model records, in ``observation``'s world. None when neither names a mode (a policy without
+    prompts, or one left at its own default) or when they are unusable (the policy then reports that
+    itself when it is built)."""
+    return run_settings(policy, options, observation)[1]
+
+
+def _recipe(options: dict[str, Any], observation: str) -> Recipe | None:
+    mode = options.get("prompt_mode")
     if mode is None:
         return None
     template = options.get("template")

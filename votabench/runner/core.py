@@ -15,7 +15,7 @@ from typing import Any
 
 from votabench.data.models import Episode
 from votabench.policies.base import Policy
-from votabench.policies.recorded import run_recipe
+from votabench.policies.recorded import run_settings
 from votabench.records import (
     READABLE_SCHEMA_VERSIONS,
     SCHEMA_VERSION,
@@ -170,13 +170,14 @@ class Runner:
         config = {
             k: v for k, v in asdict(cfg).items() if k not in ("policy", "policy_args", "backend", "rules")
         }
+        policy_args, recipe = run_settings(cfg.policy, cfg.policy_args, cfg.observation)
         return RunManifest(
             policy=cfg.policy,
-            policy_args=scrub_secrets(cfg.policy_args),
+            policy_args=scrub_secrets(policy_args),
             backend=cfg.backend,
             rules=cfg.rules,
             observation=cfg.observation,
-            recipe=run_recipe(cfg.policy, cfg.policy_args, cfg.observation),
+            recipe=recipe,
             seed=cfg.seed,
             split=cfg.split,
             config=config,
