@@ -57,9 +57,8 @@ def test_the_readme_chain_evaluates_a_checkpoint_with_the_prompt_it_learned(
     image = observation == "image"
     base, data, ckpt, run = (tmp_path / name for name in ("base", "data", "sft", "eval"))
     _invoke("tiny-model", "vlm" if image else "text", "--out", base)
-    _invoke("collect", "--policy", "noisy-expert", "--judge", "oracle", "--split", "train",
-            "--limit", 20 if image else 40, "--out", data,
-            *(["--observation", "image"] if image else []))  # fmt: skip
+    _invoke("collect", "--policy", "noisy-expert", "--judge", "oracle", "--split", "train", "--limit", 40,
+            "--out", data, *(["--observation", "image"] if image else []))  # fmt: skip
     _invoke("train", "sft", "--model", base, "--data", data, "--out", ckpt, "--max-steps", 30,
             "--batch-size", 8, "--micro-batch-size", 8, "--lr", "1e-2", "--save-steps", 15,
             "--no-progress")  # fmt: skip
