@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 from votabench_d2po.config import ConfigError
-from votabench_d2po.format import DataWriter, sft_row, state_pair, user_turn
+from votabench_d2po.format import DataWriter, message_text, sft_row, state_pair, user_turn
 from votabench_d2po.meta import builtin_template_of, data_recipe, resolve_recipe
 
 from votabench.policies.base import HistoryItem
@@ -103,13 +103,8 @@ def test_the_collector_records_the_recipe_its_rows_are_made_with(observation, wo
     assert Recipe.model_validate(recorded) == Recipe.builtin("sft", observation)
     assert recorded["template_world"] == world
     rows = _jsonl(tmp_path / "d" / "sft.jsonl")
-    assert rows and {builtin_template_of(_user_text(r["messages"][:-1])) for r in rows} == {("sft", world)}
+    assert rows and {builtin_template_of(message_text(r["messages"][:-1])) for r in rows} == {("sft", world)}
     assert data_recipe(rows, tmp_path / "d") == Recipe.builtin("sft", observation)
-
-
-def _user_text(messages: list[dict[str, Any]]) -> str:
-    content = messages[-1]["content"]
-    return content if isinstance(content, str) else "".join(p.get("text", "") for p in content)
 
 
 # ------------------------------------------------------------------------------ data
