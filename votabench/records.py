@@ -28,6 +28,7 @@ from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
+from votabench.recipe import Recipe
 from votabench.runspec import RunConfig
 from votabench.spec import not_compared
 
@@ -405,8 +406,9 @@ class Manifest(BaseModel, Generic[ConfigT]):
     stage: Stage
     created_at: str | None = Field(default_factory=_now, description="None for a migrated older manifest")
     config: ConfigT = Field(description="the stage's settings: what decides its results")
-    recipe: dict[str, Any] | None = Field(
-        default=None, description="how the prompts were made, carried from collection to evaluation"
+    recipe: Recipe | None = Field(
+        default=None,
+        description="how the prompts were made (votabench.recipe), carried from collection to evaluation",
     )
     packages: dict[str, str] = Field(default_factory=dict)
     git_commit: str | None = None

@@ -32,7 +32,7 @@ from votabench.vocab import DEFAULT_OBSERVATION
 from votabench.workers import die_with_parent, soft_interrupts
 from votabench.world.rules import Rules
 from votabench_treesearch.config import CollectConfig, Observation, SearchConfig
-from votabench_treesearch.extract import EpisodeRows, build_rows
+from votabench_treesearch.extract import EpisodeRows, build_rows, rows_recipe
 from votabench_treesearch.ray_options import ray_options
 from votabench_treesearch.store import CollectError, CollectManifest, CollectStore
 from votabench_treesearch.tree import SearchResult, search_episode
@@ -366,7 +366,10 @@ class TreeSearchCollector:
             backend_args=_public_args(s.backend_args), workers=self.workers,
             episode_batch=self.episode_batch, executor=self.executor,
         )  # fmt: skip
-        return CollectManifest(config=config, packages=package_versions(), git_commit=git_commit())
+        recipe = rows_recipe(self.config.observation)  # read by the trainer
+        return CollectManifest(
+            config=config, recipe=recipe, packages=package_versions(), git_commit=git_commit()
+        )
 
     def collect(
         self,

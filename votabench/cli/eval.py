@@ -85,7 +85,9 @@ def eval_cmd(**values: Any) -> None:
     policy_args = {k: v for k, v in given.items() if v is not None}
     policy_args |= parse_policy_args(opts.policy_arg)
     # A trained checkpoint's prompt and observation modes, where the user set none (recorded in the manifest).
-    policy_args, run["observation"] = apply_recorded_defaults(policy, policy_args, run["observation"])
+    policy_args, run["observation"], notes = apply_recorded_defaults(policy, policy_args, run["observation"])
+    for note in notes:
+        console.print(f"[yellow]note[/]: {note}", soft_wrap=True)
     if "seed" not in policy_args and policy_accepts(policy, "seed"):
         policy_args["seed"] = run["seed"]
 

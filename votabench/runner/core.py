@@ -15,6 +15,7 @@ from typing import Any
 
 from votabench.data.models import Episode
 from votabench.policies.base import Policy
+from votabench.policies.recorded import run_settings
 from votabench.records import (
     EpisodeRecord,
     RunManifest,
@@ -165,8 +166,10 @@ class Runner:
 
     # ---------------------------------------------------------------------------------- run folder
     def _manifest(self, episodes: list[Episode]) -> RunManifest:
+        policy_args, recipe = run_settings(self.cfg.policy, self.cfg.policy_args, self.cfg.observation)
         return RunManifest(
-            config=replace(self.cfg, policy_args=scrub_secrets(self.cfg.policy_args)),
+            config=replace(self.cfg, policy_args=scrub_secrets(policy_args)),
+            recipe=recipe,
             episode_ids=[e.id for e in episodes],
             episodes_sha256=episodes_digest(episodes),
             data=data_provenance(),
