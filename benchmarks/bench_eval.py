@@ -25,9 +25,9 @@ from rich.table import Table
 def bare_loop(episodes: list, policy_name: str = "expert") -> tuple[int, int, int]:
     """Every episode through EpisodeSession with the expert, one lane, no files; (successes, n, outputs)."""
     from votabench.backends.symbolic import SymbolicBackend
+    from votabench.loop.session import EpisodeSession
     from votabench.policies.base import AgentInput, EpisodeView, Privileged, is_privileged
     from votabench.runner import make_policy
-    from votabench.session import EpisodeSession
 
     policy = make_policy(policy_name)
     backend = SymbolicBackend(observation="text")

@@ -56,7 +56,7 @@ def build_model(out: Path, hidden: int, layers: int, vocab: int) -> Path:
 def build_data(out: Path, n_pairs: int) -> Path:
     import random
 
-    from votabench_d2po.format import DataWriter, action_pair, sft_row, user_turn
+    from votabench.runs.training_data import DataWriter, action_pair, sft_row, user_turn
 
     rng = random.Random(0)
     objs = ["apple", "fridge", "microwave", "mug", "knife", "counter top", "sink", "plate"]

@@ -23,7 +23,7 @@ from rich.table import Table
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
-from votabench.expert import solve
+from votabench.world.expert import solve
 
 
 def _best(fn, repeat: int) -> float:

@@ -1,38 +1,43 @@
-"""No import cycles inside ``votabench`` (issues 12.5 and 20), checked on the source with the stdlib alone.
+"""No import cycles in the core or the plugins (issues 12.5, 20.3), checked on the source with the stdlib.
 
-The graph has one node per module of the package (found by walking its files; nothing is imported) and
-an edge for every import statement naming another module of the package, wherever it is written: at
-module level, in class bodies, in function bodies and in ``if TYPE_CHECKING:`` blocks. Function-level
-imports count because that is where cycles hide: a call made at import time runs them (``import
-votabench`` registering the envs, a prompt module building examples with the expert), and a cycle that
-only shows at runtime is still a cycle. Annotation-only imports count too, so that turning one into a
-runtime import can never close a loop. Left out are dynamic imports of a string
+The graph has one node per module of ``votabench`` and of every plugin package (found by walking their
+files; nothing is imported) and an edge for every import statement naming another of those modules,
+wherever it is written: at module level, in class and function bodies, and under ``if TYPE_CHECKING:``.
+Function-level imports count because that is where cycles hide: a call made at import time runs them
+(``import votabench`` registering the envs, a prompt built at import), and a cycle that only shows at
+runtime is still a cycle. ``TYPE_CHECKING`` imports count so that the wings' order (ARCHITECTURE.md) is
+also the order of the types they name. Left out are dynamic imports of a string
 (``importlib.import_module``: the registries and the CLI's command list), which no source reader sees.
 
-Edges: ``from pkg import name`` is an edge to ``pkg`` (it runs ``pkg/__init__`` first) and, when
-``pkg.name`` is a module, to that module too; ``import a.b.c`` is an edge to ``a.b.c`` alone (the parent
-packages it initialises are not edges, or every package ``__init__`` re-exporting a submodule would be
-a cycle). This is the graph of the project's shared ``cycles.py`` check; import-linter's (grimp) is a
-subgraph of it.
+Edges: ``from pkg import name`` is an edge to ``pkg`` (its ``__init__`` runs first, and may import the
+importer back: ``votabench.data`` importing ``data.load`` importing ``from votabench.data import paths``)
+and to ``pkg.name`` when that is a module; ``import a.b.c`` is an edge to ``a.b.c`` alone (the parents it
+initialises are not edges, or every package ``__init__`` re-exporting a submodule would be a cycle).
+This is at least as strict as ``../shared/tools/cycles.py``, and the plugins are in the same graph, so a
+cycle between two plugins, or through the core, shows too.
 
-``python tests/test_import_graph.py [--module-level] [--runtime]`` prints the cycles (strongly connected
-components) of the graph, of its module-level imports only, or without ``TYPE_CHECKING`` blocks.
+``python tests/test_import_graph.py [--runtime] [--module-level]`` prints the cycles (strongly connected
+components); ``--runtime`` leaves ``TYPE_CHECKING`` blocks out, ``--module-level`` function bodies.
 """
 
 from __future__ import annotations
 
 import ast
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+PLUGINS = ("votabench_openai", "votabench_hf", "votabench_treesearch", "votabench_d2po", "votabench_thor")
+# Where each package's directory lives: the core at the root, the plugins under plugins/.
+SOURCES = ((ROOT, "votabench"), *((ROOT / "plugins", p) for p in PLUGINS))
 
 
-def module_files(root: Path, package: str) -> dict[str, tuple[Path, bool]]:
-    """Module name -> (file, is a package ``__init__``) for every ``.py`` file of ``package`` under root."""
+def module_files(base: Path, package: str) -> dict[str, tuple[Path, bool]]:
+    """Module name -> (file, is a package ``__init__``) for every ``.py`` file of ``package`` under base."""
     out: dict[str, tuple[Path, bool]] = {}
-    for path in sorted((root / package).rglob("*.py")):
-        parts = list(path.relative_to(root).with_suffix("").parts)
+    for path in sorted((base / package).rglob("*.py")):
+        parts = list(path.relative_to(base).with_suffix("").parts)
         is_pkg = parts[-1] == "__init__"
         out[".".join(parts[:-1] if is_pkg else parts)] = (path, is_pkg)
     return out
@@ -67,27 +72,35 @@ def _imports(
     return out
 
 
+def _nearest(name: str, modules: dict[str, tuple[Path, bool]]) -> str | None:
+    """``name`` or its nearest enclosing module of the graph (``import a.b.c`` where only ``a.b`` is ours)."""
+    while name and name not in modules:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
 def import_graph(
-    root: Path, package: str, function_level: bool = True, type_checking: bool = True
+    sources: Iterable[tuple[Path, str]] = SOURCES, function_level: bool = True, type_checking: bool = True
 ) -> dict[str, set[str]]:
-    """Module -> the package's modules it imports (see the module docstring for what counts)."""
-    modules = module_files(root, package)
+    """Module -> the graph's modules it imports (see the module docstring for what counts)."""
+    modules: dict[str, tuple[Path, bool]] = {}
+    for base, package in sources:
+        modules.update(module_files(base, package))
     graph: dict[str, set[str]] = {}
     for name, (path, is_pkg) in modules.items():
         here = name.split(".") if is_pkg else name.split(".")[:-1]  # the package relative imports start at
         targets: set[str] = set()
-        tree = ast.parse(path.read_text(), str(path))
-        for node in _imports(tree.body, function_level, type_checking):
+        for node in _imports(ast.parse(path.read_text(), str(path)).body, function_level, type_checking):
             if isinstance(node, ast.Import):
-                targets.update(a.name for a in node.names if a.name in modules)
+                targets.update(t for a in node.names if (t := _nearest(a.name, modules)))
                 continue
             if node.level:
                 base = here[: len(here) - node.level + 1]
                 source = ".".join([*base, node.module] if node.module else base)
             else:
                 source = node.module or ""
-            if source in modules:
-                targets.add(source)
+            if nearest := _nearest(source, modules):
+                targets.add(nearest)
             targets.update(f"{source}.{a.name}" for a in node.names if f"{source}.{a.name}" in modules)
         targets.discard(name)
         graph[name] = targets
@@ -134,12 +147,15 @@ def _explain(graph: dict[str, set[str]], component: list[str]) -> str:
     return "\n".join(f"  {m} -> {', '.join(sorted(graph[m] & members))}" for m in component)
 
 
-def test_votabench_has_no_import_cycles() -> None:
-    graph = import_graph(ROOT, "votabench")
-    assert "votabench.world.state" in graph and "votabench.cli.main" in graph  # the walk found the package
-    # Every kind of import is in it: an annotation-only one and a function-level one.
+def test_the_core_and_the_plugins_have_no_import_cycles() -> None:
+    graph = import_graph()
+    # The walk found the core and every plugin.
+    assert "votabench.world.state" in graph and "votabench.cli.main" in graph
+    assert {m.split(".")[0] for m in graph} == {"votabench", *PLUGINS}
+    # Every kind of import is in it: an annotation-only one, a function-level one, one from a plugin.
     assert "votabench.data.models" in graph["votabench.world.layout"]
-    assert "votabench.data" in graph["votabench.policies.prompts"]
+    assert "votabench.scoring.metrics" in graph["votabench.runner.core"]
+    assert "votabench.runs.training_data" in graph["votabench_treesearch.store"]
     found = cycles(graph)
     assert not found, "import cycles:\n" + "\n\n".join(_explain(graph, c) for c in found)
 
@@ -152,8 +168,9 @@ def _write(root: Path, files: dict[str, str]) -> None:
 
 
 def test_the_graph_sees_every_kind_of_import(tmp_path: Path) -> None:
-    # The checker itself: a cycle through a function-level import, through a package's __init__, a
-    # relative one, and one that only a TYPE_CHECKING block closes.
+    # The checker itself: a cycle through a function-level import, a relative one, one through a package
+    # __init__ (`from pkg import b` inside pkg, whose __init__ imports pkg.a), a TYPE_CHECKING one, and
+    # one between two packages (a plugin and the core).
     _write(
         tmp_path,
         {
@@ -166,32 +183,33 @@ def test_the_graph_sees_every_kind_of_import(tmp_path: Path) -> None:
             "pkg/sub/e.py": "try:\n    from . import f as g\nexcept ImportError:\n    pass\n",
             "pkg/sub/f.py": "class K:\n    from ..sub.e import g\n",
             "pkg/v.py": "from pkg import __version__\n",
+            "pkg/w.py": "import pkg.sub.e.nothing\n",
+            "plug/__init__.py": "",
+            "plug/p.py": "from pkg.v import __version__\n",
+            "pkg/q.py": "def f():\n    import plug.p\n",
         },
     )
-    graph = import_graph(tmp_path, "pkg")
+    sources = [(tmp_path, "pkg"), (tmp_path, "plug")]
+    graph = import_graph(sources)
     assert graph["pkg"] == {"pkg.a"}
-    assert graph["pkg.a"] == {"pkg", "pkg.b"}  # `from pkg import b`: the module, and pkg's __init__ first
+    assert graph["pkg.a"] == {"pkg", "pkg.b"}  # `from pkg import b`: pkg's __init__ runs first
     assert graph["pkg.b"] == {"pkg.a"}  # counted although it is inside a function
-    assert graph["pkg.c"] == {"pkg.d"}  # counted although only a type checker reads it
-    assert graph["pkg.d"] == {"pkg.c"}  # `import pkg.c`: that module alone
+    assert graph["pkg.c"] == {"pkg.d"}  # TYPE_CHECKING imports count
     assert graph["pkg.sub.e"] == {"pkg.sub", "pkg.sub.f"} and graph["pkg.sub.f"] == {"pkg.sub.e"}
     assert graph["pkg.v"] == {"pkg"}  # a name of the package root: an edge to the root
-    triangle, pair, sub = ["pkg", "pkg.a", "pkg.b"], ["pkg.c", "pkg.d"], ["pkg.sub.e", "pkg.sub.f"]
-    assert cycles(graph) == [triangle, pair, sub]
-    module_level = import_graph(tmp_path, "pkg", function_level=False)
-    assert module_level["pkg.b"] == set() and cycles(module_level) == [["pkg", "pkg.a"], pair, sub]
-    runtime = import_graph(tmp_path, "pkg", type_checking=False)
-    assert runtime["pkg.c"] == set() and cycles(runtime) == [triangle, sub]
+    assert graph["pkg.w"] == {"pkg.sub.e"}  # the nearest module of a dotted import
+    assert graph["plug.p"] == {"pkg.v"} and graph["pkg.q"] == {"plug.p"}
+    assert cycles(graph) == [["pkg", "pkg.a", "pkg.b"], ["pkg.c", "pkg.d"], ["pkg.sub.e", "pkg.sub.f"]]
+    runtime = import_graph(sources, type_checking=False)
+    assert runtime["pkg.c"] == set() and ["pkg.c", "pkg.d"] not in cycles(runtime)
+    module_level = import_graph(sources, function_level=False)
+    assert module_level["pkg.b"] == set() and module_level["pkg.q"] == set()
+    assert cycles(module_level) == [["pkg", "pkg.a"], ["pkg.c", "pkg.d"], ["pkg.sub.e", "pkg.sub.f"]]
 
 
 if __name__ == "__main__":
-    flags = sys.argv[1:]
-    g = import_graph(
-        ROOT,
-        "votabench",
-        function_level="--module-level" not in flags,
-        type_checking="--runtime" not in flags,
-    )
+    args = sys.argv[1:]
+    g = import_graph(function_level="--module-level" not in args, type_checking="--runtime" not in args)
     n_edges = sum(map(len, g.values()))
     found = cycles(g)
     print(f"{len(g)} modules, {n_edges} edges, {len(found)} cycle(s)")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from votabench.records import scrub_secrets
-from votabench.redact import redact_url, register_secret, scrub, scrub_text
+from votabench.runs.records import scrub_secrets
+from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text
 
 
 @pytest.mark.parametrize(

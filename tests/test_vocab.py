@@ -21,8 +21,9 @@ def test_prompts_parsing_analysis_simulator_and_plugins_share_one_skill_list():
     from votabench_thor import skills as thor_skills
     from votabench_treesearch import builtin as ts_builtin
 
-    from votabench import analysis, answer
+    from votabench import answer
     from votabench.policies import builtin, prompts
+    from votabench.scoring import analysis
     from votabench.world import skills
 
     assert skills.SKILLS is vocab.SKILLS  # the simulator's dispatch
@@ -43,9 +44,11 @@ def test_the_output_limit_and_observation_modes_have_one_home():
     from votabench_thor import backend as thor_backend
     from votabench_treesearch import config as ts_config
 
-    from votabench import analysis, env, fidelity, session, submission
     from votabench.backends import symbolic
     from votabench.data import build
+    from votabench.leaderboard import submission
+    from votabench.loop import env, fidelity, session
+    from votabench.scoring import analysis
 
     for module in (session, analysis, fidelity, build):
         assert module.MAX_OUTPUTS is vocab.MAX_OUTPUTS == 25, module.__name__
@@ -65,10 +68,10 @@ def test_the_default_observation_and_prompt_modes_have_one_home():
     from votabench_treesearch.search import Parts
 
     from votabench.backends.symbolic import SymbolicBackend
-    from votabench.env import VoTaBenchEnv
+    from votabench.loop.env import VoTaBenchEnv
     from votabench.policies.prompts import PromptBuilder
     from votabench.policies.recorded import apply_recorded_defaults
-    from votabench.runspec import RunConfig
+    from votabench.runs.runspec import RunConfig
 
     assert vocab.DEFAULT_OBSERVATION == "text" and vocab.DEFAULT_PROMPT_MODE == "icl"
     for fn in (SymbolicBackend, VoTaBenchEnv):
@@ -192,7 +195,8 @@ def test_the_step_readers_agree_on_every_skill_of_the_vocabulary():
     """The executor's reference parser, error analysis and the answer writer read each skill of the one
     list the same way, through one splitter (they differ, on purpose, only on text that is not a plain
     skill step)."""
-    from votabench import analysis, answer
+    from votabench import answer
+    from votabench.scoring import analysis
     from votabench.world import skills
 
     for skill in vocab.SKILLS:

@@ -6,7 +6,7 @@ The core package imports no ML framework; heavy parts live in plugins behind ext
 from __future__ import annotations
 
 from votabench._version import __version__
-from votabench.env import register_envs
+from votabench.loop.env import register_envs
 
 __all__ = ["__version__"]
 

@@ -99,7 +99,8 @@ def build_data(out: Path, n_pairs: int, side: int = 448) -> Path:
     import random
 
     from PIL import Image
-    from votabench_d2po.format import DataWriter, action_pair, sft_row, user_turn
+
+    from votabench.runs.training_data import DataWriter, action_pair, sft_row, user_turn
 
     rng = random.Random(0)
     objs = ["apple", "fridge", "microwave", "mug", "knife", "counter top", "sink", "plate"]

@@ -477,9 +477,9 @@ class Pipeline:
                      base: str = base, notes: str = notes, method: str = method,
                      marker: Path = marker, key: str = key) -> None:  # fmt: skip
                 from votabench.leaderboard.checks import validate
+                from votabench.leaderboard.submission import load_submission
                 from votabench.leaderboard.submit import build_submission, write_submission
                 from votabench.leaderboard.verify import verify
-                from votabench.submission import load_submission
 
                 sub = build_submission(runs, name=name, model=model, method=METHOD_LABELS[method],
                                        base_model=base, notes=notes)  # fmt: skip
@@ -641,7 +641,7 @@ def _cell(ms: Any) -> str:
 
 def markdown(result: dict[str, Any]) -> str:
     from votabench.data.models import LABEL_ORDER
-    from votabench.metrics import paper_label
+    from votabench.scoring.metrics import paper_label
 
     d2po = result.get("d2po_model", f"d2po-l{result['lambda']:g}")
     lines = [
@@ -714,7 +714,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     from votabench.data.models import LABEL_ORDER
-    from votabench.metrics import paper_label
+    from votabench.scoring.metrics import paper_label
 
     splits = [s for s in ("seen", "unseen") if any(e["split"] == s for e in result["summary"])]
     fig, axes = plt.subplots(len(splits), 2, figsize=(14, 3.6 * len(splits)), squeeze=False)

@@ -1,7 +1,7 @@
 """Per-episode scores of runs, mean ± std over seeds, and a paired bootstrap over episodes.
 
-The paired bootstrap is the project's own (:func:`votabench.compare.paired_bootstrap_interval`, the one
-behind ``votabench compare``), applied to per-episode means over seeds.
+The paired bootstrap is the project's own (:func:`votabench.scoring.compare.paired_bootstrap_interval`, the
+one behind ``votabench compare``), applied to per-episode means over seeds.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import Any
 def episode_scores(run_dir: Path) -> dict[str, tuple[float, float | None]]:
     """``episode_id -> (success 0/100, PL 0-100 or None)`` of one ``votabench eval`` run directory
     (read through the project's one run-directory reader)."""
-    from votabench.metrics import episode_pl
-    from votabench.rundir import read_episodes
+    from votabench.runs.rundir import read_episodes
+    from votabench.scoring.metrics import episode_pl
 
     records, _problems = read_episodes(Path(run_dir))
     out: dict[str, tuple[float, float | None]] = {}
@@ -51,7 +51,7 @@ def paired_bootstrap(
     ids = sorted(set(a) & set(b))
     if not ids:
         return {"n_episodes": 0, "diff": None, "low": None, "high": None}
-    from votabench.compare import paired_bootstrap_interval
+    from votabench.scoring.compare import paired_bootstrap_interval
 
     ma = [statistics.fmean(a[i]) for i in ids]
     mb = [statistics.fmean(b[i]) for i in ids]

@@ -1,7 +1,8 @@
 """D²PO trainer plugin: SFT, DPO and D²PO (action + λ·state preference pairs) on transformers + accelerate.
 
 Light to import: torch and transformers load only when training starts. Data format and writer:
-:mod:`votabench_d2po.format`; options and the paper's presets: :mod:`votabench_d2po.options` (light) and
+:mod:`votabench.runs.training_data`; options and the paper's presets: :mod:`votabench_d2po.options` (light)
+  and
 :mod:`votabench_d2po.config` (the ``TrainingArguments`` subclasses); training
 from paths: :func:`votabench_d2po.api.train`; CLI: ``votabench train sft|dpo|d2po``.
 """

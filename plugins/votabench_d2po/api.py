@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from votabench.recipe import Recipe
-from votabench.workers import soft_interrupts
+from votabench.loop.workers import soft_interrupts
+from votabench.policies.recipe import Recipe
 from votabench_d2po.config import ConfigError, DPOConfig, LoraOptions, SFTConfig, TrainConfig, preset
 from votabench_d2po.data import DataError, DataReport, load_rows
 

@@ -120,7 +120,7 @@ def _one_writer(out: Path) -> Iterator[None]:
     """The run directory's exclusive lock (``OUT/.lock``), held by the main process only: the ranks of one
     ``accelerate launch`` share the directory, a second training on it is refused naming the holder. A
     training that fails before writing anything leaves no folder behind (the lock made it)."""
-    from votabench.rundir_lock import LOCK_NAME, dir_lock
+    from votabench.runs.rundir_lock import LOCK_NAME, dir_lock
 
     if os.environ.get("RANK", "0") != "0":
         yield

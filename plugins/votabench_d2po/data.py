@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from votabench.errors import VotabenchError
-from votabench_d2po.format import RowError, check_row
+from votabench.runs.training_data import RowError, check_row
 
 MAX_EXAMPLES = 20  # skipped rows shown by file:line in the report
 

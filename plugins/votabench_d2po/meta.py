@@ -1,11 +1,11 @@
-"""The recipe of training data and of the checkpoints trained on it (:mod:`votabench.recipe`).
+"""The recipe of training data and of the checkpoints trained on it (:mod:`votabench.policies.recipe`).
 
 ``votabench.json`` beside the weights (final model and every ``checkpoint-N``) holds the ``recipe`` of the
 data: how its planner prompts were made (prompt mode, built-in template and its world and hash) and the
 observation mode. The collector records it in ``DATA/collect/manifest.json``; a D²PO run from an SFT
 checkpoint on data that records none inherits the base model's, and data whose recipe contradicts the
 base model's is refused. ``--policy hf`` and ``votabench eval`` read it back with
-:func:`votabench.recipe.read_checkpoint_recipe`. No ML framework here.
+:func:`votabench.policies.recipe.read_checkpoint_recipe`. No ML framework here.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from votabench.policies.prompts import MODES, PLANNER_PLACEHOLDERS, WORLDS, builtin_template
-from votabench.recipe import (
+from votabench.policies.recipe import (
     CHECKPOINT_FILE,
     COLLECT_MANIFEST,
     Recipe,
@@ -27,7 +27,7 @@ from votabench.recipe import (
     collected_recipe,
     read_checkpoint_recipe,
 )
-from votabench_d2po.format import count_image_parts, message_text
+from votabench.runs.training_data import count_image_parts, message_text
 from votabench_d2po.options import ConfigError
 
 __all__ = ["CHECKPOINT_FILE", "SCHEMA", "checkpoint_meta", "data_recipe", "read_checkpoint_meta"]
@@ -106,7 +106,8 @@ def _migrated(rows: Sequence[Any], folder: Path) -> Recipe | None:
 
 def read_checkpoint_meta(path: str | Path) -> dict[str, Any]:
     """A checkpoint's ``votabench.json`` as it is ({} when absent or unreadable): the run definition it
-    records, for resuming. Its recipe is read with :func:`votabench.recipe.read_checkpoint_recipe`."""
+    records, for resuming. Its recipe is read with
+    :func:`votabench.policies.recipe.read_checkpoint_recipe`."""
     try:
         info = json.loads((Path(path) / CHECKPOINT_FILE).read_text())
     except (OSError, ValueError):

@@ -8,7 +8,7 @@ what is computed. So:
 * a new run refuses an ``--out`` that holds a run (finished or not) unless ``overwrite``, which first
   removes that run's outputs (checkpoints, metrics, final model);
 * ``--resume`` refuses options that differ from the recorded ones, naming them, with the check ``eval``
-  and ``collect`` use (:func:`votabench.records.check_resume`);
+  and ``collect`` use (:func:`votabench.runs.records.check_resume`);
 * ``--resume last`` takes the newest *complete* checkpoint. Checkpoints are written into a staging folder
   and renamed into place when complete (:meth:`votabench_d2po.trainers._Base._save_checkpoint`), and one
   without ``trainer_state.json`` is never taken;
@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from votabench.io import atomic_write_text
-from votabench.records import Manifest, check_resume, git_commit, package_versions
-from votabench.rundir import RunDirError, manifest_from, read_manifest_file
+from votabench.runs.records import Manifest, check_resume, git_commit, package_versions
+from votabench.runs.rundir import RunDirError, manifest_from, read_manifest_file
 from votabench_d2po.options import ConfigError, TrainRun
 
 if TYPE_CHECKING:
@@ -99,7 +99,8 @@ def definition(method: str, model: str | Path, data: str | Path, cfg: TrainConfi
 
 def read_run_file(out: Path) -> TrainManifest | None:
     """The run file through the one reader (an older layout migrated); None when there is none. An
-    unreadable one raises :class:`votabench.rundir.RunDirError` (a run was here, its definition is lost)."""
+    unreadable one raises :class:`votabench.runs.rundir.RunDirError` (a run was here, its definition is
+    lost)."""
     return read_manifest_file(out / RUN_FILE, TrainManifest)
 
 

@@ -19,7 +19,7 @@ from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
-from votabench.recipe import Recipe, read_checkpoint_recipe
+from votabench.policies.recipe import Recipe, read_checkpoint_recipe
 from votabench.vocab import DEFAULT_PROMPT_MODE, parse_bool
 
 FOLLOW_UP_SYSTEM = "You are a helpful assistant."  # the reference's system message for follow-ups

@@ -122,7 +122,7 @@ def _corpus() -> list[str]:
 
 def _feedback(res: Any) -> str:
     """The feedback text a prompt shows after this step (the session's one rule; no stale case here)."""
-    from votabench.session import step_feedback
+    from votabench.loop.session import step_feedback
     from votabench.world.rules import Rules
 
     return step_feedback(res, raised=False, previous=None, rules=Rules.resolve("reference"))
@@ -136,8 +136,8 @@ def _bench_corpus() -> list[str]:
     """
     from votabench.backends.symbolic import SymbolicBackend
     from votabench.data import load_episodes
-    from votabench.expert import solve
     from votabench.policies.prompts import builtin_template
+    from votabench.world.expert import solve
 
     lines = _corpus()
     lines += [builtin_template(n, "text") for n in ("zero-shot", "icl", "sft", "judge", "state")]

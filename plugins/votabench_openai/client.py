@@ -7,7 +7,7 @@ Each request is retried on 429, 5xx, timeouts and connection errors, with expone
 jitter (``Retry-After`` is honoured, capped). Failures come back as :class:`ChatResult` with ``error``
 set, never as exceptions, so one bad lane cannot sink a step. The API key is read from the environment
 and only ever placed in the ``Authorization`` header: it is in no repr, log line or result, and answers
-or error bodies that echo it have it masked (:mod:`votabench.redact`), as have URLs their user-info.
+or error bodies that echo it have it masked (:mod:`votabench.runs.redact`), as have URLs their user-info.
 
 Bounds: ``timeout`` is a total deadline per HTTP attempt (connecting, sending and reading the whole
 answer: a server trickling a byte every 2 s cannot hold a request longer), and an answer is read up to
@@ -46,7 +46,7 @@ import httpx
 from pydantic import BaseModel, BeforeValidator, Field, ValidationInfo, field_validator
 
 from votabench.errors import VotabenchError
-from votabench.redact import redact_url, register_secret, scrub, scrub_text
+from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text
 from votabench.validate import M, validated
 from votabench.vocab import parse_bool
 

@@ -7,7 +7,7 @@ positions, run the trial's ``init_action``. Steps run the reference's skills
 (:mod:`votabench_thor.goals`), the same definition the symbolic backend checks.
 
 Like the symbolic backend, ``step`` executes one skill text and never raises on bad text; the session
-(:class:`votabench.session.EpisodeSession`) detects ``done``, applies the 25-output limit and the stale
+(:class:`votabench.loop.session.EpisodeSession`) detects ``done``, applies the 25-output limit and the stale
 feedback after an exception, and builds the feedback string. ``StepResult`` is the core's typed contract
 (:mod:`votabench.backends.base`); a failure that AI2-THOR decided has category ``simulator`` and THOR's
 ``errorMessage`` in ``reason``.

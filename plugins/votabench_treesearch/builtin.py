@@ -74,7 +74,7 @@ def _stable_rng(*parts: object) -> random.Random:
 
 def _solve(state: Any, episode: Any) -> list[str] | None:
     """The expert's plan from ``state``, or None when it finds none (the goal became unreachable)."""
-    from votabench.expert import solve  # lazy: the collector's CLI must stay light at import
+    from votabench.world.expert import solve  # lazy: the collector's CLI must stay light at import
 
     try:
         plan = solve(state, episode)

@@ -15,7 +15,7 @@ import typer
 
 from votabench.cli.selection import episode_ids, selected_types
 from votabench.cli.spec import command, parameters
-from votabench.runspec import ExecutorOptions, RunConfig
+from votabench.runs.runspec import ExecutorOptions, RunConfig
 from votabench.spec import Cli, option, same_as, values_of
 from votabench_treesearch.config import CollectConfig, SearchConfig
 
@@ -130,7 +130,7 @@ def collect_cmd(**values: Any) -> None:
             "gpus_per_worker": ray.ray_gpus_per_worker,
         },
     )
-    from votabench.workers import sigterm_as_sigint
+    from votabench.loop.workers import sigterm_as_sigint
 
     try:
         with sigterm_as_sigint():  # a SIGTERM (a scheduler, `kill`) stops as Ctrl-C does: resumable

@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from votabench.errors import VotabenchError
-from votabench.runspec import ExecutorOptions
+from votabench.runs.runspec import ExecutorOptions
 from votabench.spec import Cli, option, same_as
 from votabench.vocab import DEFAULT_OBSERVATION, MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
 

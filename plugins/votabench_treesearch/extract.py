@@ -14,10 +14,9 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from votabench_d2po.format import action_pair, sft_row, state_pair, user_turn
-
 from votabench import answer
-from votabench.recipe import Recipe
+from votabench.policies.recipe import Recipe
+from votabench.runs.training_data import action_pair, sft_row, state_pair, user_turn
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.tree import Candidate, Node, PathStep, SearchResult, normalize_step
 

@@ -17,9 +17,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from votabench_d2po.format import PAIR_FILES, SFT_FILE
-
 from votabench.io import atomic_write_text
+from votabench.runs.training_data import PAIR_FILES, SFT_FILE
 
 DATASETS = {
     "votabench_sft": ("lf_sft.json", SFT_FILE, False),

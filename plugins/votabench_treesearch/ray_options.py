@@ -9,7 +9,7 @@ import math
 from collections.abc import Mapping
 from typing import Any, TypedDict
 
-from votabench.runspec import ExecutorOptions
+from votabench.runs.runspec import ExecutorOptions
 from votabench_treesearch.config import SearchConfigError
 
 

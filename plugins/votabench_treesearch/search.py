@@ -26,10 +26,10 @@ from typing import Any
 
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError
+from votabench.loop.workers import die_with_parent, soft_interrupts
 from votabench.policies.base import is_privileged, views
-from votabench.records import git_commit, package_versions
+from votabench.runs.records import git_commit, package_versions
 from votabench.vocab import DEFAULT_OBSERVATION
-from votabench.workers import die_with_parent, soft_interrupts
 from votabench.world.rules import Rules
 from votabench_treesearch.config import CollectConfig, Observation, SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows, rows_recipe
@@ -602,7 +602,7 @@ def _crash_record(ep: Episode, e: BaseException) -> dict[str, Any]:
 
 def _public_args(args: dict[str, Any]) -> dict[str, Any]:
     """Options as recorded: credentials left out, URLs redacted, known secret values masked."""
-    from votabench.redact import scrub_options
+    from votabench.runs.redact import scrub_options
 
     return scrub_options(args)
 

@@ -12,7 +12,7 @@ line records the data files' sizes after it. A resumed collection truncates the 
 sizes of the last logged episode, so rows of an episode interrupted mid-write are dropped and
 rewritten, never duplicated. The log is read as ``eval`` reads ``episodes.jsonl``: a torn last line (a
 hard kill mid-write) is cut off, a corrupt complete line stops the resume naming it. One process writes
-a collection at a time (``DIR/.lock``, see :mod:`votabench.rundir_lock`).
+a collection at a time (``DIR/.lock``, see :mod:`votabench.runs.rundir_lock`).
 """
 
 from __future__ import annotations
@@ -24,15 +24,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
-from votabench_d2po.format import PAIR_FILES, SFT_FILE, DataWriter
 
 from votabench.errors import VotabenchError
 from votabench.io import atomic_write_bytes, atomic_write_text
-from votabench.records import Manifest, check_resume, json_safe
-from votabench.redact import scrub
-from votabench.rundir import RunDirError, read_manifest_file, read_summary_file
-from votabench.rundir_lock import dir_lock
 from votabench.runner import read_records
+from votabench.runs.records import Manifest, check_resume, json_safe
+from votabench.runs.redact import scrub
+from votabench.runs.rundir import RunDirError, read_manifest_file, read_summary_file
+from votabench.runs.rundir_lock import dir_lock
+from votabench.runs.training_data import PAIR_FILES, SFT_FILE, DataWriter
 from votabench_treesearch.config import CollectConfig
 from votabench_treesearch.extract import EpisodeRows, episode_key
 

@@ -4,7 +4,7 @@ Breadth-first: every node of a level is expanded before the next level, so the f
 one of the shortest the policy and judge allow; within a level the nodes go best path score first.
 A path ends with a ``done`` output at a node whose state satisfies the goal.
 
-Every candidate is applied through the evaluator's own :class:`~votabench.session.EpisodeSession`
+Every candidate is applied through the evaluator's own :class:`~votabench.loop.session.EpisodeSession`
 (``try_step`` from the node's session snapshot), so collection runs under exactly the rules an episode
 is evaluated under: the unstripped dispatch, the ``done`` rule, the feedback rule, the first-step-invalid
 and parser-crash ends, the policy-error rule and the output limit, all under one :class:`Rules` given by
@@ -21,6 +21,7 @@ from typing import Any
 
 from votabench.backends.base import Backend, Observation, Snapshot
 from votabench.data.models import Episode
+from votabench.loop.session import EpisodeSession, ResolvedOutput, SessionSnapshot, SessionStep
 from votabench.policies.base import (
     AgentInput,
     EpisodeView,
@@ -33,8 +34,7 @@ from votabench.policies.base import (
     SamplingPolicy,
     is_privileged,
 )
-from votabench.records import EndReason, StepKind, StepRecord
-from votabench.session import EpisodeSession, ResolvedOutput, SessionSnapshot, SessionStep
+from votabench.runs.records import EndReason, StepKind, StepRecord
 from votabench.world.rules import Rules
 from votabench_treesearch.config import SearchConfig
 

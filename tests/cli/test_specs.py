@@ -16,7 +16,7 @@ from votabench_treesearch.config import CollectConfig, SearchConfig
 from votabench.cli.eval import EvalOptions, PolicyOptions
 from votabench.cli.main import app
 from votabench.cli.spec import command
-from votabench.runspec import ExecutorOptions, RunConfig
+from votabench.runs.runspec import ExecutorOptions, RunConfig
 from votabench.spec import UNSET, Cli, cli_of, default_of, option
 
 COMMANDS: Any = typer.main.get_command(app).commands  # type: ignore[attr-defined]

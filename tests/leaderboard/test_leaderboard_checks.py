@@ -16,7 +16,7 @@ from votabench.cli.main import app
 from votabench.data import load_episodes
 from votabench.data.models import LABEL_ORDER
 from votabench.leaderboard.checks import SPLIT_TYPE_COUNTS, episode_findings, validate
-from votabench.submission import Submission, load_submission, parse_submission
+from votabench.leaderboard.submission import Submission, load_submission, parse_submission
 
 
 def _validate(data: dict[str, Any]) -> list[str]:

@@ -17,15 +17,15 @@ import pytest
 from lb_helpers import SUBMISSIONS, committed, reported_dict
 from typer.testing import CliRunner
 
-from votabench import metrics
 from votabench.cli.main import app
 from votabench.data import load_episodes
 from votabench.leaderboard.build import HEADER, Entry, build, load_entries, md_text, render_markdown
+from votabench.leaderboard.submission import Submission, SubmissionError, parse_submission
 from votabench.leaderboard.submit import build_submission, rule_flags
 from votabench.leaderboard.verify import VerifyError, verify
-from votabench.records import EpisodeRecord
 from votabench.runner import RunConfig, Runner
-from votabench.submission import Submission, SubmissionError, parse_submission
+from votabench.runs.records import EpisodeRecord
+from votabench.scoring import metrics
 
 SEEDS = (0, 1, 2)
 

@@ -14,8 +14,8 @@ import pytest
 from lb_helpers import LEADERBOARD, REPO, SUBMISSIONS, reported_dict
 
 from votabench.leaderboard.build import build, load_entries, render_html, render_markdown
-from votabench.metrics import table_columns
-from votabench.submission import load_submission
+from votabench.leaderboard.submission import load_submission
+from votabench.scoring.metrics import table_columns
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 HOSTILE = '<script>document.title="pwned"</script> & "quoted"'

@@ -10,7 +10,7 @@ from lb_helpers import provenance
 
 from votabench.data.models import LABEL_ORDER
 from votabench.leaderboard.checks import SPLIT_TYPE_COUNTS, validate
-from votabench.submission import Submission
+from votabench.leaderboard.submission import Submission
 
 SIZES = SPLIT_TYPE_COUNTS["unseen"]
 

@@ -11,10 +11,10 @@ from typer.testing import CliRunner
 
 from votabench.cli.main import app
 from votabench.leaderboard.checks import validate
+from votabench.leaderboard.submission import Submission, SubmissionError, load_submission
 from votabench.leaderboard.verify import verify
-from votabench.records import EpisodeRecord
 from votabench.runner import RunConfig, Runner
-from votabench.submission import Submission, SubmissionError, load_submission
+from votabench.runs.records import EpisodeRecord
 
 
 @pytest.fixture(scope="module")

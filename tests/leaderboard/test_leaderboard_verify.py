@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 
 from votabench.cli.main import app
 from votabench.leaderboard.checks import validate
+from votabench.leaderboard.submission import Submission, load_submission
 from votabench.leaderboard.verify import VerifyError, verify
-from votabench.submission import Submission, load_submission
 
 BASELINES = ("votabench-expert", "votabench-replay", "votabench-random")
 

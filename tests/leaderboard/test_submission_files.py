@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from lb_helpers import SUBMISSIONS, reported_dict
 
-from votabench.submission import SubmissionError, load_submission, parse_submission
+from votabench.leaderboard.submission import SubmissionError, load_submission, parse_submission
 
 HOSTILE = ("a-zero.json", "b-fifo.json", "c-dir.json", "d-deep.json", "e-digits.json", "f-link.json")
 
@@ -108,7 +108,7 @@ def test_verify_skips_nothing_and_stops_at_nothing(tmp_path: Path) -> None:
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="needs Linux's /proc")
 def test_read_is_bounded_by_bytes_read(monkeypatch: pytest.MonkeyPatch) -> None:
     # /proc files are regular with st_size 0: the bound is on the bytes read, not what stat() says.
-    import votabench.submission as submission
+    import votabench.leaderboard.submission as submission
 
     monkeypatch.setattr(submission, "MAX_SUBMISSION_BYTES", 100)
     with pytest.raises(SubmissionError, match=r"status: more than 100 bytes; a submission may have at most"):

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 from lb_helpers import LEADERBOARD
 
-from votabench.submission import (
+from votabench.leaderboard.submission import (
     MAX_SUBMISSION_BYTES,
     SubmissionError,
     json_schema_text,

@@ -24,8 +24,8 @@ ray = pytest.importorskip("ray", reason="the [ray] extra is not installed")
 from typer.testing import CliRunner  # noqa: E402
 
 from votabench.cli.main import app  # noqa: E402
-from votabench.rundir import read_run  # noqa: E402
 from votabench.runner import RunConfig, Runner  # noqa: E402
+from votabench.runs.rundir import read_run  # noqa: E402
 
 RUNNER_TESTS = Path(__file__).resolve().parents[1] / "runner"  # userpolicies (DieOn, SlowReplay)
 HERE = Path(__file__).resolve().parent  # raypolicies

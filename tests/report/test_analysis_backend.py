@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from votabench.analysis import AFFORDANCE, DEPENDENCY, INEFFICIENT, OTHER, analyze, classify_episode
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
-from votabench.session import EpisodeSession
+from votabench.loop.session import EpisodeSession
+from votabench.scoring.analysis import AFFORDANCE, DEPENDENCY, INEFFICIENT, OTHER, analyze, classify_episode
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from report_records import record, step
 
-from votabench.analysis import (
+from votabench.scoring.analysis import (
     AFFORDANCE,
     DEPENDENCY,
     INEFFICIENT,

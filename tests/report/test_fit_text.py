@@ -9,7 +9,7 @@ from PIL import Image, ImageDraw
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
-from votabench.session import EpisodeSession
+from votabench.loop.session import EpisodeSession
 from votabench.world.render import default_font, fit_text
 
 

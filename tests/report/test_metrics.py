@@ -6,7 +6,7 @@ import pytest
 from report_records import record
 
 from votabench.data.models import LABEL_ORDER
-from votabench.metrics import (
+from votabench.scoring.metrics import (
     as_record,
     counts_line,
     episode_pl,

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from votabench.cli.main import app
 from votabench.data import load_episodes
-from votabench.metrics import as_record
 from votabench.report import ReportError, build_report, load_run, step_outcome_counts
+from votabench.scoring.metrics import as_record
 
 
 def _step(i, text, ok, msg=""):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from votabench.rundir import RunDirError
+from votabench.runs.rundir import RunDirError
 
 
 def _runs(base: Path) -> list[Path]:

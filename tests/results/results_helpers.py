@@ -16,9 +16,9 @@ from typing import Any
 from votabench.data.models import LABEL_ORDER
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.builtin import ReplayPolicy
-from votabench.results import episodes, steps
-from votabench.rundir import read_run, read_summary
 from votabench.runner import RunConfig, Runner
+from votabench.runs.rundir import read_run, read_summary
+from votabench.scoring.results import episodes, steps
 
 
 def _close(a: float | None, b: float | None) -> bool:

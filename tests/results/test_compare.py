@@ -14,8 +14,8 @@ import pytest
 from results_helpers import make_run
 from typer.testing import CliRunner
 
-from votabench import compare as cmp
 from votabench.cli.main import app
+from votabench.scoring import compare as cmp
 
 LIMIT = 30  # 30 discordant episodes give McNemar p = 2 / 2**30 < 1e-6
 

@@ -1,4 +1,5 @@
-"""``votabench.results``: the frames hold what the records hold, and groupby on them is summary.json."""
+"""``votabench.scoring.results``: the frames hold what the records hold, and groupby on them is
+summary.json."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ import sys
 import pytest
 from results_helpers import Flaky, assert_frames_match_summary, make_run
 
-from votabench import results
-from votabench.results import EPISODE_COLUMNS, STEP_COLUMNS
-from votabench.rundir import read_run
+from votabench.runs.rundir import read_run
+from votabench.scoring import results
+from votabench.scoring.results import EPISODE_COLUMNS, STEP_COLUMNS
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +75,8 @@ def test_frames_of_several_runs_concatenate(runs):
 
 def test_importing_votabench_does_not_import_pandas():
     code = (
-        "import sys, votabench, votabench.results, votabench.compare, votabench.rundir, votabench.cli.main\n"
+        "import sys, votabench, votabench.scoring.results, votabench.scoring.compare, votabench.runs.rundir, "
+        "votabench.cli.main\n"
         "heavy = [m for m in ('pandas', 'matplotlib', 'scipy') if m in sys.modules]\n"
         "print(heavy)\n"
     )

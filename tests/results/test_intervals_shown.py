@@ -1,4 +1,4 @@
-"""The report and the leaderboard show SR intervals (Wilson), computed by votabench.compare."""
+"""The report and the leaderboard show SR intervals (Wilson), computed by votabench.scoring.compare."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from results_helpers import make_run
 from typer.testing import CliRunner
 
 from votabench.cli.main import app
-from votabench.compare import successes, wilson
 from votabench.leaderboard.build import _ranked, load_entries, render_html, render_markdown
 from votabench.report import build_report
+from votabench.scoring.compare import successes, wilson
 
 LEADERBOARD = Path(__file__).resolve().parents[2] / "leaderboard"
 

@@ -8,8 +8,8 @@ import shutil
 import pytest
 from results_helpers import make_run
 
-from votabench import metrics
-from votabench.rundir import RunDirError, read_run, read_summary
+from votabench.runs.rundir import RunDirError, read_run, read_summary
+from votabench.scoring import metrics
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import votabench  # noqa: F401  (registers the ids)
-from votabench.env import ENV_IDS
-from votabench.expert import solve
+from votabench.loop.env import ENV_IDS
+from votabench.world.expert import solve
 
 IDS = sorted(ENV_IDS)
 

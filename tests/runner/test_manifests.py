@@ -19,9 +19,9 @@ from votabench_treesearch.store import (
     read_collect_summary,
 )
 
-from votabench.records import RunManifest, RunSummary, check_resume, episodes_digest
-from votabench.rundir import RunDirError, read_manifest, read_manifest_file, read_summary
 from votabench.runner import RunConfig, RunError, Runner, select_episodes
+from votabench.runs.records import RunManifest, RunSummary, check_resume, episodes_digest
+from votabench.runs.rundir import RunDirError, read_manifest, read_manifest_file, read_summary
 
 CFG = dict(policy="expert", split="seen", limit=3, lanes=2)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from test_eval_cli import cli_env, lines, votabench
 
-from votabench.rundir_lock import dir_lock
+from votabench.runs.rundir_lock import dir_lock
 
 linux_only = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc")
 
@@ -96,7 +96,7 @@ def test_the_lock_is_held_by_the_process_not_the_file(tmp_path):
     (tmp_path / ".lock").write_text("999999 eval\n")  # left by a killed run: locks nothing
     with dir_lock(tmp_path, "eval"):
         assert (tmp_path / ".lock").read_text() == f"{os.getpid()} eval\n"
-        code = f"from votabench.rundir_lock import dir_lock\nwith dir_lock({str(tmp_path)!r}, 'x'): pass"
+        code = f"from votabench.runs.rundir_lock import dir_lock\nwith dir_lock({str(tmp_path)!r}, 'x'): pass"
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=cli_env())
         assert p.returncode == 1 and f"in use by eval (pid {os.getpid()})" in p.stderr
     with dir_lock(tmp_path, "collect"):

@@ -7,9 +7,9 @@ import json
 import pytest
 from test_eval_cli import lines, votabench
 
-from votabench.records import MAX_DEPTH, MAX_STR, EpisodeRecord, StepRecord, json_safe
+from votabench.loop.session import EpisodeSession
 from votabench.runner import RunConfig, Runner, read_records
-from votabench.session import EpisodeSession
+from votabench.runs.records import MAX_DEPTH, MAX_STR, EpisodeRecord, StepRecord, json_safe
 
 
 @pytest.mark.parametrize("workers", ["0", "2"])

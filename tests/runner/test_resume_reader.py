@@ -1,4 +1,5 @@
-"""A resume reads records through the one reader (votabench.rundir.read_run), after repairing a torn tail."""
+"""A resume reads records through the one reader (votabench.runs.rundir.read_run), after repairing a torn
+tail."""
 
 from __future__ import annotations
 

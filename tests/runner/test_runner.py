@@ -8,9 +8,9 @@ import pytest
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
-from votabench.expert import solve
-from votabench.records import EpisodeRecord, RunManifest, json_schemas
 from votabench.runner import RunConfig, Runner, read_records
+from votabench.runs.records import EpisodeRecord, RunManifest, json_schemas
+from votabench.world.expert import solve
 
 
 def run_both_splits(policy, tmp_path, **kw):
@@ -144,7 +144,7 @@ def test_read_records_repairs_a_torn_tail_and_names_a_corrupt_line(tmp_path):
 
 
 def test_export_json_schemas(tmp_path):
-    from votabench.records import export_json_schemas
+    from votabench.runs.records import export_json_schemas
 
     paths = export_json_schemas(tmp_path)
     assert sorted(p.name for p in paths) == [

@@ -6,8 +6,8 @@ import pytest
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
+from votabench.loop.session import MAX_OUTPUTS, EpisodeSession
 from votabench.policies.base import PolicyOutput
-from votabench.session import MAX_OUTPUTS, EpisodeSession
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +150,7 @@ def _result(outcome, message="", reason=""):
     ],
 )
 def test_step_feedback_is_the_one_feedback_rule(outcome, message, raised, previous, rules, expected):
-    from votabench.session import step_feedback
+    from votabench.loop.session import step_feedback
     from votabench.world.rules import Rules
 
     r = _result(outcome, message, reason="why")

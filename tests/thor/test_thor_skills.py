@@ -13,7 +13,7 @@ import pytest
 from thor_scenes import mini_backend, mini_episode
 from votabench_thor.skills import OPEN_RETRY_MOVES, PUT_PERTURBATIONS
 
-from votabench.session import EpisodeSession
+from votabench.loop.session import EpisodeSession
 
 
 @pytest.fixture
@@ -37,7 +37,7 @@ def sent(fake, since=0):
 # -------------------------------------------------------------------------------------------- restore
 def feedback(r) -> str:
     """The feedback the session shows after this result (the backend builds none)."""
-    from votabench.session import step_feedback
+    from votabench.loop.session import step_feedback
     from votabench.world.rules import Rules
 
     return step_feedback(r, raised=r.raised, previous=None, rules=Rules.resolve("reference"))

@@ -6,8 +6,8 @@ import random
 from pathlib import Path
 
 import pytest
-from votabench_d2po.format import DataWriter, action_pair, sft_row, state_pair, user_turn
 
+from votabench.runs.training_data import DataWriter, action_pair, sft_row, state_pair, user_turn
 from votabench.vocab import PROMPT_SKILLS
 
 OBJECTS = ("apple", "mug", "fridge", "microwave", "knife", "bowl", "plate", "tomato")

@@ -49,7 +49,7 @@ def test_bad_options_are_clear_errors(tiny_text, text_data, tmp_path):
 
 
 def test_the_command_module_imports_no_torch():
-    code = "import sys, votabench_d2po.cli, votabench_d2po.format; print('torch' in sys.modules)"
+    code = "import sys, votabench_d2po.cli, votabench.runs.training_data; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
 

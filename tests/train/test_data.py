@@ -7,7 +7,16 @@ from pathlib import Path
 
 import pytest
 from votabench_d2po.data import DataError, load_rows
-from votabench_d2po.format import DataWriter, RowError, action_pair, check_row, sft_row, state_pair, user_turn
+
+from votabench.runs.training_data import (
+    DataWriter,
+    RowError,
+    action_pair,
+    check_row,
+    sft_row,
+    state_pair,
+    user_turn,
+)
 
 
 def _good(i: int = 0, **kw) -> dict:

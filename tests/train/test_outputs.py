@@ -17,11 +17,11 @@ import pytest
 from typer.testing import CliRunner
 from votabench_d2po.api import train
 from votabench_d2po.config import ConfigError, preset
-from votabench_d2po.format import DataWriter, sft_row, user_turn
 
 from votabench.policies.base import HistoryItem
 from votabench.policies.prompts import build_prompt, builtin_template, template_hash
-from votabench.recipe import Recipe
+from votabench.policies.recipe import Recipe
+from votabench.runs.training_data import DataWriter, sft_row, user_turn
 
 FAST = dict(batch_size=2, micro_batch_size=2, warmup_ratio=0.0, show_progress=False, learning_rate=1e-3)
 

@@ -11,14 +11,14 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 from votabench_d2po.config import ConfigError
-from votabench_d2po.format import DataWriter, message_text, sft_row, state_pair, user_turn
 from votabench_d2po.meta import builtin_template_of, data_recipe, resolve_recipe
 
 from votabench.policies.base import HistoryItem
 from votabench.policies.parsing import parse_response
 from votabench.policies.prompts import build_prompt
+from votabench.policies.recipe import Recipe, RecipeError, read_checkpoint_recipe
 from votabench.policies.recorded import apply_recorded_defaults, run_recipe
-from votabench.recipe import Recipe, RecipeError, read_checkpoint_recipe
+from votabench.runs.training_data import DataWriter, message_text, sft_row, state_pair, user_turn
 
 SEEN = "You are at the counter top. You see an apple and a fridge."
 OBJECTS = ["apple", "fridge", "knife"]

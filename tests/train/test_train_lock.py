@@ -5,7 +5,7 @@ from __future__ import annotations
 from typer.testing import CliRunner
 
 from votabench.cli.main import app
-from votabench.rundir_lock import DirectoryLockedError, dir_lock
+from votabench.runs.rundir_lock import DirectoryLockedError, dir_lock
 
 
 def test_train_on_a_directory_in_use_is_refused(tmp_path):

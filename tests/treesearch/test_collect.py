@@ -8,13 +8,13 @@ from pathlib import Path
 
 import pytest
 from ts_helpers import LIMIT, read_jsonl
-from votabench_d2po.format import check_row, message_text
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import get_episode
+from votabench.loop.session import EpisodeSession
 from votabench.policies.parsing import parse_response
 from votabench.policies.prompts import build_prompt
-from votabench.session import EpisodeSession
+from votabench.runs.training_data import check_row, message_text
 
 
 def records(out: Path) -> list[dict]:
@@ -126,8 +126,8 @@ def test_sft_prompt_is_the_planner_prompt(collection: Path) -> None:
     ep = get_episode(row["episode_id"], "train")
     b = SymbolicBackend(observation="text")
     obs = b.reset(ep, 0)
+    from votabench.loop.session import step_feedback
     from votabench.policies.base import HistoryItem
-    from votabench.session import step_feedback
 
     hist: list[HistoryItem] = []
     for s in path[: row["step"]]:  # the feedback the tree search recorded: the session's rule

@@ -21,10 +21,10 @@ from votabench import answer
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
 from votabench.data.models import Episode
-from votabench.expert import solve
 from votabench.policies.base import AgentInput, JudgeRequest, PolicyOutput
-from votabench.records import EpisodeRecord
 from votabench.runner import RunConfig, Runner
+from votabench.runs.records import EpisodeRecord
+from votabench.world.expert import solve
 
 RULES = [
     "reference",

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 from ts_helpers import LIMIT, collect_cmd, read_jsonl, run_collect
-from votabench_d2po.format import check_row
+
+from votabench.runs.training_data import check_row
 
 DATA = ("sft.jsonl", "action_pairs.jsonl", "state_pairs.jsonl")
 

@@ -13,10 +13,10 @@ from votabench_treesearch.tree import search_episode
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
-from votabench.expert import solve
+from votabench.loop.session import step_feedback
 from votabench.policies.base import AgentInput, HistoryItem, PolicyOutput, Privileged
 from votabench.policies.parsing import parse_response
-from votabench.session import step_feedback
+from votabench.world.expert import solve
 
 
 @pytest.fixture(scope="module")

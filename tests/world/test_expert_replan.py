@@ -15,7 +15,7 @@ import pytest
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
 from votabench.data.models import Episode
-from votabench.expert import ExpertError, solve
+from votabench.world.expert import ExpertError, solve
 from votabench.world.skills import SKILLS
 
 # One wrong step costs at most two steps to undo: put back what it picked up and find the put target

@@ -6,7 +6,7 @@ import pytest
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
-from votabench.fidelity import expert_episode, replay_episode
+from votabench.loop.fidelity import expert_episode, replay_episode
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +53,7 @@ def test_expert_solves_a_sample_of_train_episodes(backend):
 
 def test_expert_from_a_mid_episode_state(backend):
     """From any state along an upstream plan, the expert still reaches the goal."""
-    from votabench.expert import solve
+    from votabench.world.expert import solve
 
     for e in load_episodes("seen")[::25]:
         for cut in (1, len(e.expert_plan) // 2, len(e.expert_plan) - 1):
@@ -67,7 +67,7 @@ def test_expert_from_a_mid_episode_state(backend):
 
 
 def test_expert_returns_nothing_when_the_goal_holds(backend):
-    from votabench.expert import solve
+    from votabench.world.expert import solve
 
     e = load_episodes("unseen")[0]
     backend.reset(e, 0)
@@ -78,7 +78,7 @@ def test_expert_returns_nothing_when_the_goal_holds(backend):
 
 
 def test_fidelity_selects_splits_and_spreads_train_episodes():
-    from votabench.fidelity import sample_train, select_episodes
+    from votabench.loop.fidelity import sample_train, select_episodes
 
     eps = select_episodes("valid", limit=3)
     assert [e.split for e in eps] == ["seen"] * 3 + ["unseen"] * 3

@@ -8,11 +8,11 @@ import pytest
 from world_helpers import KITCHEN, layout_dict, make_episode
 
 from votabench.backends.symbolic import SymbolicBackend
-from votabench.env import VoTaBenchEnv
-from votabench.metrics import summarize
+from votabench.loop.env import VoTaBenchEnv
+from votabench.loop.session import EpisodeSession
 from votabench.policies.base import PolicyOutput
 from votabench.policies.parsing import RetryFlow, parse_response, reference_parser_crashes
-from votabench.session import EpisodeSession
+from votabench.scoring.metrics import summarize
 
 BATHROOM = [
     ("tub", "BathtubBasin", "static"),

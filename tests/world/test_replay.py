@@ -1,4 +1,5 @@
-"""The one replay (votabench.replay): recorded outputs re-executed through EpisodeSession and its rules."""
+"""The one replay (votabench.loop.replay): recorded outputs re-executed through EpisodeSession and its
+rules."""
 
 from __future__ import annotations
 
@@ -6,9 +7,9 @@ import pytest
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import load_episodes
+from votabench.loop.replay import ReplayError, output_of, replay
+from votabench.loop.session import EpisodeSession
 from votabench.policies.base import PolicyOutput
-from votabench.replay import ReplayError, output_of, replay
-from votabench.session import EpisodeSession
 
 
 @pytest.fixture(scope="module")
@@ -92,8 +93,8 @@ def test_hooks_see_the_state_after_reset_and_after_each_output(episode):
 
 def test_every_record_of_a_real_run_replays_to_itself(tmp_path):
     from votabench.data import get_episode
-    from votabench.rundir import read_run
     from votabench.runner import RunConfig, Runner
+    from votabench.runs.rundir import read_run
 
     Runner(RunConfig(policy="random", split="seen", limit=8), tmp_path / "run", progress=False).run()
     manifest, records, _ = read_run(tmp_path / "run")

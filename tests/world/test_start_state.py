@@ -7,7 +7,7 @@ from world_helpers import backend_for, make_episode
 
 from votabench.backends.symbolic import SymbolicBackend
 from votabench.data import get_episode, load_episodes, load_scene
-from votabench.fidelity import replay_episode
+from votabench.loop.fidelity import replay_episode
 from votabench.world.goal_guard import GoalGuard, settle
 from votabench.world.layout import build_world
 from votabench.world.rules import Rules
@@ -62,7 +62,7 @@ def test_done_at_once_fails_where_the_vase_used_to_start_on_the_coffee_table(bac
 def test_done_at_once_never_succeeds_through_the_session(seed):
     # End to end, as the runner drives it: the first output is `done`. These episode-seeds used to
     # start with their goal met (vase, Stack & Place cup, plunger).
-    from votabench.session import EpisodeSession
+    from votabench.loop.session import EpisodeSession
 
     be = SymbolicBackend(observation="none")
     for eid in (

@@ -3,7 +3,8 @@
 A backend **executes skills and reports facts**; it applies no loop rule. It does not detect ``done``,
 count outputs against the 25-output limit, build the ``success `` / ``failed because <message>``
 feedback string, or repeat the previous feedback after a raising step: all of that is
-:class:`votabench.session.EpisodeSession`'s (``votabench.session.step_feedback`` builds the feedback,
+:class:`votabench.loop.session.EpisodeSession`'s (``votabench.loop.session.step_feedback`` builds the
+  feedback,
 for the session and the tree-search collector alike).
 
 The contract, field by field (a new backend, e.g. the AI2-THOR plugin, fills exactly these):

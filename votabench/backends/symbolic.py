@@ -3,7 +3,7 @@
 ``SymbolicBackend(rules="reference", observation="text")``. ``step`` executes ONE skill text and never
 raises on bad text; it counts skill steps (``Observation.step_index``) but applies no loop rule
 (``done``, the 25-output limit, the feedback string, stale feedback): that is
-:class:`votabench.session.EpisodeSession`'s job. It fills the typed
+:class:`votabench.loop.session.EpisodeSession`'s job. It fills the typed
 :class:`~votabench.backends.base.StepResult`: its ``category`` comes from :mod:`votabench.world.skills`;
 ``outcome="raised"`` where the reference's evaluator raises on a dispatched skill (the faucet's missing
 sink basin).

@@ -45,7 +45,7 @@ def compare_cmd(
 ) -> None:
     """Compare runs on the episodes they share: SR and PL of each, the paired difference to the first run
     with a seeded bootstrap 95% interval, and McNemar's exact test for SR (docs/metrics.md)."""
-    from votabench import compare as cmp
+    from votabench.scoring import compare as cmp
 
     groups = [
         cmp.load_group(name, [d]) for name, d in zip(cmp.name_runs(runs or []), runs or [], strict=True)

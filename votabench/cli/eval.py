@@ -12,7 +12,7 @@ import typer
 from votabench.cli.failures import is_user_os_error, os_message
 from votabench.cli.selection import episode_ids, selected_types
 from votabench.cli.spec import command
-from votabench.runspec import RunConfig
+from votabench.runs.runspec import RunConfig
 from votabench.spec import option, values_of
 
 
@@ -65,9 +65,9 @@ def eval_cmd(**values: Any) -> None:
 
     from votabench.cli import options as check
     from votabench.data import ensure_built
-    from votabench.metrics import counts_line, rich_table
     from votabench.policies.recorded import apply_recorded_defaults
     from votabench.runner import RunError, Runner, default_out_dir, policy_accepts
+    from votabench.scoring.metrics import counts_line, rich_table
 
     run = values_of(RunConfig, values)
     opts = EvalOptions(**values_of(EvalOptions, values))

@@ -128,7 +128,7 @@ def run_app(app: Any, argv: list[str] | None = None) -> int:
     click_error, abort = _error_classes("ClickException"), _error_classes("Abort")
 
     def fail(msg: str, code: int) -> int:
-        from votabench.redact import scrub_text
+        from votabench.runs.redact import scrub_text
 
         typer.echo(f"error: {scrub_text(msg)}", err=True)  # a URL or an echoed key may be in it
         return code

@@ -1,4 +1,4 @@
-"""``votabench fidelity``: the fidelity report of :mod:`votabench.fidelity` as a table (and JSON)."""
+"""``votabench fidelity``: the fidelity report of :mod:`votabench.loop.fidelity` as a table (and JSON)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def register(app: typer.Typer) -> None:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
         from rich.table import Table
 
-        from votabench.fidelity import SPLITS, run_fidelity, sample_train, select_episodes
+        from votabench.loop.fidelity import SPLITS, run_fidelity, sample_train, select_episodes
         from votabench.world.rules import Rules
 
         try:

@@ -69,8 +69,8 @@ def submit(
 
     from votabench.cli.failures import validation_message
     from votabench.leaderboard.checks import validate
+    from votabench.leaderboard.submission import SubmissionError
     from votabench.leaderboard.submit import build_submission, write_submission
-    from votabench.submission import SubmissionError
 
     try:
         sub = build_submission(
@@ -116,7 +116,7 @@ def validate_cmd(
 ) -> None:
     """Check schema and consistency: counts match the splits, overall = aggregate of the types, ranges."""
     from votabench.leaderboard.checks import validate
-    from votabench.submission import SubmissionError, load_submission
+    from votabench.leaderboard.submission import SubmissionError, load_submission
     from votabench.wording import plural
 
     con = _console()
@@ -151,8 +151,8 @@ def validate_cmd(
 def _verify_one(path: Path) -> bool:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from votabench.leaderboard.submission import SubmissionError, load_submission
     from votabench.leaderboard.verify import VerifyError, count_episodes, verify
-    from votabench.submission import SubmissionError, load_submission
 
     con, err = _console(), _console(stderr=True)
     try:
@@ -196,7 +196,7 @@ def _verify_one(path: Path) -> bool:
     if prov is not None:
         # A changed simulator is the usual cause when the file itself is untouched: say what ran it.
         from votabench._version import __version__
-        from votabench.records import git_commit
+        from votabench.runs.records import git_commit
 
         now = git_commit()
         con.print(
@@ -215,7 +215,7 @@ def verify_cmd(
     directory: Path = typer.Option(DEFAULT_DIR, "--dir", help="Leaderboard directory."),
 ) -> None:
     """Re-execute the recorded planner outputs on the symbolic backend and recompute SR/PL exactly."""
-    from votabench.submission import SubmissionError, load_submission
+    from votabench.leaderboard.submission import SubmissionError, load_submission
 
     if files:
         paths = files
@@ -265,8 +265,8 @@ def schema_cmd(
     out: Path = typer.Option(DEFAULT_DIR / "schema", help="Folder of the exported schema."),
     check: bool = typer.Option(False, help="Only check that the exported file is current (exit 1 if not)."),
 ) -> None:
-    """Export the JSON Schema of submissions (from votabench.submission.Submission)."""
-    from votabench.submission import json_schema_text
+    """Export the JSON Schema of submissions (from votabench.leaderboard.submission.Submission)."""
+    from votabench.leaderboard.submission import json_schema_text
 
     path = out / SCHEMA_FILE
     text = json_schema_text()

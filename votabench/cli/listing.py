@@ -100,7 +100,7 @@ def list_cmd(
                 t.add_row(label, task_of[label], *map(str, counts), mean)
             console.print(t)
 
-    from votabench import registry
+    import votabench.registry as registry
 
     for section, reg in (
         ("policies", registry.policies),

@@ -37,10 +37,10 @@ def report_cmd(
     """
     from rich.console import Console
 
-    from votabench import metrics
     from votabench.cli.failures import is_user_os_error, os_message
-    from votabench.compare import wilson_line
     from votabench.report import ReportError, build_comparison, build_report
+    from votabench.scoring import metrics
+    from votabench.scoring.compare import wilson_line
     from votabench.wording import plural
 
     console, log = Console(), Console(stderr=True)  # the table on stdout; status, notes, hints on stderr
@@ -78,7 +78,7 @@ def report_cmd(
 
 def _print_notes(console: Any, res: Any) -> None:
     """The run's error-table line and its warnings."""
-    from votabench.analysis import CATEGORIES, CATEGORY_TITLES
+    from votabench.scoring.analysis import CATEGORIES, CATEGORY_TITLES
 
     errs = ", ".join(f"{CATEGORY_TITLES[c]} {res.analysis['episodes_with'][c]}" for c in CATEGORIES)
     console.print(f"{res.name}: error analysis of {res.analysis['n_failed']} failed episodes: {errs}")

@@ -1,7 +1,7 @@
 """Episode selection options shared by ``eval`` and ``collect``: one spelling, one parser.
 
 ``--types heat,cool --types "Heat & Place"`` and ``--episodes id1,id2 --episodes @ids.txt`` mean the same
-in every command that selects episodes (the options' help is :class:`votabench.runspec.RunConfig`'s).
+in every command that selects episodes (the options' help is :class:`votabench.runs.runspec.RunConfig`'s).
 """
 
 from __future__ import annotations

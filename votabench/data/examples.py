@@ -11,8 +11,8 @@ from collections.abc import Mapping, Sequence
 
 from votabench.data.models import TASK_TYPES, Episode, ExamplePlan, Scene
 from votabench.errors import DataIntegrityError
-from votabench.expert import solve
 from votabench.vocab import DONE, seed_hash
+from votabench.world.expert import solve
 from votabench.world.layout import build_world
 from votabench.world.rules import Rules
 

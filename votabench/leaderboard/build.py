@@ -19,7 +19,7 @@ from typing import Any
 
 from votabench.data.models import LABEL_ORDER
 from votabench.leaderboard.checks import OVERALL, SPLIT_TYPE_COUNTS
-from votabench.submission import (
+from votabench.leaderboard.submission import (
     Citation,
     LeaderboardSplit,
     SplitResult,
@@ -100,7 +100,7 @@ def _partial(sub: Submission, split: LeaderboardSplit) -> tuple[int, int] | None
 
 
 def _summary(result: SplitResult) -> dict[str, Any]:
-    # The shape votabench.metrics' table renderers read.
+    # The shape votabench.scoring.metrics' table renderers read.
     return {
         "sr": result.overall.sr,
         "pl": result.overall.pl,
@@ -129,14 +129,14 @@ OVERLAP_LEGEND = (
 
 
 def _near_above(rows: Sequence[Entry], split: LeaderboardSplit) -> list[bool]:
-    from votabench.compare import overlaps_above
+    from votabench.scoring.compare import overlaps_above
 
     overall = [e.sub.splits[split].overall for e in rows]
     return overlaps_above([(s.sr, s.n, s.n_success) for s in overall])
 
 
 def _sr_interval(result: SplitResult, label: str) -> str:
-    from votabench.compare import successes, wilson
+    from votabench.scoring.compare import successes, wilson
 
     score = result.overall if label == OVERALL else result.by_type[label]
     ci = wilson(successes(score.sr, score.n, score.n_success), score.n)
@@ -194,7 +194,7 @@ def _md_code(s: str) -> str:
 
 
 def render_markdown(entries: Sequence[Entry]) -> str:
-    from votabench.metrics import markdown_table
+    from votabench.scoring.metrics import markdown_table
 
     refs = _citations(entries)
     marked = [e for e in entries if non_reference_rules(e.sub)]

@@ -14,7 +14,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 from votabench.data.models import LABEL_ORDER
-from votabench.submission import Score, Submission
+from votabench.leaderboard.submission import Score, Submission
 
 # Episodes per split and type: the paper's task-type table, which the built data reproduces exactly
 # (tests/leaderboard checks this against votabench.data.load_episodes).

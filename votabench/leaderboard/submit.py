@@ -17,11 +17,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from votabench import rundir
 from votabench._version import __version__
-from votabench.records import EpisodeRecord, RunManifest, episodes_digest, scrub_secrets
-from votabench.redact import scrub_text
-from votabench.submission import (
+from votabench.leaderboard.submission import (
     LEADERBOARD_SPLITS,
     MAX_SUBMISSION_BYTES,
     EpisodeSteps,
@@ -34,6 +31,9 @@ from votabench.submission import (
     _format_errors,
     is_leaderboard_split,
 )
+from votabench.runs import rundir
+from votabench.runs.records import EpisodeRecord, RunManifest, episodes_digest, scrub_secrets
+from votabench.runs.redact import scrub_text
 
 # Manifest fields that must agree between the runs of one submission.
 _SHARED = ("policy", "policy_args", "backend", "rules", "observation", "seed")
@@ -74,7 +74,9 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
     withheld: list[str] = []
     for k, v in sorted(args.items(), key=lambda kv: str(kv[0])):
         if isinstance(v, str):
-            v = scrub_text(v)  # URLs lose user-info and query values (votabench.redact, as in the manifest)
+            v = scrub_text(
+                v
+            )  # URLs lose user-info and query values (votabench.runs.redact, as in the manifest)
         ok = (
             k in PUBLIC_OPTIONS
             and (v is None or isinstance(v, bool | int | float | str))
@@ -91,7 +93,7 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
 
 def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
     """The manifest and the (deduplicated, last-wins) episode records of a run directory, read strictly
-    through :func:`votabench.rundir.read_run`: a damaged complete line is an error naming ``file:line``
+    through :func:`votabench.runs.rundir.read_run`: a damaged complete line is an error naming ``file:line``
     (a torn last line is skipped there, so the run reads as partial)."""
     try:
         manifest, records, _ = rundir.read_run(Path(run_dir), strict=True, require_manifest=True)
@@ -111,8 +113,8 @@ class _Split:
 def _split_result(
     split: str, manifest: RunManifest, records: list[EpisodeRecord], run_dir: Path, allow_partial: bool
 ) -> _Split:
-    from votabench import metrics
     from votabench.data import load_episodes
+    from votabench.scoring import metrics
 
     episodes = load_episodes(split)
     by_id = {e.id: e for e in episodes}

@@ -1,9 +1,9 @@
 """Re-execute a reproduced submission's planner outputs and recompute its scores.
 
-Each episode's recorded outputs are fed, in order, to :class:`votabench.session.EpisodeSession` (the one
+Each episode's recorded outputs are fed, in order, to :class:`votabench.loop.session.EpisodeSession` (the one
 implementation of the evaluator's loop rules) on the symbolic backend with the submission's rules and the
-episode's seed; SR and PL are recomputed with :func:`votabench.metrics.summarize`. Any difference from the
-submitted numbers, per episode, per type or overall, is reported with both values.
+episode's seed; SR and PL are recomputed with :func:`votabench.scoring.metrics.summarize`. Any difference from
+the submitted numbers, per episode, per type or overall, is reported with both values.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from votabench.leaderboard.checks import OVERALL
-from votabench.records import EpisodeRecord
-from votabench.replay import ReplayError
-from votabench.submission import EpisodeSteps, Score, SplitResult, Submission
+from votabench.leaderboard.submission import EpisodeSteps, Score, SplitResult, Submission
+from votabench.loop.replay import ReplayError
+from votabench.runs.records import EpisodeRecord
 
 EXACT = 1e-9
 
@@ -41,8 +41,8 @@ def replay_episode(
     backend: Any, episode: Any, ep: EpisodeSteps, rules: str, seed: int | None = None
 ) -> EpisodeRecord:
     """Feed ``ep``'s outputs to a fresh session (layout ``seed``, default the episode's); the record."""
+    from votabench.loop.replay import replay
     from votabench.policies.base import PolicyOutput
-    from votabench.replay import replay
 
     flagged = set(ep.policy_errors)
     outputs = [
@@ -103,10 +103,10 @@ def verify(
     max_listed: int = 10,
 ) -> VerifyResult:
     """Re-execute every recorded episode of ``sub`` and compare. Raises ``VerifyError`` if it cannot."""
-    from votabench import metrics
     from votabench.data import load_episodes
     from votabench.data.sources import UPSTREAM_COMMIT, sources_digest
-    from votabench.records import episodes_digest
+    from votabench.runs.records import episodes_digest
+    from votabench.scoring import metrics
 
     if sub.source != "reproduced":
         raise VerifyError(f"{sub.name} is a reported row: it carries no planner outputs to re-execute")

@@ -34,7 +34,8 @@ class _RandomOptions(BaseModel):
 
 
 class ExpertPolicy:
-    """Plans from the simulator's true state with :func:`votabench.expert.solve`; re-plans after a failure.
+    """Plans from the simulator's true state with :func:`votabench.world.expert.solve`; re-plans after a
+    failure.
 
     Privileged: needs the true state and the episode's goal (``AgentInput.privileged``). Says ``done``
     when its plan is used up, or when no plan exists (recorded in ``meta``).
@@ -63,7 +64,7 @@ class ExpertPolicy:
         last_ok = not inp.history or inp.history[-1].feedback.startswith("success")
         meta: dict[str, Any] = {}
         if cached is None or cached[0] != n or not last_ok or self.replan == "always":
-            from votabench.expert import ExpertError, solve
+            from votabench.world.expert import ExpertError, solve
 
             try:
                 plan = solve(priv.state, priv.episode)

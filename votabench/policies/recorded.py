@@ -1,4 +1,5 @@
-"""The recipe a policy's model was trained with (:mod:`votabench.recipe`), used where the user set nothing.
+"""The recipe a policy's model was trained with (:mod:`votabench.policies.recipe`), used where the user set
+nothing.
 
 A checkpoint trained by ``votabench train`` records the prompt mode and observation mode of its data;
 evaluating it with another prompt silently lowers its score. A policy factory may offer
@@ -11,7 +12,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 from votabench.errors import VotabenchError
-from votabench.recipe import Recipe
+from votabench.policies.recipe import Recipe
 from votabench.vocab import DEFAULT_OBSERVATION
 
 

@@ -1,6 +1,6 @@
 """``votabench report``: a markdown report with plots for one run directory (or several, compared).
 
-Reads the run directory through :mod:`votabench.rundir` (a torn last line from a killed run, or a line
+Reads the run directory through :mod:`votabench.runs.rundir` (a torn last line from a killed run, or a line
 that is not an episode record, is skipped and listed, never fatal), recomputes the metrics and the error
 analysis from the records, and writes:
 
@@ -10,7 +10,7 @@ analysis from the records, and writes:
   succeeded, failed, were invalid or ``done``; ``errors.png`` (:mod:`.plots`);
 * ``trajectories/<episode>.png``: a strip of the rendered observation after every step, made by
   re-executing the recorded steps on the symbolic backend (same episode, seed and rules) through the
-  session (:mod:`.trajectories`, :func:`votabench.replay.replay`).
+  session (:mod:`.trajectories`, :func:`votabench.loop.replay.replay`).
 
 matplotlib comes with the ``plots`` extra and is imported only in :mod:`.plots`, lazily.
 """

@@ -8,13 +8,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from votabench import analysis as an
-from votabench import metrics
 from votabench.errors import VotabenchError
 from votabench.report.markdown import pick_failures, rel, render, safe_name
 from votabench.report.plots import plot_errors, plot_sr_pl, plot_step_outcomes
 from votabench.report.run import load_run, partial_note
 from votabench.report.trajectories import trajectory_strip
+from votabench.scoring import analysis as an
+from votabench.scoring import metrics
 
 
 @dataclass

@@ -8,12 +8,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from votabench import analysis as an
-from votabench import metrics
-from votabench.compare import wilson_markdown
-from votabench.records import EpisodeRecord
 from votabench.report.run import Run, partial_note
 from votabench.report.trajectories import instruction
+from votabench.runs.records import EpisodeRecord
+from votabench.scoring import analysis as an
+from votabench.scoring import metrics
+from votabench.scoring.compare import wilson_markdown
 
 
 def pick_failures(

@@ -7,11 +7,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from votabench import analysis as an
-from votabench import metrics
 from votabench.data.models import LABEL_ORDER
-from votabench.records import EpisodeRecord
 from votabench.report.run import ReportError
+from votabench.runs.records import EpisodeRecord
+from votabench.scoring import analysis as an
+from votabench.scoring import metrics
 
 
 def _pyplot() -> Any:

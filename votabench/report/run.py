@@ -1,4 +1,5 @@
-"""The run a report is about, read through :mod:`votabench.rundir` (the one reader of run directories)."""
+"""The run a report is about, read through :mod:`votabench.runs.rundir` (the one reader of run
+directories)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from votabench import rundir
 from votabench.errors import VotabenchError
-from votabench.records import EpisodeRecord
+from votabench.runs import rundir
+from votabench.runs.records import EpisodeRecord
 
 
 class ReportError(VotabenchError):
@@ -41,13 +42,13 @@ class Run:
 
 
 def settings_of(manifest: dict[str, Any]) -> dict[str, Any]:
-    """The run's settings in a manifest as :func:`votabench.rundir.read_manifest_data` gives it."""
+    """The run's settings in a manifest as :func:`votabench.runs.rundir.read_manifest_data` gives it."""
     config = manifest.get("config")
     return config if isinstance(config, dict) else {}
 
 
 def load_run(run_dir: Path) -> Run:
-    """Read a run directory with :func:`votabench.rundir.read_episodes` in its lenient mode: damaged or
+    """Read a run directory with :func:`votabench.runs.rundir.read_episodes` in its lenient mode: damaged or
     torn lines of ``episodes.jsonl`` are skipped and listed, a repeated id counts once (the last record),
     old record versions are migrated; records of episodes the manifest did not select are set aside."""
     run_dir = Path(run_dir)

@@ -1,5 +1,5 @@
 """Trajectory strips: the recorded steps re-executed on the symbolic backend (same episode, seed and
-rules) through :func:`votabench.replay.replay`, one rendered frame per planner output."""
+rules) through :func:`votabench.loop.replay.replay`, one rendered frame per planner output."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from votabench import metrics
 from votabench.errors import VotabenchError
-from votabench.records import EpisodeRecord
 from votabench.report.run import settings_of
+from votabench.runs.records import EpisodeRecord
+from votabench.scoring import metrics
 
 if TYPE_CHECKING:
     from PIL.Image import Image
@@ -26,7 +26,7 @@ def replay_frames(
     re-execution agreed with the record."""
     from votabench.backends.symbolic import SymbolicBackend
     from votabench.data import get_episode
-    from votabench.replay import output_of, replay
+    from votabench.loop.replay import output_of, replay
     from votabench.world.render import draw_view, render_observation, view_of
 
     settings = settings_of(manifest)

@@ -1,5 +1,5 @@
 """The factories that build a run's parts from registry names (the run's spec, :class:`RunConfig`, is
-declared in :mod:`votabench.runspec` and re-exported here).
+declared in :mod:`votabench.runs.runspec` and re-exported here).
 
 The same factories serve every executor: the local loop, worker processes and Ray actors all build
 their policy and backends here, from the options recorded in the run's manifest.
@@ -13,7 +13,7 @@ from typing import Any, cast
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.policies.base import Policy
-from votabench.runspec import ExecutorOptions, RunConfig, RunError
+from votabench.runs.runspec import ExecutorOptions, RunConfig, RunError
 
 __all__ = [
     "ExecutorOptions", "RunConfig", "RunError", "make_backend", "make_policy", "policy_accepts",

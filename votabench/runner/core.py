@@ -14,9 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from votabench.data.models import Episode
+from votabench.loop.workers import soft_interrupts
 from votabench.policies.base import Policy
 from votabench.policies.recorded import run_settings
-from votabench.records import (
+from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
+from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
+from votabench.runner.progress import _progress
+from votabench.runner.writer import MANIFEST, RunDir, _check_new_run_dir, _missing_folders, read_resumable
+from votabench.runs.records import (
     EpisodeRecord,
     RunManifest,
     RunSummary,
@@ -27,12 +32,7 @@ from votabench.records import (
     package_versions,
     scrub_secrets,
 )
-from votabench.rundir_lock import LOCK_NAME, check_unlocked, dir_lock
-from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
-from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
-from votabench.runner.progress import _progress
-from votabench.runner.writer import MANIFEST, RunDir, _check_new_run_dir, _missing_folders, read_resumable
-from votabench.workers import soft_interrupts
+from votabench.runs.rundir_lock import LOCK_NAME, check_unlocked, dir_lock
 
 
 def make_executor(cfg: RunConfig, policy: Policy | None) -> Executor:
@@ -211,7 +211,7 @@ class Runner:
         return {r.episode_id for r in self._resumed}
 
     def _summarize(self, n_selected: int, interrupted: bool) -> dict[str, Any]:
-        from votabench.metrics import summarize
+        from votabench.scoring.metrics import summarize
 
         records: list[Any] = [*self._resumed, *self.records]
         summary = summarize(records)

@@ -18,12 +18,12 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 from votabench.data.models import Episode
+from votabench.loop.session import EpisodeSession
+from votabench.loop.workers import die_with_parent
 from votabench.policies.base import Policy
-from votabench.records import EpisodeRecord, encode_record
 from votabench.runner.config import RunConfig, RunError, _one_line, make_policy, policy_factory
 from votabench.runner.lanes import run_lanes
-from votabench.session import EpisodeSession
-from votabench.workers import die_with_parent
+from votabench.runs.records import EpisodeRecord, encode_record
 
 EXECUTORS = ("local", "ray")
 

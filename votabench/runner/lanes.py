@@ -18,6 +18,7 @@ from typing import Any
 
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError, is_infra_error
+from votabench.loop.session import EpisodeSession
 from votabench.policies.base import (
     AgentInput,
     EpisodeView,
@@ -28,9 +29,8 @@ from votabench.policies.base import (
     is_privileged,
     views,
 )
-from votabench.records import EndReason, EpisodeRecord, ErrorKind
 from votabench.runner.config import RunConfig, RunError, _one_line, make_backend
-from votabench.session import EpisodeSession
+from votabench.runs.records import EndReason, EpisodeRecord, ErrorKind
 
 
 class PolicyTimeout(Exception):

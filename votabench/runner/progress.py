@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 
-from votabench.records import EpisodeRecord
+from votabench.runs.records import EpisodeRecord
 
 
 @contextlib.contextmanager

@@ -30,10 +30,10 @@ from dataclasses import asdict
 from typing import Any, Generic, TypeVar
 
 from votabench.data.models import Episode
-from votabench.records import EpisodeRecord, encode_record
 from votabench.runner.config import RunConfig, RunError, _one_line, make_policy, policy_factory
 from votabench.runner.executors import Job, WorkerStats, lost_record
 from votabench.runner.lanes import run_lanes
+from votabench.runs.records import EpisodeRecord, encode_record
 
 T = TypeVar("T")
 CHUNK_LANE_SETS = 4  # episodes per call: up to this many times the lanes

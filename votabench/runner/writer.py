@@ -1,6 +1,6 @@
 """The run directory as the runner writes it: manifest, appended records, summary, resume.
 
-Reading records for analysis goes through :func:`votabench.rundir.read_run` (the project's one reader);
+Reading records for analysis goes through :func:`votabench.runs.rundir.read_run` (the project's one reader);
 the resume path first repairs a torn tail here (a writer's job), then reads through it too.
 """
 
@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from votabench.io import atomic_write_bytes, atomic_write_text
-from votabench.records import EpisodeRecord, RunManifest, RunSummary, encode_record
 from votabench.runner.config import RunError
+from votabench.runs.records import EpisodeRecord, RunManifest, RunSummary, encode_record
 
 MANIFEST = "manifest.json"
 EPISODES = "episodes.jsonl"
@@ -80,7 +80,7 @@ class RunDir:
 
     def read_manifest(self) -> RunManifest | None:
         """The manifest, through the one reader (an older layout migrated)."""
-        from votabench.rundir import RunDirError, read_manifest
+        from votabench.runs.rundir import RunDirError, read_manifest
 
         try:
             return read_manifest(self.path)
@@ -142,8 +142,8 @@ class RunDir:
 def read_resumable(rd: RunDir) -> list[EpisodeRecord]:
     """The records a resume keeps: the torn tail of a hard kill cut off (:func:`read_records` with
     ``repair``, which also refuses a corrupt complete line, naming it), then read through the project's one
-    reader, :func:`votabench.rundir.read_run` (duplicates: the last record of an id wins)."""
-    from votabench.rundir import RunDirError, read_run
+    reader, :func:`votabench.runs.rundir.read_run` (duplicates: the last record of an id wins)."""
+    from votabench.runs.rundir import RunDirError, read_run
 
     read_records(rd.episodes_path, repair=True)
     try:

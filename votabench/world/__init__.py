@@ -21,14 +21,15 @@ Modules, in the order data flows through them:
 * :mod:`~votabench.world.goals`: goal conditions with ``surface()`` / ``verify(state)`` (``goal_for``).
 * :mod:`~votabench.world.describe`: ``describe(state)`` (the state text of ``scene_view``).
 * :mod:`~votabench.world.render`: ``render_observation(state, last_step)``, a PIL schematic.
+* :mod:`~votabench.world.expert`: the expert planner, ``solve(state, episode)``: a (near-)shortest
+  skill plan from a true state to the goal, each step simulated on a copy.
 
 State queries for renderers and analysis (all on :class:`WorldState`): ``place_object()`` (the static
 object naming the agent's place, -1 at the start), ``visible_objects()``, ``held`` / ``held_object()``,
 ``contents(r)``, ``parent(i)``, ``label(i)``, ``tags(i)`` (open/closed, on/off, heated, cooled, cleaned),
 ``type_of(i)``, ``id_of(i)``, ``visible(i)``, ``last_success`` and ``n_steps``.
 
-The backend over all this is :class:`votabench.backends.symbolic.SymbolicBackend`; the expert planner is
-:func:`votabench.expert.solve`.
+The backend over all this is :class:`votabench.backends.symbolic.SymbolicBackend`.
 """
 
 from __future__ import annotations

@@ -1,15 +1,15 @@
 """Run directories as pandas DataFrames, for analysis in a notebook.
 
-    from votabench import results
+    from votabench.scoring import results
     eps = results.episodes("runs/expert-seen")          # one row per episode
     eps.groupby("type_label").success.mean() * 100      # SR per type, as summary.json has it
     steps = results.steps("runs/expert-seen")           # one row per planner output
 
 pandas comes with the ``analysis`` extra (``pip install 'votabench[analysis]'``) and is imported only
-inside these functions, so ``import votabench`` stays light. Both read through :func:`votabench.rundir.
+inside these functions, so ``import votabench`` stays light. Both read through :func:`votabench.runs.rundir.
 read_run` (its policy for torn, damaged and duplicate lines applies; ``strict`` is passed on), and the
-per-episode numbers come from :mod:`votabench.metrics`, the one home of the SR/PL rules: ``pl_weight`` is
-the episode's ``success · L*/max(L*, L)`` (None without an L*), so ``100 * pl_weight.mean()`` is PL.
+per-episode numbers come from :mod:`votabench.scoring.metrics`, the one home of the SR/PL rules: ``pl_weight``
+is the episode's ``success · L*/max(L*, L)`` (None without an L*), so ``100 * pl_weight.mean()`` is PL.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from votabench import metrics
 from votabench.errors import VotabenchError
-from votabench.rundir import read_run
+from votabench.runs.rundir import read_run
+from votabench.scoring import metrics
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -73,7 +73,8 @@ def _pandas() -> Any:
         import pandas
     except ImportError:
         raise VotabenchError(
-            "votabench.results needs pandas: install the analysis extra (pip install 'votabench[analysis]')"
+            "votabench.scoring.results needs pandas: install the analysis extra (pip install "
+            "'votabench[analysis]')"
         ) from None
     return pandas
 

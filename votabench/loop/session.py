@@ -36,8 +36,8 @@ from typing import TYPE_CHECKING, Generic, NamedTuple, TypeVar
 
 from votabench.answer import is_done, parse
 from votabench.policies.base import HistoryItem, PolicyOutput, coerce_output
-from votabench.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
-from votabench.redact import scrub
+from votabench.runs.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
+from votabench.runs.redact import scrub
 from votabench.vocab import MAX_OUTPUTS
 from votabench.world.rules import Rules
 
@@ -328,7 +328,7 @@ class EpisodeSession:
 
     def fail(self, reason: EndReason, error: str, kind: ErrorKind | None = None) -> None:
         """End the episode as a failure because the policy or the backend broke (or timed out); ``kind``
-        says who failed (see :data:`votabench.records.ErrorKind`)."""
+        says who failed (see :data:`votabench.runs.records.ErrorKind`)."""
         if self.finished:
             return
         self.error = error
@@ -362,7 +362,7 @@ class EpisodeSession:
     # ---------------------------------------------------------------------------------------- record
     def record(self, timings: dict[str, float] | None = None) -> EpisodeRecord:
         """The episode's record, with secrets masked (a server may echo an API key in an answer or an
-        error; a URL may carry one): records are written as they are (:mod:`votabench.redact`)."""
+        error; a URL may carry one): records are written as they are (:mod:`votabench.runs.redact`)."""
         e = self.episode
         rec = EpisodeRecord(
             episode_id=e.id,

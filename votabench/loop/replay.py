@@ -11,14 +11,14 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
+from votabench.loop.session import EpisodeSession, SessionStep
 from votabench.policies.base import PolicyOutput
-from votabench.session import EpisodeSession, SessionStep
 from votabench.vocab import MAX_OUTPUTS
 
 if TYPE_CHECKING:
     from votabench.backends.base import Backend
     from votabench.data.models import Episode
-    from votabench.records import EndReason, EpisodeRecord, StepRecord
+    from votabench.runs.records import EndReason, EpisodeRecord, StepRecord
     from votabench.world.rules import Rules
 
 

@@ -34,10 +34,10 @@ from pathlib import Path
 from statistics import NormalDist
 from typing import TYPE_CHECKING, Any
 
-from votabench import metrics
 from votabench.data.models import LABEL_ORDER
 from votabench.errors import VotabenchError
-from votabench.records import EpisodeRecord, RunManifest
+from votabench.runs.records import EpisodeRecord, RunManifest
+from votabench.scoring import metrics
 
 if TYPE_CHECKING:
     import numpy as np
@@ -209,7 +209,7 @@ class Group:
 
 
 def load_group(name: str, dirs: Sequence[Path]) -> Group:
-    from votabench.rundir import read_run
+    from votabench.runs.rundir import read_run
 
     manifests, records, warnings = [], [], []
     for d in dirs:
@@ -231,7 +231,7 @@ def parse_group(spec: str) -> tuple[str, list[Path]]:
 
 def name_runs(dirs: Sequence[Path]) -> list[str]:
     """Row names of single runs: the policy, else the directory name where two runs share a policy."""
-    from votabench.rundir import read_manifest
+    from votabench.runs.rundir import read_manifest
 
     policies = []
     for d in dirs:

@@ -10,7 +10,7 @@ under one policy (docs/metrics.md, "Reading a run directory"):
   error naming ``file:line`` when ``strict`` (the default: analysis must not quietly lose an episode
   from a denominator); with ``strict=False`` it is skipped and listed (``corrupt`` / ``invalid``).
 * **Duplicate episode ids** (a record written again, e.g. by an older resume) keep the *last* record, at
-  the position of the first, exactly as :func:`votabench.metrics.dedupe` (and so ``summary.json``)
+  the position of the first, exactly as :func:`votabench.scoring.metrics.dedupe` (and so ``summary.json``)
   counts them; each repeat is listed as a ``duplicate`` problem, never an error.
 * **Record versions**: a record of a newer schema than this votabench is an error (it cannot be read
   faithfully); older versions go through :data:`MIGRATIONS` (1 → 2 added the optional ``error_kind``).
@@ -18,7 +18,7 @@ under one policy (docs/metrics.md, "Reading a run directory"):
   its absence is a ``no_manifest`` problem). Every stage's manifest (eval's, a collection's, a
   training's) is read here, by :func:`read_manifest_file`: an older layout is migrated to this
   votabench's (:func:`migrate_manifest`), one of a newer votabench is an error.
-* **The summary** (``summary.json``) reads as a :class:`~votabench.records.RunSummary`.
+* **The summary** (``summary.json``) reads as a :class:`~votabench.runs.records.RunSummary`.
 
 This module only reads: it never repairs or rewrites a file (the runner's resume does that itself).
 """
@@ -34,7 +34,7 @@ from typing import Any, Literal, NamedTuple, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from votabench.errors import VotabenchError
-from votabench.records import (
+from votabench.runs.records import (
     MANIFEST_VERSION,
     SCHEMA_VERSION,
     EpisodeRecord,

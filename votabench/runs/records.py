@@ -2,7 +2,7 @@
 
 A run directory is ``manifest.json`` (a :class:`RunManifest`, the eval stage's :class:`Manifest`),
 ``episodes.jsonl`` (one :class:`EpisodeRecord` per finished episode) and ``summary.json`` (a
-:class:`RunSummary`, computed by :mod:`votabench.metrics`).
+:class:`RunSummary`, computed by :mod:`votabench.scoring.metrics`).
 Metrics, reports, the leaderboard, the collector and the trainer all read these models, so a change of
 meaning bumps :data:`SCHEMA_VERSION`.
 
@@ -28,8 +28,8 @@ from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
 
-from votabench.recipe import Recipe
-from votabench.runspec import RunConfig
+from votabench.policies.recipe import Recipe
+from votabench.runs.runspec import RunConfig
 from votabench.spec import not_compared
 
 # 2: EpisodeRecord.error_kind (absent in version-1 records, which read as before).
@@ -331,7 +331,8 @@ def encode_record(rec: EpisodeRecord) -> tuple[str, EpisodeRecord]:
 
 
 class TypeSummary(BaseModel):
-    """SR/PL and counts of one type label (or of the whole run), as :func:`votabench.metrics.summarize`
+    """SR/PL and counts of one type label (or of the whole run), as
+    :func:`votabench.scoring.metrics.summarize`
     computes them; ``sr``, ``pl`` and ``mean_steps`` are None when there is no episode."""
 
     model_config = ConfigDict(extra="allow")
@@ -383,7 +384,7 @@ class RunSummary(BaseModel):
 
 # 3: one manifest type for every stage (``stage``, the stage's spec in ``config``); eval's settings, at the
 # top in versions 1 and 2, are all in ``config`` (a RunConfig). Older manifests are migrated when read
-# (:func:`votabench.rundir.manifest_from`).
+# (:func:`votabench.runs.rundir.manifest_from`).
 MANIFEST_VERSION = 3
 Stage = Literal["eval", "collect", "train"]
 ConfigT = TypeVar("ConfigT")
@@ -396,7 +397,8 @@ def _now() -> str:
 class Manifest(BaseModel, Generic[ConfigT]):
     """What a run of one stage was: ``manifest.json`` of an eval run, ``collect/manifest.json`` of a
     collection, ``votabench_train.json`` of a training. ``config`` is the stage's typed spec (eval's
-    :class:`~votabench.runspec.RunConfig`, the collector's ``CollectConfig``, the trainer's ``TrainRun``);
+    :class:`~votabench.runs.runspec.RunConfig`, the collector's ``CollectConfig``, the trainer's
+      ``TrainRun``);
     a resume compares it with the recorded one (:func:`check_resume`). Each stage subclasses this with its
     ``stage`` and what else it records; anything a stage adds later is kept (``extra="allow"``)."""
 
@@ -408,7 +410,7 @@ class Manifest(BaseModel, Generic[ConfigT]):
     config: ConfigT = Field(description="the stage's settings: what decides its results")
     recipe: Recipe | None = Field(
         default=None,
-        description="how the prompts were made (votabench.recipe), carried from collection to evaluation",
+        description="how the prompts were made (votabench.policies.recipe), carried to evaluation",
     )
     packages: dict[str, str] = Field(default_factory=dict)
     git_commit: str | None = None
@@ -417,12 +419,12 @@ class Manifest(BaseModel, Generic[ConfigT]):
 
     @property
     def migrated(self) -> bool:
-        """Read from an older layout (and migrated by :func:`votabench.rundir.manifest_from`)."""
+        """Read from an older layout (and migrated by :func:`votabench.runs.rundir.manifest_from`)."""
         return self._migrated
 
 
 class RunManifest(Manifest[RunConfig]):
-    """An eval run: its :class:`~votabench.runspec.RunConfig` (policy options without secrets), the
+    """An eval run: its :class:`~votabench.runs.runspec.RunConfig` (policy options without secrets), the
     episodes it selected and the data they came from; enough to reproduce it and to refuse resuming it
     with other settings."""
 
@@ -520,8 +522,8 @@ def check_resume(
 
 def scrub_secrets(args: dict[str, Any]) -> dict[str, Any]:
     """``args`` as a manifest records them: no credential-named keys or token-like values, URLs redacted,
-    known secret values masked (:mod:`votabench.redact`)."""
-    from votabench.redact import scrub_options
+    known secret values masked (:mod:`votabench.runs.redact`)."""
+    from votabench.runs.redact import scrub_options
 
     return scrub_options(args)
 
@@ -596,8 +598,4 @@ def export_json_schemas(out_dir: Path) -> list[Path]:
     return written
 
 
-# The leaderboard's submission schema is part of the record family; it lives in its own module (owned
-# with the leaderboard) and is re-exported here so ``from votabench.records import Submission`` works.
-from votabench.submission import Submission  # noqa: E402
-
-__all__ = ["EpisodeRecord", "Manifest", "RunManifest", "RunSummary", "StepRecord", "Submission"]
+__all__ = ["EpisodeRecord", "Manifest", "RunManifest", "RunSummary", "StepRecord"]

@@ -36,8 +36,8 @@ from typing import Any
 
 from votabench.answer import split_step
 from votabench.data.models import LABEL_ORDER
-from votabench.metrics import as_record, is_done_step, is_invalid_step, type_label
-from votabench.records import EpisodeRecord
+from votabench.runs.records import EpisodeRecord
+from votabench.scoring.metrics import as_record, is_done_step, is_invalid_step, type_label
 from votabench.vocab import MAX_OUTPUTS, SKILLS
 from votabench.world.facts import ithor_name
 

@@ -1,7 +1,8 @@
 """The training-data format: build, write and check rows. Import this to write data the trainer reads.
 
-No ML framework is imported here (only the standard library and, lazily, PIL for images), so the
-tree-search collector and user scripts can use it freely.
+It lives in the core (not in the trainer plugin) so that the tree-search collector, the trainer and
+user scripts share it without importing one another. No ML framework is imported here (only the
+standard library and, lazily, PIL for images).
 
 A data directory holds JSONL files and the images they name, by paths relative to the directory::
 
@@ -18,7 +19,7 @@ Messages are ``{"role": ..., "content": [parts]}`` with parts ``{"type": "text",
 
 Writing, as the collector does::
 
-    from votabench_d2po.format import DataWriter, action_pair, state_pair, sft_row, user_turn
+    from votabench.runs.training_data import DataWriter, action_pair, state_pair, sft_row, user_turn
 
     with DataWriter(out_dir) as w:
         img = w.save_image(pil_image, f"{episode_id}_{step}.png")        # -> "images/..._3.png"

@@ -19,7 +19,7 @@ from votabench.vocab import MAX_OUTPUTS
 
 if TYPE_CHECKING:
     from votabench.data.models import Episode
-    from votabench.records import EpisodeRecord
+    from votabench.runs.records import EpisodeRecord
 
 # What ``--split`` accepts: the valid split is seen and unseen together.
 SPLITS: dict[str, tuple[str, ...]] = {"seen": ("seen",), "unseen": ("unseen",), "valid": ("seen", "unseen")}
@@ -52,10 +52,10 @@ def _first_failed_step(rec: EpisodeRecord) -> str:
 
 
 def _execute(backend: Any, episode: Episode, plan: list[str], seed: int, rules: Any) -> _Executed:
-    """Execute ``plan`` in full, then ``done``, through the session (:func:`votabench.replay.replay`),
+    """Execute ``plan`` in full, then ``done``, through the session (:func:`votabench.loop.replay.replay`),
     with room for every step; the record, whether the goal held at reset and after the first
     :data:`MAX_OUTPUTS` outputs (None when the plan is not longer)."""
-    from votabench.replay import replay
+    from votabench.loop.replay import replay
 
     seen: dict[str, bool] = {}
 
@@ -115,7 +115,7 @@ def replay_episode(backend: Any, episode: Episode, seed: int) -> dict[str, Any]:
 
 def expert_episode(backend: Any, episode: Episode, seed: int) -> dict[str, Any]:
     """Plan with the project's expert from the initial state and execute the plan."""
-    from votabench.expert import ExpertError, solve
+    from votabench.world.expert import ExpertError, solve
 
     backend.reset(episode, seed)
     at_reset = backend.goal_satisfied()

@@ -1,6 +1,6 @@
 """The gymnasium face of VoTa-Bench: ``gymnasium.make("VoTaBench/Seen-v0")``.
 
-The env is a thin layer over a backend and :class:`votabench.session.EpisodeSession` (the loop rules
+The env is a thin layer over a backend and :class:`votabench.loop.session.EpisodeSession` (the loop rules
 live there, not here). An action is a skill text (``"find apple"``) or a raw model response
 (``"Reasoning: ... Action: find Object: apple"``). Ids are versioned: a change of meaning bumps ``-v0``.
 
@@ -22,7 +22,7 @@ from votabench.vocab import DEFAULT_OBSERVATION, OBSERVATION_MODES
 
 if TYPE_CHECKING:  # the session and the backends load with the env, not at ``import votabench``
     from votabench.backends.base import Backend, Observation
-    from votabench.session import EpisodeSession
+    from votabench.loop.session import EpisodeSession
 
 ENV_IDS: dict[str, str] = {
     "VoTaBench/Seen-v0": "seen",
@@ -129,7 +129,7 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         super().reset(seed=seed)
-        from votabench.session import EpisodeSession
+        from votabench.loop.session import EpisodeSession
 
         if options is None:
             options = {}
@@ -236,4 +236,4 @@ def register_envs() -> None:
 
     for env_id, split in ENV_IDS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point="votabench.env:VoTaBenchEnv", kwargs={"split": split})
+            register(id=env_id, entry_point="votabench.loop.env:VoTaBenchEnv", kwargs={"split": split})

@@ -13,9 +13,9 @@ Definitions (docs/metrics.md has the long version):
   compute PL at all (docs/metrics.md). Episodes without an ``L*`` (train split) are left out of PL
   only, and counted in ``n_without_expert_length``.
 
-Records are :class:`votabench.records.EpisodeRecord` objects, read by their fields; a decoded JSON line is
-turned into one by the run-directory loader (:func:`votabench.rundir.record_from`), which alone migrates
-older record versions.
+Records are :class:`votabench.runs.records.EpisodeRecord` objects, read by their fields; a decoded JSON line
+is turned into one by the run-directory loader (:func:`votabench.runs.rundir.record_from`), which alone
+migrates older record versions.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from votabench.data.models import LABEL_ORDER, TYPE_LABELS
-from votabench.records import EpisodeRecord, StepRecord
+from votabench.runs.records import EpisodeRecord, StepRecord
 from votabench.wording import plural
 
 if TYPE_CHECKING:
@@ -37,8 +37,8 @@ PL_LENGTHS = ("executed", "outputs")  # the world's rule flag I.1 (``Rules.pl_le
 
 def as_record(record: EpisodeRecord | Mapping[str, Any]) -> EpisodeRecord:
     """``record`` as an :class:`EpisodeRecord`: a decoded JSON line goes through the run-directory loader's
-    migration and validation (:func:`votabench.rundir.record_from`), never through guessed aliases."""
-    from votabench.rundir import record_from
+    migration and validation (:func:`votabench.runs.rundir.record_from`), never through guessed aliases."""
+    from votabench.runs.rundir import record_from
 
     return record_from(record)
 
