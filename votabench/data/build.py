@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Literal
@@ -237,6 +237,13 @@ def template_instruction(task_type: str, goal: GoalParams, repeat_idx: int) -> s
     }
     prep = "in" if goal.parent in _IN_RECEPTACLES else "on"
     return templates[repeat_idx % len(templates)].format(obj=obj, prep=prep, **words)
+
+
+def with_template_goal(episode: Episode) -> Episode:
+    """``episode`` with the template wording of its goal as its instruction, the wording a train episode of
+    the same goal and annotation index is built with (:func:`template_instruction`); the goal is unchanged."""
+    text = template_instruction(episode.task_type, episode.goal, episode.repeat_idx)
+    return replace(episode, instruction=text, instruction_source="template")
 
 
 _TRAILING_FUNCTION_WORDS = {"a", "an", "the", "to", "into", "onto", "of", "and", "with"}

@@ -338,6 +338,18 @@ class Submission(_Strict):
             raise ValueError(f"{v[:100]!r}: use lower-case letters, digits, '.', '_' and '-' (at most 80)")
         return v
 
+    @field_validator("settings")
+    @classmethod
+    def _human_goals(cls, v: dict[str, Any]) -> dict[str, Any]:
+        # `votabench submit` refuses a run with templated goals; a hand-made row may not claim one either
+        wording = v.get("goal_wording", "human")
+        if wording != "human":
+            raise ValueError(
+                f"goal_wording {wording!r}: a leaderboard row reads the benchmark's human goals "
+                "(templated goals are a diagnostic view)"
+            )
+        return v
+
     @model_validator(mode="after")
     def _source_requirements(self) -> Submission:
         if self.source == "reported":

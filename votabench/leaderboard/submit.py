@@ -234,6 +234,11 @@ def build_submission(
             raise SubmissionError(f"{run_dir}: split {split!r}; the leaderboard has seen and unseen only")
         if split in by_split:
             raise SubmissionError(f"{run_dir}: a second run of the {split} split")
+        if manifest.config.goal_wording != "human":
+            raise SubmissionError(
+                f"{run_dir}: goal_wording {manifest.config.goal_wording!r}; a leaderboard row reads the "
+                "benchmark's human goals (templated goals are a diagnostic view)"
+            )
         for key in _SHARED:
             a, b = getattr(first, key), getattr(manifest, key)
             if a != b:

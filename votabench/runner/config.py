@@ -7,7 +7,7 @@ their policy and backends here, from the options recorded in the run's manifest.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 from votabench.data.models import Episode
@@ -17,7 +17,7 @@ from votabench.runs.runspec import ExecutorOptions, RunConfig, RunError
 
 __all__ = [
     "ExecutorOptions", "RunConfig", "RunError", "make_backend", "make_policy", "policy_accepts",
-    "policy_factory", "select_episodes",
+    "policy_factory", "select_episodes", "worded",
 ]  # fmt: skip
 
 
@@ -34,6 +34,17 @@ def select_episodes(cfg: RunConfig) -> list[Episode]:
             f"no episodes of types {cfg.types} in {cfg.split!r}; types are: {', '.join(LABEL_ORDER)}"
         )
     return eps[: cfg.limit] if cfg.limit is not None else eps
+
+
+def worded(cfg: RunConfig, episodes: Sequence[Episode]) -> list[Episode]:
+    """The episodes as the policy (and the backend's observation) meet them: with ``goal_wording``
+    "template", each one's instruction replaced by the template wording of its goal. The manifest's
+    selection and its hash stay the data's episodes; the goal checker reads the goal, not the words."""
+    if cfg.goal_wording == "human":
+        return list(episodes)
+    from votabench.data.build import with_template_goal
+
+    return [with_template_goal(e) for e in episodes]
 
 
 def policy_factory(name: str, args: dict[str, Any] | None = None) -> Callable[..., Any]:

@@ -29,7 +29,7 @@ from votabench.policies.base import (
     is_privileged,
     views,
 )
-from votabench.runner.config import RunConfig, RunError, _one_line, make_backend
+from votabench.runner.config import RunConfig, RunError, _one_line, make_backend, worded
 from votabench.runs.records import EndReason, EpisodeRecord, ErrorKind
 
 
@@ -133,7 +133,7 @@ def run_lanes(
 
     A caller that runs several batches in one worker (a Ray actor) passes its own ``backends`` (kept, not
     rebuilt per batch) and ``stats`` (so only the worker's very first reset counts as a setup check)."""
-    pending = list(reversed(episodes))
+    pending = list(reversed(worded(cfg, episodes)))
     backends = [] if backends is None else backends
     lanes: list[_Lane | None] = [None] * min(cfg.lanes, len(episodes))
     caller = _Caller()

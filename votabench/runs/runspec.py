@@ -12,11 +12,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from numbers import Integral
-from typing import Any
+from typing import Any, Literal, get_args
 
 from votabench.errors import VotabenchError
 from votabench.spec import Cli, option, same_as
 from votabench.vocab import DEFAULT_OBSERVATION, OBSERVATION_MODES
+
+# How the policy reads an episode's goal: the benchmark's human instruction, or the template wording of the
+# same goal (the wording of the train episodes): planning told apart from reading the wording.
+GoalWording = Literal["human", "template"]
+GOAL_WORDINGS: tuple[str, ...] = get_args(GoalWording)
 
 
 class RunError(VotabenchError):
@@ -105,6 +110,11 @@ class RunConfig:
     rules: str = option(
         "reference", "Rule flags: reference | strict | free, or e.g. reference:slice_requires_knife=true."
     )
+    goal_wording: GoalWording = option(
+        "human",
+        "human (the episode's instruction) | template (the template wording of the same goal, as train "
+        "episodes have it: a diagnostic view, which `votabench submit` refuses).",
+    )
     # On the command line "not given": what an hf checkpoint records, else text.
     observation: str = option(
         DEFAULT_OBSERVATION,
@@ -145,6 +155,9 @@ class RunConfig:
             raise RunError(f"policy option {bad[0]}={bad[1]!r} is not a finite number")
         if self.limit is not None and self.limit < 0:
             raise RunError("limit must be >= 0")
+        if self.goal_wording not in GOAL_WORDINGS:
+            choices = ", ".join(GOAL_WORDINGS)
+            raise RunError(f"goal_wording must be one of {choices}, not {self.goal_wording!r}")
         if self.observation not in OBSERVATION_MODES:
             raise RunError(f"observation must be one of {', '.join(OBSERVATION_MODES)}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, Integral) or self.seed < 0:
