@@ -53,6 +53,8 @@ def _check_method(method: str, cfg: TrainConfig) -> None:
         raise ConfigError("method 'sft' needs an SFTConfig")
     if method != "sft" and not isinstance(cfg, DPOConfig):
         raise ConfigError(f"method {method!r} needs a DPOConfig")
+    if method != "sft" and cfg.sft_target != "messages":
+        raise ConfigError(f"sft_target is an sft option; {method} trains on preference rows")
     if method == "dpo" and isinstance(cfg, DPOConfig) and tuple(cfg.kinds) != ("action",):
         raise ConfigError("method 'dpo' trains on action pairs only; use 'd2po' for state pairs")
 
@@ -129,7 +131,8 @@ def build_trainer(
 
     sft = method == "sft"
     kinds = tuple(cfg.kinds) if isinstance(cfg, DPOConfig) else ("action", "state")
-    rows, report = load_rows(data, "sft" if sft else "pair", kinds, strict=cfg.strict_data)
+    want = "sft" if sft and cfg.sft_target == "messages" else "pair"
+    rows, report = load_rows(data, want, kinds, strict=cfg.strict_data)
     recipe = resolve_recipe(data_recipe(rows, data), data, model_path)  # refuses a contradiction early
     encoder = Encoder(processor, vision, cfg.max_length, cfg.truncation, cfg.min_prompt_tokens)
     examples = encoder.encode_all(rows, sft, report)

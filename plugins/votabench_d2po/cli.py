@@ -186,7 +186,7 @@ def register(app: typer.Typer) -> None:
         )
 
         # Options of the preference methods stay accepted (to give a clear error) but leave help they
-        # do not apply to: sft shows no DPO options, dpo no D²PO-only ones.
+        # do not apply to: sft shows no DPO options, dpo no D²PO-only ones, dpo/d2po no SFT-only one.
         not_pref, not_d2po = method == "sft", method != "d2po"
 
         def command(
@@ -207,7 +207,9 @@ def register(app: typer.Typer) -> None:
             state_per_batch: int | None = typer.Option(
                 None, help=help_of("state_per_batch"), hidden=not_d2po
             ),
+            state_length_norm: bool = typer.Option(False, help=help_of("state_length_norm"), hidden=not_d2po),
             reference: str | None = typer.Option(None, help=help_of("reference"), hidden=not_pref),
+            sft_target: str | None = typer.Option(None, help=help_of("sft_target"), hidden=method != "sft"),
             bf16: bool = typer.Option(False, help=help_of("bf16")),
             gradient_checkpointing: bool = typer.Option(False, help=help_of("gradient_checkpointing")),
             lora: bool = typer.Option(False, help=help_of("lora")),
@@ -239,13 +241,18 @@ def register(app: typer.Typer) -> None:
             )  # fmt: skip
             pref = {"beta": beta, "lam": lam, "loss_mode": loss_mode, "state_per_batch": state_per_batch}
             pref["reference"] = reference
+            pref["state_length_norm"] = state_length_norm or None  # given: True
             pref = {k: v for k, v in pref.items() if v is not None}
             if method == "sft" and pref:
                 raise typer.BadParameter(f"{', '.join(pref)} apply to dpo/d2po only")
-            if method == "dpo" and ({"lam", "state_per_batch"} & set(pref)):
+            if method == "dpo" and ({"lam", "state_per_batch", "state_length_norm"} & set(pref)):
                 raise typer.BadParameter(
-                    "dpo uses action pairs only; --lambda/--state-per-batch are for d2po"
+                    "dpo uses action pairs only; --lambda/--state-per-batch/--state-length-norm are for d2po"
                 )
+            if method != "sft" and sft_target is not None:
+                raise typer.BadParameter(f"--sft-target applies to sft only; {method} trains on pairs")
+            if sft_target is not None:
+                opts["sft_target"] = sft_target
             _run(method, model, data, out, resume, {**opts, **pref}, overwrite, allow_download)
 
         command.__doc__ = doc

@@ -114,8 +114,11 @@ class Encoder:
         return Example(index, KIND_IDS[row.kind], prompt_ids, chosen, rejected, row.image_paths(), row.source)
 
     def encode_sft(self, row: Row, index: int) -> Example:
-        msgs = row.data["messages"]
-        prompt, answer = msgs[:-1], msgs[-1:]
+        d = row.data
+        if "messages" in d:  # an SFT row: the last message is the answer
+            prompt, answer = d["messages"][:-1], d["messages"][-1:]
+        else:  # a preference row (sft_target "chosen"): its chosen answer, as the pair encodes it
+            prompt, answer = d["prompt"], d["chosen"]
         prompt_text = self._template(prompt, generation_prompt=True)
         prompt_ids = self._prompt_ids(prompt_text, row)
         response = self._ids(self._response_text(prompt, prompt_text, answer))

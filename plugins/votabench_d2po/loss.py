@@ -8,6 +8,10 @@ D²PO (the paper's §3.3) sums the action-selection and state-prediction terms: 
 Here each pair carries a weight and the loss is Σ_i w_i ℓ_i; :func:`pair_weights` sets w_i so the sum is
 exactly "action mean + λ × state mean" (balanced batches) or "mean over the batch, state pairs × λ"
 (mixed batches).
+
+With ``state_length_norm`` (:func:`preference_loss`), a state pair's log π(y|x) of each answer, policy and
+reference, is its sum divided by the answer's token count |y|: r(y) = β·(log π_θ(y|x) − log π_ref(y|x))/|y|
+for the state term, the action term's sums unchanged.
 """
 
 from __future__ import annotations
@@ -86,3 +90,31 @@ def dpo_loss(
         "logps/rejected": policy_rejected.detach(),
     }
     return loss, stats
+
+
+def per_token_for_state(logps: torch.Tensor, n_tokens: torch.Tensor, kind: torch.Tensor) -> torch.Tensor:
+    """Summed log-probs of a batch's [chosen; rejected] sequences ([2N]) with each state pair's two
+    answers divided by their own token counts; the action pairs' stay sums (``kind`` is per pair, [N])."""
+    is_state = (kind == 1).repeat(2)
+    return torch.where(is_state, logps / n_tokens.to(logps.dtype).clamp(min=1), logps)
+
+
+def preference_loss(
+    logps: torch.Tensor,
+    ref_logps: torch.Tensor,
+    n_tokens: torch.Tensor,
+    kind: torch.Tensor,
+    *,
+    beta: float,
+    lam: float,
+    mode: str,
+    state_length_norm: bool = False,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """L_action + λ·L_state (:func:`pair_weights`) from one forward's summed answer log-probs over the
+    batch's [chosen; rejected] sequences, policy and reference, and the answers' token counts."""
+    if state_length_norm:
+        logps = per_token_for_state(logps, n_tokens, kind)
+        ref_logps = per_token_for_state(ref_logps, n_tokens, kind)
+    pc, pr = logps.chunk(2)
+    rc, rr = ref_logps.chunk(2)
+    return dpo_loss(pc, pr, rc, rr, beta, pair_weights(kind, lam, mode))

@@ -32,6 +32,11 @@ class ConfigError(VotabenchError, ValueError):
     """An option out of range or inconsistent with another; the message names it."""
 
 
+# What SFT learns to answer: SFT rows' last message, or preference rows' chosen answer (the "same prompts"
+# control: SFT on exactly the prompts and chosen answers a preference stage trains on).
+SFT_TARGETS = ("messages", "chosen")
+
+
 def opt(default: Any, help: str, **kw: Any) -> Any:
     """A dataclass field whose ``help`` is shared by the CLI, the docs and ``HfArgumentParser``."""
     return field(default=default, metadata={"help": help, **kw})
@@ -95,6 +100,11 @@ class TrainOptions:
     )
     save_total_limit: int | None = opt(2, "Checkpoints kept (the newest).")
     strict_data: bool = opt(False, "Stop at the first bad row instead of skipping it.")
+    sft_target: str = opt(
+        "messages",
+        "What sft trains on: 'messages' (SFT rows, their last message) or 'chosen' (preference rows: the "
+        "chosen answer after the pair's prompt).",
+    )
     num_workers: int = opt(0, "Data loader worker processes.")
     report_to: str = opt("none", "'none', 'tensorboard', 'wandb', ...")
     show_progress: bool = opt(True, "Show a progress bar.")
@@ -109,6 +119,8 @@ class TrainOptions:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.grad_accum is not None and self.grad_accum < 1:
             raise ConfigError(f"grad_accum must be >= 1, got {self.grad_accum}")
+        if self.sft_target not in SFT_TARGETS:
+            raise ConfigError(f"sft_target must be 'messages' or 'chosen', not {self.sft_target!r}")
         if self.truncation not in ("skip", "prompt_left"):
             raise ConfigError(f"truncation must be 'skip' or 'prompt_left', not {self.truncation!r}")
         if not 0 <= self.warmup_ratio < 1:
@@ -150,6 +162,10 @@ class DPOOptions(TrainOptions):
       times the state-pair mean: L = L_action + λ·L_state exactly as the paper writes it.
     * ``"mixed"``: one shuffled dataset of both kinds; the loss is the mean over the pairs of the batch
       with state pairs weighted by ``lam`` (each kind's share of a batch then varies from batch to batch).
+
+    ``state_length_norm``: the state term compares log-probs per answer token (each state answer's sum
+    divided by its own token count, policy and reference alike) instead of the paper's summed ones, so a
+    long state description does not weigh more than a short one; the action term is unchanged.
     """
 
     learning_rate: float = opt(5e-7, "Learning rate.")
@@ -160,6 +176,9 @@ class DPOOptions(TrainOptions):
     loss_mode: str = opt("balanced", "'balanced' (default) or 'mixed' (d2po).")
     state_per_batch: int | None = opt(
         None, "State pairs per micro-batch (d2po; default: in proportion to the two kinds' sizes)."
+    )
+    state_length_norm: bool = opt(
+        False, "State pairs' log-probs averaged per answer token instead of summed (d2po)."
     )
     reference: str = opt("live", "'live' (default) or 'precomputed' reference log-probs.")
     ref_cache_dir: str | None = opt(
@@ -179,6 +198,8 @@ class DPOOptions(TrainOptions):
             raise ConfigError(f"kinds must be a non-empty subset of ('action', 'state'), got {self.kinds}")
         if self.loss_mode not in ("balanced", "mixed"):
             raise ConfigError(f"loss_mode must be 'balanced' or 'mixed', not {self.loss_mode!r}")
+        if self.state_length_norm and "state" not in self.kinds:
+            raise ConfigError("state_length_norm normalises the state term; it needs state pairs (d2po)")
         if self.reference not in ("live", "precomputed"):
             raise ConfigError(f"reference must be 'live' or 'precomputed', not {self.reference!r}")
         if self.state_per_batch is not None:

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from votabench.io import atomic_write_text
 from votabench.runs.records import Manifest, check_resume, git_commit, package_versions
 from votabench.runs.rundir import RunDirError, manifest_from, read_manifest_file
-from votabench_d2po.options import ConfigError, TrainRun
+from votabench_d2po.options import ConfigError, DPOOptions, TrainOptions, TrainRun, option_names
 
 if TYPE_CHECKING:
     from votabench_d2po.config import TrainConfig
@@ -46,6 +46,9 @@ FREE_OPTIONS = frozenset(
     for name in ("show_progress", "logging_steps", "save_steps", "save_total_limit", "num_workers",
                  "report_to", "strict_data", "ref_cache_dir", "ref_batch_size", "gradient_checkpointing")
 )  # fmt: skip
+# Options added after runs were first recorded, with the value every run before them computed with: a run
+# recorded without one resumes as if it had recorded that value.
+ADDED_OPTIONS: dict[str, Any] = {"state_length_norm": False, "sft_target": "messages"}
 _ML_PACKAGES = ("torch", "transformers", "accelerate", "peft")
 # What a run writes into OUT (``--overwrite`` removes these, and nothing else).
 _OUTPUT_FILES = (
@@ -143,7 +146,12 @@ def _recorded(data: Any) -> TrainManifest | None:
         m = manifest_from(data, TrainManifest)
     except ValueError:
         return None
-    run = replace(m.config, base_model=_resolved(m.config.base_model), data=_resolved(m.config.data))
+    c = m.config
+    names = option_names(TrainOptions if c.method == "sft" else DPOOptions)
+    added = {k: v for k, v in ADDED_OPTIONS.items() if k in names}
+    run = replace(
+        c, base_model=_resolved(c.base_model), data=_resolved(c.data), options={**added, **c.options}
+    )
     return m.model_copy(update={"config": run})
 
 

@@ -22,7 +22,7 @@ from torch.utils.data import DataLoader
 from transformers import TrainerControl, TrainerState, TrainingArguments
 
 from votabench_d2po.config import MAX_SAVE_INTERVAL, DPOConfig, TrainConfig
-from votabench_d2po.loss import dpo_loss, forward_logps, pair_weights
+from votabench_d2po.loss import forward_logps, preference_loss
 from votabench_d2po.reference import adapter_disabled
 from votabench_d2po.sampler import KindBalancedBatchSampler
 
@@ -201,13 +201,13 @@ class PreferenceTrainer(_Base):
         num_items_in_batch: torch.Tensor | int | None = None,
     ) -> torch.Tensor | tuple[torch.Tensor, Any]:
         cfg = self.config
-        logps, _ = forward_logps(model, inputs)
+        logps, n_tokens = forward_logps(model, inputs)
         ref = self.reference_logps(model, inputs).to(logps.dtype)
-        pc, pr = logps.chunk(2)
-        rc, rr = ref.chunk(2)
         kinds = inputs["kind"]
-        weights = pair_weights(kinds, cfg.lam, cfg.loss_mode)
-        loss, stats = dpo_loss(pc, pr, rc, rr, cfg.beta, weights)
+        loss, stats = preference_loss(
+            logps, ref, n_tokens, kinds, beta=cfg.beta, lam=cfg.lam, mode=cfg.loss_mode,
+            state_length_norm=cfg.state_length_norm,
+        )  # fmt: skip
         if model.training:
             names = [k for k in stats if k != "losses"]
             table = torch.stack([stats["losses"], *(stats[k] for k in names)], dim=1).float()
