@@ -156,42 +156,88 @@ def test_paired_bootstrap_covers_a_known_difference_about_95_percent_of_the_time
     assert 0.90 <= hits / sims <= 0.99, hits
 
 
-def test_groups_of_seeds_give_mean_std_and_a_hierarchical_interval(runs):
+def test_groups_of_seeds_are_paired_and_trial_clustered(runs):
+    # layout seeds all 0: the k-th run of A is paired with the k-th run of B
     res = json.loads(
         votabench(
             "compare",
             "--group", f"A={runs['rnd0']},{runs['rnd1']},{runs['rnd2']}",
-            "--group", f"B={runs['expert']},{runs['expert-again']}",
+            "--group", f"B={runs['expert']},{runs['expert-again']},{runs['expert']}",
             "--json", "--resamples", "2000",
         ).stdout
     )  # fmt: skip
-    assert res["method"] == "hierarchical bootstrap (seeds, then episodes)"
+    assert res["method"] == "trial-clustered bootstrap, seeds paired by order" and res["paired_by"] == "order"
     overall = rows(res)["Overall"]
+    assert overall["n_trials"] == len({cmp.trial_of(e) for e in load_ids(runs["expert"])})
     a = overall["groups"]["A"]["sr"]
     assert len(a["per_seed"]) == 3 and a["mean"] == pytest.approx(sum(a["per_seed"]) / 3)
     assert a["std"] == pytest.approx(float(np.std(a["per_seed"], ddof=1)))
+    assert a["t_interval"] == pytest.approx(list(cmp.t_interval(a["per_seed"])))
     assert overall["groups"]["B"]["sr"] == {
-        "mean": 100.0, "std": 0.0, "per_seed": [100.0, 100.0], "interval": [100.0, 100.0]
+        "mean": 100.0, "std": 0.0, "per_seed": [100.0] * 3, "interval": [100.0, 100.0],
+        "t_interval": [100.0, 100.0],
     }  # fmt: skip
     d = overall["differences"][0]
     assert d["a"] == "A" and d["b"] == "B" and d["mcnemar_p"] is None
     assert d["sr"] == pytest.approx(100.0 - a["mean"])
-    md = votabench("compare", "--group", f"A={runs['rnd0']},{runs['rnd1']}", "--group", f"B={runs['expert']}")
-    assert "mean ± std over seeds" in md.stdout
+    assert d["sr_per_seed"] == pytest.approx([100.0 - v for v in a["per_seed"]])
+    assert d["sr_t_interval"] == pytest.approx(list(cmp.t_interval(d["sr_per_seed"])))
+    # the library function on the same runs gives the same interval (its own stream, so within noise)
+    lib = cmp.clustered_paired_interval(
+        {k: sr_of(runs["expert"]) for k in range(3)}, {k: sr_of(runs[f"rnd{k}"]) for k in range(3)}
+    )
+    assert lib["diff"] == pytest.approx(d["sr"]) and lib["lo"] == pytest.approx(d["sr_interval"][0], abs=3)
+    md = votabench("compare", "--group", f"A={runs['rnd0']},{runs['rnd1']}", "--group",
+                   f"B={runs['expert']},{runs['expert-again']}").stdout  # fmt: skip
+    assert "mean ± std over seeds [95% interval, trials resampled, seeds held]" in md
+    assert "95% t-interval (seeds)" in md and "paired by order" in md
 
 
-def test_hierarchical_interval_is_the_paired_one_with_one_seed_per_group():
+def test_groups_are_paired_by_layout_seed_where_their_runs_have_distinct_ones(runs):
+    # B lists its runs the other way round; pairing by layout seed puts seed 0 with seed 0
+    res = json.loads(
+        votabench(
+            "compare", "--group", f"A={runs['expert']},{runs['seed1']}",
+            "--group", f"B={runs['seed1']},{runs['expert-again']}", "--json", "--resamples", "500",
+        ).stdout
+    )  # fmt: skip
+    assert res["paired_by"] == "layout seed"
+    assert [g["seeds"] for g in res["groups"]] == [[0, 1], [0, 1]]
+    assert res["groups"][1]["runs"] == [str(runs["expert-again"]), str(runs["seed1"])]
+    for row in res["rows"]:
+        (d,) = row["differences"]
+        assert (d["sr"], d["sr_interval"], d["sr_t_interval"]) == (0.0, [0.0, 0.0], [0.0, 0.0]), row["label"]
+        assert (d["pl"], d["pl_interval"]) == (0.0, [0.0, 0.0]), row["label"]
+
+
+def test_unpaired_seeds_are_refused_with_one_line(runs):
+    res = votabench(
+        "compare", "--group", f"A={runs['rnd0']},{runs['rnd1']},{runs['rnd2']}",
+        "--group", f"B={runs['expert']},{runs['expert-again']}", check=False,
+    )  # fmt: skip
+    assert res.returncode == 2 and "seeds are paired across groups" in res.stderr, res.stderr
+    assert "(A: 3, B: 2)" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def load_ids(run):
+    from votabench.runs.rundir import read_episodes
+
+    return [r.episode_id for r in read_episodes(run)[0]]
+
+
+def sr_of(run):
+    from votabench.runs.rundir import read_episodes
+
+    return {r.episode_id: float(r.success) for r in read_episodes(run)[0]}
+
+
+def test_one_run_per_group_is_the_paired_bootstrap_over_episodes():
     rng = np.random.default_rng(1)
     a, b = rng_pair(rng, 60, 0.1)
-    boot = cmp.bootstrap_means([a[None, :], b[None, :]], 3000, np.random.default_rng(9))
+    boot = cmp.bootstrap_means([a, b], 3000, np.random.default_rng(9))
     assert cmp.percentile_interval(boot[:, 1] - boot[:, 0]) == cmp.paired_bootstrap_interval(
         a, b, 3000, seed=9
     )
-    # more seeds with seed-level noise widen the interval of a group's mean
-    seeds = np.stack([np.roll(b, k) * (k % 2) for k in range(4)])
-    wide = cmp.bootstrap_means([seeds], 3000, np.random.default_rng(9))[:, 0]
-    narrow = cmp.bootstrap_means([seeds.mean(axis=0, keepdims=True)], 3000, np.random.default_rng(9))[:, 0]
-    assert np.ptp(cmp.percentile_interval(wide)) > np.ptp(cmp.percentile_interval(narrow))
 
 
 def test_mcnemar_exact_and_wilson_match_known_values():

@@ -22,8 +22,9 @@ def compare_cmd(
         list[str] | None,
         typer.Option(
             "--group",
-            help="NAME=DIR,DIR,...: several seeds of one method, compared as one (repeatable). "
-            "Groups come after the positional runs.",
+            help="NAME=DIR,DIR,...: several seeds of one method, compared as one (repeatable): trials "
+            "resampled, seeds paired across groups (by layout seed, else by order) and a t-interval over "
+            "seeds. Groups come after the positional runs.",
         ),
     ] = None,
     resamples: Annotated[int, typer.Option(min=1, help="Bootstrap resamples.")] = 10_000,
@@ -44,7 +45,8 @@ def compare_cmd(
     ] = None,
 ) -> None:
     """Compare runs on the episodes they share: SR and PL of each, the paired difference to the first run
-    with a seeded bootstrap 95% interval, and McNemar's exact test for SR (docs/metrics.md)."""
+    with a seeded bootstrap 95% interval, and McNemar's exact test for SR; groups of seeds with the
+    trial-clustered, seed-paired bootstrap and a t-interval over seeds (docs/metrics.md)."""
     from votabench.scoring import compare as cmp
 
     groups = [

@@ -3,16 +3,18 @@
 Every run directory holds every episode, so two runs on the same episodes can be compared *paired*:
 each episode is its own control. ``votabench compare`` (docs/metrics.md, "Comparing runs") uses:
 
-* **the paired bootstrap** for the difference of SR or PL: resample the shared episodes with
-  replacement (the same episodes for every run), recompute each run's mean, take the difference; the
-  95% interval is the 2.5 and 97.5 percentiles of 10,000 such differences (seeded: same inputs, same
-  interval). A difference that is the same on every episode (two identical runs) gives a zero-width
-  interval: no resample can change it;
-* **the hierarchical bootstrap** for several seeds of one method (``--group``): each resample draws the
-  episodes (shared by all groups, so the comparison stays paired on episodes), then, per group, the seeds
-  with replacement; a group's value is the mean over its drawn seeds of their means over the drawn
-  episodes. The interval covers both sources of noise, the seed and the episode sample. With one seed
-  per group it is exactly the paired bootstrap;
+* **the paired bootstrap** for the difference of SR or PL between single runs: resample the shared
+  episodes with replacement (the same episodes for every run), recompute each run's mean, take the
+  difference; the 95% interval is the 2.5 and 97.5 percentiles of 10,000 such differences (seeded: same
+  inputs, same interval). A difference that is the same on every episode (two identical runs) gives a
+  zero-width interval: no resample can change it;
+* **the trial-clustered, seed-paired bootstrap** for several seeds of one method (``--group``,
+  :func:`clustered_paired_interval`): the episodes of one trial (``<trial>#k``: one scene and goal, other
+  wordings) succeed or fail together, so a resample draws *trials* with replacement (within each split)
+  and takes all their episodes; seed s of A is compared with seed s of B on the drawn episodes, and the
+  statistic is the mean over seeds of those differences. Seeds are held, not resampled (three seeds
+  have only ten distinct resamples): their spread is reported beside it as a **Student-t interval** of
+  the per-seed differences (df = seeds - 1), from :func:`t_quantile` (the math module, no scipy);
 * **McNemar's exact test** for SR between two single runs: under "no difference", each episode that one
   run solves and the other does not (a discordant pair) is equally likely to go either way, so the
   smaller count is binomial(discordant, 1/2); the two-sided p is twice its tail, at most 1. It needs only
@@ -154,27 +156,18 @@ def percentile_interval(samples: np.ndarray, level: float = LEVEL) -> tuple[floa
 def bootstrap_means(groups: Sequence[np.ndarray], resamples: int, rng: np.random.Generator) -> np.ndarray:
     """Resampled means of each group, shape ``(resamples, len(groups))``.
 
-    Each group is an array ``(seeds, episodes)`` over the same episodes (same columns in every group).
-    Per resample: one draw of the episodes with replacement, shared by all groups (paired), then per group
-    with more than one seed a draw of its seeds; the value is the mean over drawn seeds and episodes.
+    Each group is a 1-D array of one run's values over the same episodes (same positions in every
+    group). Per resample: one draw of the episodes with replacement, shared by all groups (paired).
     """
     import numpy as np
 
-    n_e = groups[0].shape[1]
+    n_e = len(groups[0])
     out = np.empty((resamples, len(groups)))
     for start in range(0, resamples, _CHUNK):
         c = min(_CHUNK, resamples - start)
         idx_e = rng.integers(0, n_e, size=(c, n_e))
         for g, y in enumerate(groups):
-            n_s = y.shape[0]
-            if n_s == 1:
-                out[start : start + c, g] = y[0][idx_e].mean(axis=1)
-                continue
-            idx_s = rng.integers(0, n_s, size=(c, n_s))
-            weights = np.zeros((c, n_s))
-            np.add.at(weights, (np.arange(c)[:, None], idx_s), 1.0)
-            col_means = weights @ y / n_s  # per resample: each episode's mean over the drawn seeds
-            out[start : start + c, g] = np.take_along_axis(col_means, idx_e, axis=1).mean(axis=1)
+            out[start : start + c, g] = y[idx_e].mean(axis=1)
     return out
 
 
@@ -184,11 +177,187 @@ def paired_bootstrap_interval(
     """The paired bootstrap interval of ``mean(b) - mean(a)`` (in the data's units) over paired values."""
     import numpy as np
 
-    ya, yb = np.asarray(a, dtype=float)[None, :], np.asarray(b, dtype=float)[None, :]
-    if ya.shape != yb.shape or ya.shape[1] == 0:
+    ya, yb = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if ya.shape != yb.shape or ya.ndim != 1 or len(ya) == 0:
         raise ValueError("a and b must be non-empty and of the same length")
     means = bootstrap_means([ya, yb], resamples, np.random.default_rng(seed))
     return percentile_interval(means[:, 1] - means[:, 0], level)
+
+
+# ------------------------------------------------------------------- seeds: t and the clustered bootstrap
+def _t_within(t: float, df: int) -> float:
+    """P(|T| <= t) for Student's t with an integer ``df``: the finite sums of Abramowitz & Stegun
+    26.7.3 (odd df) and 26.7.4 (even df) in theta = atan(t / sqrt(df))."""
+    theta = math.atan(t / math.sqrt(df))
+    c2 = math.cos(theta) ** 2
+    term = total = 1.0
+    if df % 2 == 0:  # sin(theta) * (1 + 1/2 cos^2 + 1·3/(2·4) cos^4 + ... up to cos^(df-2))
+        for k in range(1, df // 2):
+            term *= c2 * (2 * k - 1) / (2 * k)
+            total += term
+        return math.sin(theta) * total
+    if df == 1:
+        return 2 * theta / math.pi
+    for k in range(1, (df - 1) // 2):  # 1 + 2/3 cos^2 + 2·4/(3·5) cos^4 + ... up to cos^(df-3)
+        term *= c2 * (2 * k) / (2 * k + 1)
+        total += term
+    return 2 / math.pi * (theta + math.sin(theta) * math.cos(theta) * total)
+
+
+def t_quantile(df: int, level: float = LEVEL) -> float:
+    """The two-sided Student-t critical value: ``t`` with ``P(|T| <= t) = level`` at ``df`` degrees of
+    freedom (4.3027 for df 2 at 95%), by bisection on the exact distribution function."""
+    if df < 1 or not 0 < level < 1:
+        raise ValueError(f"t_quantile needs df >= 1 and 0 < level < 1 (got df {df}, level {level})")
+    lo, hi = 0.0, 1.0
+    while _t_within(hi, df) < level:
+        lo, hi = hi, 2 * hi
+    for _ in range(200):
+        mid = (lo + hi) / 2
+        if mid in (lo, hi):  # the float grid is exhausted
+            break
+        lo, hi = (mid, hi) if _t_within(mid, df) < level else (lo, mid)
+    return (lo + hi) / 2
+
+
+def t_interval(values: Sequence[float], level: float = LEVEL) -> tuple[float, float] | None:
+    """The Student-t interval of the mean of ``values`` (one per seed): mean ± t(n - 1) · sd / sqrt(n),
+    sd with ddof 1; None for fewer than two values."""
+    n = len(values)
+    if n < 2:
+        return None
+    mean = math.fsum(values) / n
+    sd = math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (n - 1))
+    half = t_quantile(n - 1, level) * sd / math.sqrt(n)
+    return mean - half, mean + half
+
+
+def trial_of(episode_id: str) -> str:
+    """The trial an episode belongs to: its id up to ``#`` (ids are ``<trial_id>#<repeat_idx>``; all
+    annotations of one trial share the scene and the goal). An id without ``#`` is its own trial."""
+    return episode_id.partition("#")[0]
+
+
+def clustered_means(
+    values: np.ndarray,
+    episode_ids: Sequence[str],
+    resamples: int,
+    rng: np.random.Generator,
+    splits: Mapping[str, str] | None = None,
+) -> np.ndarray:
+    """Resampled means of per-episode ``values`` (1-D, aligned with ``episode_ids``), shape
+    ``(resamples,)``: per resample, within each split (``splits``: episode id -> split; one split when
+    None) as many trials as it has, drawn with replacement, each bringing all its episodes; the value is
+    the mean over the drawn episodes (trials of several sizes: their episodes weigh alike)."""
+    import numpy as np
+
+    where: dict[tuple[str, str], int] = {}  # (split, trial) -> its index
+    for e in episode_ids:
+        where.setdefault(((splits or {}).get(e, ""), trial_of(e)), len(where))
+    trial = np.array([where[((splits or {}).get(e, ""), trial_of(e))] for e in episode_ids])
+    sums = np.bincount(trial, weights=np.asarray(values, dtype=float), minlength=len(where))
+    sizes = np.bincount(trial, minlength=len(where)).astype(float)
+    strata: dict[str, list[int]] = {}
+    for (split, _), t in where.items():
+        strata.setdefault(split, []).append(t)
+    members = [np.array(ts) for ts in strata.values()]
+    out = np.empty(resamples)
+    for start in range(0, resamples, _CHUNK):
+        c = min(_CHUNK, resamples - start)
+        num, den = np.zeros(c), np.zeros(c)
+        for ts in members:
+            drawn = ts[rng.integers(0, len(ts), size=(c, len(ts)))]
+            num += sums[drawn].sum(axis=1)
+            den += sizes[drawn].sum(axis=1)
+        out[start : start + c] = num / den
+    return out
+
+
+def _seed_paired(
+    values: Mapping[int, np.ndarray],
+    episode_ids: Sequence[str],
+    resamples: int,
+    rng: np.random.Generator,
+    level: float,
+    splits: Mapping[str, str] | None,
+) -> dict[str, Any]:
+    """The statistic over seeds of per-seed, per-episode ``values`` (fractions): point value, per-seed
+    values, the trial-clustered interval (seeds held) and the t-interval over seeds, all ×100."""
+    import numpy as np
+
+    per_seed = {s: 100 * float(v.mean()) for s, v in values.items()}
+    by_episode = np.mean(np.stack(list(values.values())), axis=0)  # the same draw for every seed: paired
+    boot = 100 * clustered_means(by_episode, episode_ids, resamples, rng, splits)
+    lo, hi = percentile_interval(boot, level)
+    t = t_interval(list(per_seed.values()), level)
+    n_trials = len({((splits or {}).get(e, ""), trial_of(e)) for e in episode_ids})
+    return {
+        "diff": math.fsum(per_seed.values()) / len(per_seed),
+        "lo": lo,
+        "hi": hi,
+        "per_seed": per_seed,
+        "t_lo": None if t is None else t[0],
+        "t_hi": None if t is None else t[1],
+        "n_trials": n_trials,
+        "n_episodes": len(episode_ids),
+    }
+
+
+def clustered_paired_interval(
+    a: Mapping[int, Mapping[str, float]],
+    b: Mapping[int, Mapping[str, float]],
+    *,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+    level: float = LEVEL,
+    splits: Mapping[str, str] | None = None,
+) -> dict[str, Any]:
+    """The difference A − B in percentage points, its trial-clustered, seed-paired bootstrap interval and
+    the Student-t interval of its per-seed values.
+
+    ``a`` and ``b`` map a seed to ``episode id -> score`` (0/1 for SR, PL in [0, 1]); both need the same
+    seeds and every seed the same episodes. The statistic is the mean over seeds of (mean of A's seed s
+    − mean of B's seed s) over the episodes; a resample draws trials (:func:`trial_of`) with replacement
+    within each split (``splits``: episode id -> split, for a union of splits; one split when None),
+    each with all its episodes, and recomputes it with seeds held paired. Returns ``{"diff", "lo",
+    "hi", "per_seed": {seed: diff}, "t_lo", "t_hi" (None with one seed), "n_trials", "n_episodes"}``.
+    """
+    import numpy as np
+
+    if resamples < 1:
+        raise CompareError("resamples must be at least 1")
+    if set(a) != set(b):
+        only = sorted(set(a) ^ set(b))
+        raise CompareError(
+            f"seeds are paired, but seed(s) {only} are in only one of the two "
+            f"(A: {sorted(a)}, B: {sorted(b)})"
+        )
+    if not a:
+        raise CompareError("no seeds to compare")
+    seeds = sorted(a)
+    ids = sorted(a[seeds[0]])
+    if not ids:
+        raise CompareError(f"seed {seeds[0]} of A scores no episode")
+    for name, side in (("A", a), ("B", b)):
+        for s in seeds:
+            if set(side[s]) != set(ids):
+                n_diff = len(set(side[s]) ^ set(ids))
+                raise CompareError(
+                    f"seed {s} of {name} differs from seed {seeds[0]} of A in {n_diff} episode(s); "
+                    "every seed of both must score the same episodes"
+                )
+    try:
+        diffs = {
+            s: np.array([a[s][e] for e in ids], float) - np.array([b[s][e] for e in ids], float)
+            for s in seeds
+        }
+    except (TypeError, ValueError):
+        diffs = {}
+    if not diffs or not all(np.isfinite(d).all() for d in diffs.values()):
+        raise CompareError("scores must be finite numbers (leave out the episodes without a PL)")
+    if splits is not None and (missing := [e for e in ids if e not in splits]):
+        raise CompareError(f"splits names no split for {len(missing)} episode(s), e.g. {missing[0]!r}")
+    return _seed_paired(diffs, ids, resamples, np.random.default_rng(seed), level, splits)
 
 
 # ------------------------------------------------------------------------------------------ loading
@@ -269,46 +438,140 @@ def check_comparable(groups: Sequence[Group], force: bool = False) -> list[str]:
 
 # --------------------------------------------------------------------------------------- comparison
 def _row_rng(seed: int, label: str) -> np.random.Generator:
-    # One stream per row, keyed by its label: a row's interval does not depend on the other rows.
+    # One stream per row (and, with seeds, per cell), keyed by its label: an interval does not depend on
+    # the other rows or groups.
     import numpy as np
 
     return np.random.default_rng([seed, zlib.crc32(label.encode())])
 
 
+def pair_seeds(groups: Sequence[Group]) -> tuple[str, list[list[int]]]:
+    """How the runs of several groups are paired as seeds, and per group its run indices in paired order.
+
+    By layout seed (``seed`` of the manifest) where every group's runs have distinct layout seeds and
+    the groups the same set (seed s of A with seed s of B); else by order (the k-th run of each group
+    with the k-th), which needs groups of the same size. Anything else is refused."""
+    seed_lists = [[m.seed for m in g.manifests] for g in groups]
+    distinct = all(len(set(s)) == len(s) for s in seed_lists)
+    if distinct and len({tuple(sorted(s)) for s in seed_lists}) == 1:
+        keys = sorted(seed_lists[0])
+        return "layout seed", [[s.index(k) for k in keys] for s in seed_lists]
+    sizes = {g.name: len(g.dirs) for g in groups}
+    if len(set(sizes.values())) > 1:
+        raise CompareError(
+            "seeds are paired across groups (by layout seed, else the k-th run of each with the k-th), "
+            "but the groups have different numbers of runs ("
+            + ", ".join(f"{k}: {v}" for k, v in sizes.items())
+            + "); give every group the same seeds"
+        )
+    return "order", [list(range(len(g.dirs))) for g in groups]
+
+
 def _stats(
     ys: list[np.ndarray], resamples: int, rng: np.random.Generator, level: float
 ) -> tuple[list[dict[str, Any]], np.ndarray | None]:
-    """Per group: mean, std over seeds, per-seed values, interval; and the resampled means."""
-    if ys[0].shape[1] == 0:
+    """Single runs: per run its mean and paired-bootstrap interval; and the resampled means."""
+    if len(ys[0]) == 0:
         return [{"mean": None, "std": None, "per_seed": [], "interval": None} for _ in ys], None
     boot = bootstrap_means(ys, resamples, rng)
     out = []
     for g, y in enumerate(ys):
-        per_seed = (100 * y.mean(axis=1)).tolist()
         lo, hi = percentile_interval(100 * boot[:, g], level)
-        out.append(
-            {
-                "mean": float(100 * y.mean()),
-                "std": float(100 * y.mean(axis=1).std(ddof=1)) if y.shape[0] > 1 else None,
-                "per_seed": per_seed,
-                "interval": [lo, hi],
-            }
-        )
+        mean = float(100 * y.mean())
+        out.append({"mean": mean, "std": None, "per_seed": [mean], "interval": [lo, hi]})
     return out, boot
+
+
+def _single_row(
+    groups: Sequence[Group], ids: list[str], pl_ids: list[str], rng: np.random.Generator, resamples: int,
+    level: float,
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
+    """One row between single runs: the paired bootstrap over episodes and McNemar's test."""
+    import numpy as np
+
+    sr = [np.array([float(g.records[0][e].success) for e in ids]) for g in groups]
+    pl = [np.array([metrics.episode_pl(g.records[0][e]) for e in pl_ids], dtype=float) for g in groups]
+    sr_stats, sr_boot = _stats(sr, resamples, rng, level)
+    pl_stats, pl_boot = _stats(pl, resamples, rng, level)
+    cells = {g.name: {"sr": s, "pl": p} for g, s, p in zip(groups, sr_stats, pl_stats, strict=True)}
+    differences = []
+    for gi in range(1, len(groups)):
+        d: dict[str, Any] = {"a": groups[0].name, "b": groups[gi].name}
+        for key, stats, boot in (("sr", sr_stats, sr_boot), ("pl", pl_stats, pl_boot)):
+            if boot is None:
+                d[key], d[f"{key}_interval"] = None, None
+                continue
+            d[key] = stats[gi]["mean"] - stats[0]["mean"]
+            d[f"{key}_interval"] = list(percentile_interval(100 * (boot[:, gi] - boot[:, 0]), level))
+        a, b = sr[0], sr[gi]
+        only_a, only_b = int(((a == 1) & (b == 0)).sum()), int(((a == 0) & (b == 1)).sum())
+        d["discordant"] = [only_a, only_b]
+        d["mcnemar_p"] = mcnemar_exact(only_a, only_b)
+        differences.append(d)
+    return cells, differences
+
+
+def _seeds_row(
+    groups: Sequence[Group], orders: list[list[int]], ids: list[str], pl_ids: list[str], label: str,
+    seed: int, resamples: int, level: float,
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
+    """One row between groups of paired seeds: each group's mean over seeds with its trial-clustered
+    interval (seeds held) and t-interval; each difference to the first group the same way."""
+    import numpy as np
+
+    def scores(g: int, key: str, eids: list[str]) -> dict[int, np.ndarray]:
+        runs = [groups[g].records[i] for i in orders[g]]
+        if key == "sr":
+            return {k: np.array([float(r[e].success) for e in eids]) for k, r in enumerate(runs)}
+        return {
+            k: np.array([metrics.episode_pl(r[e]) for e in eids], dtype=float) for k, r in enumerate(runs)
+        }
+
+    def summary(values: dict[int, np.ndarray], eids: list[str], stream: str) -> dict[str, Any] | None:
+        if not eids:
+            return None
+        return _seed_paired(values, eids, resamples, _row_rng(seed, f"{label}|{stream}"), level, None)
+
+    cells: dict[str, Any] = {g.name: {} for g in groups}
+    differences: list[dict[str, Any]] = [{"a": groups[0].name, "b": g.name} for g in groups[1:]]
+    for key, eids in (("sr", ids), ("pl", pl_ids)):
+        values = [scores(g, key, eids) for g in range(len(groups))]
+        for g, group in enumerate(groups):
+            r = summary(values[g], eids, f"{key}|{group.name}")
+            per_seed = [] if r is None else list(r["per_seed"].values())
+            cells[group.name][key] = {
+                "mean": None if r is None else r["diff"],
+                "std": float(np.std(per_seed, ddof=1)) if len(per_seed) > 1 else None,
+                "per_seed": per_seed,
+                "interval": None if r is None else [r["lo"], r["hi"]],
+                "t_interval": None if r is None or r["t_lo"] is None else [r["t_lo"], r["t_hi"]],
+            }
+        for gi, d in enumerate(differences, start=1):
+            diff = {k: values[gi][k] - values[0][k] for k in values[0]}
+            r = summary(diff, eids, f"{key}|{d['b']}-{d['a']}")
+            d[key] = None if r is None else r["diff"]
+            d[f"{key}_interval"] = None if r is None else [r["lo"], r["hi"]]
+            d[f"{key}_t_interval"] = None if r is None or r["t_lo"] is None else [r["t_lo"], r["t_hi"]]
+            d[f"{key}_per_seed"] = [] if r is None else list(r["per_seed"].values())
+    for d in differences:
+        d["discordant"], d["mcnemar_p"] = None, None
+    return cells, differences
 
 
 def compare(
     groups: Sequence[Group], *, resamples: int = RESAMPLES, seed: int = 0, level: float = LEVEL
 ) -> dict[str, Any]:
     """Per type and overall, each group's SR and PL and each group's difference to the first, with
-    bootstrap intervals (and McNemar's p between single runs), on the episodes all runs share.
-    Returns a JSON-able dict (``votabench compare --json`` prints it)."""
-    import numpy as np
-
+    bootstrap intervals, on the episodes all runs share: between single runs the paired bootstrap over
+    episodes and McNemar's p; between groups of seeds the trial-clustered, seed-paired bootstrap and the
+    t-interval over seeds (seeds paired by :func:`pair_seeds`). Returns a JSON-able dict (``votabench
+    compare --json`` prints it)."""
     if len(groups) < 2:
         raise CompareError("compare needs at least two runs (or two --group)")
     if resamples < 1:
         raise CompareError("--resamples must be at least 1")
+    several = any(len(g.dirs) > 1 for g in groups)
+    paired_by, orders = pair_seeds(groups) if several else (None, [[0] for _ in groups])
     all_runs = [recs for g in groups for recs in g.records]
     shared = [eid for eid in all_runs[0] if all(eid in r for r in all_runs[1:])]
     if not shared:
@@ -326,57 +589,33 @@ def compare(
         ids = shared if label == metrics.OVERALL else [e for e in shared if label_of[e] == label]
         if not ids:
             continue
-        rng = _row_rng(seed, label)
-        sr = [np.array([[float(r[e].success) for e in ids] for r in g.records]) for g in groups]
         pl_ids = [e for e in ids if metrics.episode_pl(ref[e]) is not None]
-        pl = [np.array([[metrics.episode_pl(r[e]) for e in pl_ids] for r in g.records]) for g in groups]
-        pl = [y.reshape(len(g.records), len(pl_ids)) for y, g in zip(pl, groups, strict=True)]
-        sr_stats, sr_boot = _stats(sr, resamples, rng, level)
-        pl_stats, pl_boot = _stats(pl, resamples, rng, level)
-        row: dict[str, Any] = {
-            "label": label,
-            "n": len(ids),
-            "n_pl": len(pl_ids),
-            "groups": {
-                g.name: {"sr": s, "pl": p} for g, s, p in zip(groups, sr_stats, pl_stats, strict=True)
-            },
-            "differences": [],
-        }
-        for gi in range(1, len(groups)):
-            d: dict[str, Any] = {"a": groups[0].name, "b": groups[gi].name}
-            for key, stats, boot in (("sr", sr_stats, sr_boot), ("pl", pl_stats, pl_boot)):
-                if boot is None:
-                    d[key], d[f"{key}_interval"] = None, None
-                    continue
-                d[key] = stats[gi]["mean"] - stats[0]["mean"]
-                d[f"{key}_interval"] = list(percentile_interval(100 * (boot[:, gi] - boot[:, 0]), level))
-            if len(groups[0].records) == 1 and len(groups[gi].records) == 1:
-                a, b = sr[0][0], sr[gi][0]
-                only_a, only_b = int(((a == 1) & (b == 0)).sum()), int(((a == 0) & (b == 1)).sum())
-                d["discordant"] = [only_a, only_b]
-                d["mcnemar_p"] = mcnemar_exact(only_a, only_b)
-            else:
-                d["discordant"], d["mcnemar_p"] = None, None
-            row["differences"].append(d)
-        rows.append(row)
-    several = any(len(g.dirs) > 1 for g in groups)
+        if several:
+            cells, differences = _seeds_row(groups, orders, ids, pl_ids, label, seed, resamples, level)
+        else:
+            cells, differences = _single_row(groups, ids, pl_ids, _row_rng(seed, label), resamples, level)
+        row: dict[str, Any] = {"label": label, "n": len(ids), "n_pl": len(pl_ids)}
+        if several:
+            row["n_trials"] = len({trial_of(e) for e in ids})
+        rows.append({**row, "groups": cells, "differences": differences})
     m0 = groups[0].manifests[0]
     return {
         "groups": [
             {
                 "name": g.name,
-                "runs": [str(d) for d in g.dirs],
-                "policies": [m.policy for m in g.manifests],
-                "seeds": [m.seed for m in g.manifests],
-                "n_episodes": [len(r) for r in g.records],
+                "runs": [str(g.dirs[i]) for i in order],
+                "policies": [g.manifests[i].policy for i in order],
+                "seeds": [g.manifests[i].seed for i in order],
+                "n_episodes": [len(g.records[i]) for i in order],
             }
-            for g in groups
+            for g, order in zip(groups, orders, strict=True)
         ],
         "settings": {f: getattr(m0, f) for f in CHECKED_FIELDS},
         "n_shared": len(shared),
-        "method": "hierarchical bootstrap (seeds, then episodes)"
+        "method": f"trial-clustered bootstrap, seeds paired by {paired_by}"
         if several
         else "paired bootstrap over episodes",
+        "paired_by": paired_by,
         "resamples": resamples,
         "seed": seed,
         "level": level,
@@ -403,10 +642,14 @@ def _cell(stats: Mapping[str, Any], several: bool) -> str:
     return f"{stats['mean']:.2f}{std} {_fmt_interval(tuple(stats['interval']))}"
 
 
+def _interval_cell(ci: Sequence[float] | None) -> str:
+    return _fmt_interval(None if ci is None else (ci[0], ci[1]), True)
+
+
 def markdown(result: Mapping[str, Any]) -> str:
     """The comparison as markdown: SR and PL of each run, then one table per difference to the first."""
     groups = [g["name"] for g in result["groups"]]
-    several = result["method"].startswith("hierarchical")
+    several = result.get("paired_by") is not None
     s = result["settings"]
     pct = f"{100 * result['level']:g}%"
     lines = [
@@ -417,28 +660,46 @@ def markdown(result: Mapping[str, Any]) -> str:
         "",
     ]
     if several:
-        lines += [f"Each cell: mean ± std over seeds [{pct} interval over seeds and episodes].", ""]
-    head = ["type", "n", *[f"{g} {m}" for g in groups for m in ("SR", "PL")]]
+        lines += [
+            f"Each cell: mean ± std over seeds [{pct} interval, trials resampled, seeds held]. The seeds "
+            f"are paired by {result['paired_by']}: "
+            + "; ".join(f"{g['name']} {g['seeds']}" for g in result["groups"])
+            + " (layout seeds, in paired order).",
+            "",
+        ]
+    trials = ["trials"] if several else []
+    head = ["type", "n", *trials, *[f"{g} {m}" for g in groups for m in ("SR", "PL")]]
     lines += ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (len(head) - 1)]
     for row in result["rows"]:
         cells = [metrics.paper_label(row["label"]), str(row["n"])]
+        cells += [str(row["n_trials"])] if several else []
         for g in groups:
             cells += [_cell(row["groups"][g]["sr"], several), _cell(row["groups"][g]["pl"], several)]
         lines.append("| " + " | ".join(cells) + " |")
     for k in range(1, len(groups)):
         a, b = groups[0], groups[k]
         lines += ["", f"**{b} − {a}** (percentage points; positive: {b} is higher)", ""]
-        head = ["type", "n", "ΔSR", f"{pct} interval"]
-        head += [] if several else ["McNemar p", f"only {a} / only {b}"]
-        head += ["ΔPL", f"{pct} interval"]
+        if several:
+            head = ["type", "n", "trials"]
+            for m in ("SR", "PL"):
+                head += [f"Δ{m}", f"{pct} interval (trials)", f"{pct} t-interval (seeds)", "per seed"]
+        else:
+            head = ["type", "n", "ΔSR", f"{pct} interval", "McNemar p", f"only {a} / only {b}", "ΔPL"]
+            head.append(f"{pct} interval")
         lines += ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (len(head) - 1)]
         for row in result["rows"]:
             d = row["differences"][k - 1]
-            cells = [metrics.paper_label(row["label"]), str(row["n"]), _num(d["sr"], True)]
-            cells.append(_fmt_interval(d["sr_interval"] and tuple(d["sr_interval"]), True))
-            if not several:
+            cells = [metrics.paper_label(row["label"]), str(row["n"])]
+            if several:
+                cells.append(str(row["n_trials"]))
+                for m in ("sr", "pl"):
+                    per_seed = ", ".join(_num(v, True) for v in d[f"{m}_per_seed"]) or "–"
+                    cells += [_num(d[m], True), _interval_cell(d[f"{m}_interval"])]
+                    cells += [_interval_cell(d[f"{m}_t_interval"]), per_seed]
+            else:
+                cells += [_num(d["sr"], True), _interval_cell(d["sr_interval"])]
                 cells += [format_p(d["mcnemar_p"]), "{} / {}".format(*d["discordant"])]
-            cells += [_num(d["pl"], True), _fmt_interval(d["pl_interval"] and tuple(d["pl_interval"]), True)]
+                cells += [_num(d["pl"], True), _interval_cell(d["pl_interval"])]
             lines.append("| " + " | ".join(cells) + " |")
     if result["warnings"]:
         lines += ["", *[f"warning: {w}" for w in result["warnings"]]]
