@@ -190,7 +190,7 @@ def test_groups_of_seeds_are_paired_and_trial_clustered(runs):
     md = votabench("compare", "--group", f"A={runs['rnd0']},{runs['rnd1']}", "--group",
                    f"B={runs['expert']},{runs['expert-again']}").stdout  # fmt: skip
     assert "mean ± std over seeds [95% interval, trials resampled, seeds held]" in md
-    assert "95% t-interval (seeds)" in md and "paired by order" in md
+    assert "95% t-interval (seeds)" in md and "paired by order: the k-th run of each group" in md
 
 
 def test_groups_are_paired_by_layout_seed_where_their_runs_have_distinct_ones(runs):

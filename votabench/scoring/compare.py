@@ -660,11 +660,14 @@ def markdown(result: Mapping[str, Any]) -> str:
         "",
     ]
     if several:
+        pairs = (
+            "the k-th run of each group with the k-th"
+            if result["paired_by"] == "order"
+            else "layout seeds " + ", ".join(str(v) for v in result["groups"][0]["seeds"])
+        )
         lines += [
-            f"Each cell: mean ± std over seeds [{pct} interval, trials resampled, seeds held]. The seeds "
-            f"are paired by {result['paired_by']}: "
-            + "; ".join(f"{g['name']} {g['seeds']}" for g in result["groups"])
-            + " (layout seeds, in paired order).",
+            f"Each cell: mean ± std over seeds [{pct} interval, trials resampled, seeds held]. "
+            f"Seeds paired by {result['paired_by']}: {pairs}.",
             "",
         ]
     trials = ["trials"] if several else []
