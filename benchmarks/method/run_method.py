@@ -39,13 +39,14 @@ copied into ``results.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
 import shutil
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -108,8 +109,10 @@ class Pipeline:
             self.stages = {**(_read_json(self.stages_path) or {}), key: rec}
             _write_json(self.stages_path, self.stages)
 
-    def stage(self, key: str, done: bool, work: Any, cli: Sequence[Sequence[Any]] = ()) -> None:
-        """Run ``work()`` unless ``done``; record status, seconds and the equivalent command lines."""
+    def stage(self, key: str, done: bool, work: Any, cli: Sequence[Sequence[Any]] = (),
+              info: dict[str, Any] | None = None) -> None:  # fmt: skip
+        """Run ``work()`` unless ``done``; record status, seconds, the equivalent command lines and ``info``
+        (what the stage was sized from, e.g. the rows an epoch covers)."""
         if done:
             rec = self.stages.get(key) or {}
             if rec.get("status") != "done":
@@ -126,13 +129,23 @@ class Pipeline:
                               "error": f"{type(e).__name__}: {e}", "commands": cmds})  # fmt: skip
             raise
         seconds = time.perf_counter() - t0
-        self.record(key, {"status": "done", "seconds": round(seconds, 1), "commands": cmds})
+        self.record(key, {"status": "done", "seconds": round(seconds, 1), "commands": cmds, **(info or {})})
         print(f"[done] {key} in {seconds:.1f} s", flush=True)
 
     def vb(self, *args: Any) -> list[str]:
         return ["votabench", *map(str, args)]
 
     # -------------------------------------------------------------------------------- stage 1
+    @contextlib.contextmanager
+    def shared_lock(self) -> Iterator[None]:
+        """Held around the stages every seed shares (splits, the SFT collection): a second invocation on
+        the same ``--out`` waits for the first to finish them, then finds them done."""
+        import fcntl
+
+        with open(self.out / ".shared.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            yield
+
     def splits(self) -> dict[str, list[str]]:
         path = self.out / "splits.json"
         data = _read_json(path)
@@ -173,7 +186,13 @@ class Pipeline:
 
     @staticmethod
     def train_done(out: Path) -> bool:
-        return (out / "votabench_train.json").is_file()
+        # The run file is written when training starts ("running") and again when it stops: only a
+        # finished run counts (runs of before the status field have their final votabench.json).
+        run = _read_json(out / "votabench_train.json")
+        if not isinstance(run, dict):
+            return False
+        status = run.get("status")
+        return status == "finished" or (status is None and (out / "votabench.json").is_file())
 
     @staticmethod
     def eval_done(out: Path) -> bool:
@@ -222,7 +241,12 @@ class Pipeline:
         return args
 
     def train(self, key: str, method: str, model: Path, data: Path, out: Path, t: dict[str, Any], seed: int,
-              lam: float | None = None, state_per_batch: int | None = None) -> None:  # fmt: skip
+              lam: float | None = None, state_per_batch: int | None = None,
+              extra: dict[str, Any] | None = None, info: dict[str, Any] | None = None) -> None:  # fmt: skip
+        """One ``votabench train`` stage; ``extra``: more trainer options by name (``--name-with-dashes``).
+
+        An interrupted stage continues from its newest complete checkpoint (``save_steps`` in the preset)
+        when its options are the recorded ones, else starts again."""
         cli = self.vb("train", method, "--model", model, "--data", data, "--out", out,
                       "--max-steps", t["max_steps"], "--lr", t["lr"], "--batch-size", t["batch_size"],
                       "--micro-batch-size", t["micro_batch_size"], "--max-length", t["max_length"],
@@ -243,19 +267,36 @@ class Pipeline:
         if state_per_batch is not None:
             cli += ["--state-per-batch", str(state_per_batch)]
             opts["state_per_batch"] = state_per_batch
+        for name, value in (extra or {}).items():
+            flag = "--" + name.replace("_", "-")
+            cli += [flag] if value is True else [] if value is False else [flag, str(value)]
+            opts[name] = value
 
         def work() -> None:
             from votabench_d2po.api import train
-            from votabench_d2po.config import preset
+            from votabench_d2po.config import ConfigError, preset
+            from votabench_d2po.rundir import last_complete
 
-            if out.exists():  # an interrupted run without its final files: start that stage again
-                shutil.rmtree(out)
-            res = train(method, model, data, out, preset(method).replace(**opts))
+            cfg = preset(method).replace(**opts)
+            res = None
+            if out.exists() and last_complete(out) is not None:
+                try:
+                    res = train(method, model, data, out, cfg, resume=True)
+                except ConfigError as e:  # the preset changed since: that stage starts again
+                    print(f"  not resumed ({e}); starting again", flush=True)
+            if res is None:
+                if out.exists():  # an interrupted run with nothing to resume from
+                    shutil.rmtree(out)
+                res = train(method, model, data, out, cfg)
+            if res.interrupted:
+                raise KeyboardInterrupt(f"training stopped at step {res.global_step}; rerun to resume")
+            for ckpt in out.glob("checkpoint-*"):  # kept for resuming only; the final model is in out
+                shutil.rmtree(ckpt)
             last = {k: round(v, 4) for k, v in res.metrics.items()}
             print(f"  data: {res.report.summary()}; last: {last}",
                   flush=True)  # fmt: skip
 
-        self.stage(key, self.train_done(out), work, [cli])
+        self.stage(key, self.train_done(out), work, [cli], info)
 
     # -------------------------------------------------------------------------------- methods
     def d2po_variants(self) -> list[tuple[str, float, int | None]]:
@@ -280,13 +321,17 @@ class Pipeline:
     def ckpt(self, seed: int, key: str) -> Path:
         return self.out / f"seed{seed}" / ("S" if key == "S" else key)
 
+    def shared_stages(self) -> tuple[dict[str, list[str]], Path]:
+        """The splits and the SFT data (tree search with the noisy expert), shared by the seeds."""
+        sft_data = self.out / "data" / "sft"
+        with self.shared_lock():
+            splits = self.splits()
+            self.collect("collect-sft", splits["sft"], sft_data, self.p["sft_collect"], {})
+        return splits, sft_data
+
     def run(self) -> dict[str, Any]:
         t_all = time.perf_counter()
-        splits = self.splits()
-        data = self.out / "data"
-        # 2. SFT data, shared by the seeds.
-        sft_data = data / "sft"
-        self.collect("collect-sft", splits["sft"], sft_data, self.p["sft_collect"], {})
+        splits, sft_data = self.shared_stages()
         for seed in self.seeds:
             self.per_seed_training(seed, splits, sft_data)
         for seed in self.seeds:
@@ -316,9 +361,7 @@ class Pipeline:
         A probe of how far more SFT data and steps take S; the preference stages are left out.
         """
         t_all = time.perf_counter()
-        splits = self.splits()
-        sft_data = self.out / "data" / "sft"
-        self.collect("collect-sft", splits["sft"], sft_data, self.p["sft_collect"], {})
+        splits, sft_data = self.shared_stages()
         for seed in self.seeds:
             self.per_seed_training(seed, splits, sft_data, s_only=True)
         for seed in self.seeds:
@@ -343,8 +386,22 @@ class Pipeline:
     def per_seed_training(
         self, seed: int, splits: dict[str, list[str]], sft_data: Path, s_only: bool = False
     ) -> None:
-        d = self.out / f"seed{seed}"
-        init = d / "init"
+        S = self.build_s(seed, sft_data)
+        if s_only:
+            return
+        pref = self.collect_pref(seed, splits, S)
+        t = self.p["pref"]
+        self.train(f"s{seed}/sft-cont", "sft", S, pref, self.ckpt(seed, "sft-cont"), t, seed)
+        self.train(f"s{seed}/dpo", "dpo", S, pref, self.ckpt(seed, "dpo"), t, seed)
+        for key, lr in self.dpo_controls():
+            self.train(f"s{seed}/{key}", "dpo", S, pref, self.ckpt(seed, key), {**t, "lr": lr}, seed)
+        for key, lam, spb in self.d2po_variants():
+            self.train(f"s{seed}/{key}", "d2po", S, pref, self.ckpt(seed, key), t, seed, lam=lam,
+                       state_per_batch=spb)  # fmt: skip
+
+    def build_s(self, seed: int, sft_data: Path) -> Path:
+        """The seed's random init and SFT from scratch on the shared SFT data: checkpoint S."""
+        init = self.out / f"seed{seed}" / "init"
 
         def build() -> None:
             from votabench_hf.tiny import build_tiny_text_model
@@ -355,22 +412,17 @@ class Pipeline:
         self.stage(f"s{seed}/model", (init / "votabench_tiny.json").is_file(), build, [cli])
         S = self.ckpt(seed, "S")
         self.train(f"s{seed}/sft", "sft", init, sft_data, S, self.p["sft"], seed)
-        if s_only:
-            return
+        return S
+
+    def collect_pref(self, seed: int, splits: dict[str, list[str]], S: Path) -> Path:
+        """On-policy tree search on the preference slice (with S itself where the preset says ``hf``)."""
         pref = self.out / "data" / f"pref-seed{seed}"
         cfg = self.p["onpolicy"]
         pargs = {**self.hf_args(S), "seed": seed} if cfg["policy"] == "hf" else {"seed": seed}
         if cfg["policy"] == "hf" and cfg.get("batch_size"):
             pargs["batch_size"] = cfg["batch_size"]
         self.collect(f"s{seed}/collect-pref", splits["pref"], pref, cfg, pargs)
-        t = self.p["pref"]
-        self.train(f"s{seed}/sft-cont", "sft", S, pref, self.ckpt(seed, "sft-cont"), t, seed)
-        self.train(f"s{seed}/dpo", "dpo", S, pref, self.ckpt(seed, "dpo"), t, seed)
-        for key, lr in self.dpo_controls():
-            self.train(f"s{seed}/{key}", "dpo", S, pref, self.ckpt(seed, key), {**t, "lr": lr}, seed)
-        for key, lam, spb in self.d2po_variants():
-            self.train(f"s{seed}/{key}", "d2po", S, pref, self.ckpt(seed, key), t, seed, lam=lam,
-                       state_per_batch=spb)  # fmt: skip
+        return pref
 
     def eval_dir(self, seed: int, key: str, split: str) -> Path:
         return self.out / f"seed{seed}" / "runs" / f"{key}-{split}"
@@ -401,38 +453,47 @@ class Pipeline:
     def per_seed_eval(
         self, seed: int, split: str, d2po: str | None = None, keys: Sequence[str] | None = None
     ) -> None:
-        ev = self.p["eval"]
         if keys is None:
             keys = self.method_keys() if split == "dev" else self.eval_keys(d2po)
         for key in keys:
-            out = self.eval_dir(seed, key, split)
-            args = self.hf_args(self.ckpt(seed, key))
-            cli = self.vb("eval", "--policy", "hf", "--observation", "text", "--lanes", ev["lanes"],
-                          "--out", out, "--resume", "--no-progress", "--seed", 0,
-                          "--step-timeout", 0)  # fmt: skip
-            cli += [x for k, v in args.items() for x in ("--policy-arg", f"{k}={v}")]
-            ids, limit = None, None
-            if split == "dev":
-                ids = (self.out / "dev-episodes.txt").read_text().split()
-                cli += ["--split", "train", "--episodes", f"@{self.out / 'dev-episodes.txt'}"]
-            else:
-                limit = ev["splits"][split]
-                cli += ["--split", split] + (["--limit", str(limit)] if limit else [])
+            self.eval_one(seed, key, split)
 
-            def work(
-                out: Path = out, args: dict[str, Any] = args, ids: Any = ids, limit: Any = limit
-            ) -> None:
-                from votabench.runner import RunConfig, Runner
+    def eval_one(self, seed: int, key: str, split: str, goal_wording: str = "human") -> None:
+        """One ``votabench eval`` stage: model ``key`` of ``seed`` on ``split`` (``dev``: the held-out
+        train slice), resuming a partial run; ``goal_wording="template"`` swaps each human goal for the
+        template wording of the same goal (run directory and stage key end in ``-template``)."""
+        ev = self.p["eval"]
+        label = split if goal_wording == "human" else f"{split}-{goal_wording}"
+        out = self.eval_dir(seed, key, label)
+        args = self.hf_args(self.ckpt(seed, key))
+        cli = self.vb("eval", "--policy", "hf", "--observation", "text", "--lanes", ev["lanes"],
+                      "--out", out, "--resume", "--no-progress", "--seed", 0,
+                      "--step-timeout", 0)  # fmt: skip
+        cli += [x for k, v in args.items() for x in ("--policy-arg", f"{k}={v}")]
+        ids, limit = None, None
+        if split == "dev":
+            ids = (self.out / "dev-episodes.txt").read_text().split()
+            cli += ["--split", "train", "--episodes", f"@{self.out / 'dev-episodes.txt'}"]
+        else:
+            limit = ev["splits"][split]
+            cli += ["--split", split] + (["--limit", str(limit)] if limit else [])
+        wording: dict[str, Any] = {}
+        if goal_wording != "human":
+            cli += ["--goal-wording", goal_wording]
+            wording["goal_wording"] = goal_wording
 
-                cfg = RunConfig(policy="hf", policy_args=args, split="train" if ids else split, episodes=ids,
-                                limit=limit, lanes=ev["lanes"], seed=0, observation="text",
-                                step_timeout=None)  # fmt: skip
-                res = Runner(cfg, out, resume=True, progress=False).run()
-                if res.interrupted:
-                    raise KeyboardInterrupt
-                print(f"  SR {res.summary['sr']:.2f} over {res.summary['n_episodes']} episodes", flush=True)
+        def work() -> None:
+            from votabench.runner import RunConfig, Runner
 
-            self.stage(f"s{seed}/eval-{split}/{key}", self.eval_done(out), work, [cli])
+            cfg = RunConfig(policy="hf", policy_args=args, split="train" if ids else split, episodes=ids,
+                            limit=limit, lanes=ev["lanes"], seed=0, observation="text",
+                            step_timeout=None, **wording)  # fmt: skip
+            res = Runner(cfg, out, resume=True, progress=False).run()
+            if res.interrupted:
+                raise KeyboardInterrupt
+            print(f"  SR {res.summary['sr']:.2f} over {res.summary['n_episodes']} episodes", flush=True)
+
+        self.stage(f"s{seed}/eval-{label}/{key}", self.eval_done(out), work, [cli])
 
     def pick_d2po(self) -> str:
         """The D²PO variant (λ, state share) with the best mean dev SR over seeds (ties: the first
@@ -760,6 +821,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"--seeds {args.seeds}: the preset's seeds are {preset['seeds']}")
         preset = {**preset, "seeds": subset, "all_seeds": preset["seeds"]}
     out = args.out or Path("method-runs") / args.preset
+    if preset.get("round") == 2:
+        sys.modules.setdefault("run_method", sys.modules[__name__])  # round2 builds on this module
+        from round2 import Round2
+
+        Round2(preset, out.resolve(), args.preset).run()
+        return 0
     pipe = Pipeline(preset, out.resolve(), args.preset)
     pipe.run_s_only() if preset.get("only_s") else pipe.run()
     return 0
