@@ -124,7 +124,10 @@ class Round2(Pipeline):
         # Held while this invocation lives: another one on the same --out sees that it is alive.
         inv = out / ".invocations"
         inv.mkdir(exist_ok=True)
-        self._alive = open(inv / f"{os.getpid()}.lock", "w")  # noqa: SIM115  (held until exit)
+        # One file per invocation (not per process: flock locks belong to the open file, so a second
+        # Round2 in one process must not wait on the first's).
+        self._alive_path = inv / f"{os.getpid()}-{time.time_ns()}.lock"
+        self._alive = open(self._alive_path, "w")  # noqa: SIM115  (held until exit)
         fcntl.flock(self._alive, fcntl.LOCK_EX)
 
     # ---------------------------------------------------------------------------------------- models
@@ -222,13 +225,14 @@ class Round2(Pipeline):
     def others_alive(self) -> bool:
         """Whether another invocation on this ``--out`` is running (it holds its lock file)."""
         for path in (self.out / ".invocations").glob("*.lock"):
-            if path.name == f"{os.getpid()}.lock":
+            if path == self._alive_path:
                 continue
             with open(path, "a") as fh:
                 try:
                     fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 except BlockingIOError:
                     return True
+                path.unlink(missing_ok=True)  # an ended invocation's file
                 fcntl.flock(fh, fcntl.LOCK_UN)
         return False
 
