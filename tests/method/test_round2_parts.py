@@ -164,7 +164,7 @@ def test_picks_average_dev_over_seeds_and_wait_for_a_live_invocation(r2, tmp_pat
     b._alive.close()  # b's invocation ends: its lock is released
     assert not a.others_alive()
     for seed in (0, 1):
-        for key, arm, lr in a.models():
+        for key, _arm, lr in a.models():
             sr = {(0, 1e-4): 50.0, (1, 1e-4): 40.0, (0, 1e-3): 40.0, (1, 1e-3): 50.0}.get((seed, lr), 10.0)
             _dev_summary(a, seed, key, sr)
     assert a.dev_complete() and a.wait_for_dev()
