@@ -13,7 +13,7 @@ Outcomes are the rows of ``outcomes.jsonl``: ``{"method", "lr", "seed", "split",
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 RULE = (
@@ -69,22 +69,6 @@ def decide(intervals: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     }
 
 
-def scores(
-    outcomes: Iterable[Mapping[str, Any]], method: str, lr: float | None, splits: Sequence[str], metric: str
-) -> tuple[dict[int, dict[str, float]], dict[str, str]]:
-    """``seed -> episode -> score`` of one model over ``splits`` (``metric``: ``success`` or ``pl``;
-    episodes without a value are left out), and ``episode -> split``."""
-    out: dict[int, dict[str, float]] = {}
-    where: dict[str, str] = {}
-    for o in outcomes:
-        if o["method"] != method or o["lr"] != lr or o["split"] not in splits or o[metric] is None:
-            continue
-        if where.setdefault(o["episode"], o["split"]) != o["split"]:
-            raise ValueError(f"episode {o['episode']!r} is in two splits")
-        out.setdefault(int(o["seed"]), {})[o["episode"]] = float(o[metric])
-    return out, where
-
-
 def interval(
     outcomes: Sequence[Mapping[str, Any]],
     a: tuple[str, float | None],
@@ -94,21 +78,17 @@ def interval(
     resamples: int = RESAMPLES,
     seed: int = BOOT_SEED,
 ) -> dict[str, Any]:
-    """A − B (points) with its trial-clustered, seed-paired interval and the t-interval over seeds, on
-    the episodes both models have a value for in every seed."""
-    from votabench.scoring.compare import clustered_paired_interval
+    """A − B (points) with its trial-clustered, seed-paired interval and the t-interval over seeds: the
+    one computation of :func:`stats.clustered_comparison` (what ``recompute_intervals.py`` prints), in
+    the verdict's shape (method names and learning rates apart, ``success`` or ``pl``)."""
+    import stats
 
-    sa, where = scores(outcomes, *a, splits, metric)
-    sb, _ = scores(outcomes, *b, splits, metric)
-    common = set.intersection(*(set(v) for v in (*sa.values(), *sb.values()))) if sa and sb else set()
-    if not common:
-        raise ValueError(f"no episodes scored by both {a} and {b} on {'/'.join(splits)}")
-    pa = {s: {e: v[e] for e in common} for s, v in sa.items()}
-    pb = {s: {e: v[e] for e in common} for s, v in sb.items()}
-    res = clustered_paired_interval(
-        pa, pb, resamples=resamples, seed=seed, splits={e: where[e] for e in common}
+    res = stats.clustered_comparison(
+        outcomes, a, b, list(splits), "sr" if metric == "success" else metric, resamples, seed
     )
-    return {"a": a[0], "a_lr": a[1], "b": b[0], "b_lr": b[1], "splits": list(splits), "metric": metric, **res}
+    keep = {k: v for k, v in res.items() if k not in ("a", "b", "split", "metric")}
+    named = {"a": a[0], "a_lr": a[1], "b": b[0], "b_lr": b[1], "splits": list(splits), "metric": metric}
+    return {**named, **keep}
 
 
 def verdict(
