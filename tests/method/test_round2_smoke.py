@@ -63,7 +63,7 @@ def test_every_arm_and_lr_is_trained_and_evaluated_and_the_picks_get_templated_g
     assert not missing, missing
     # One epoch per arm, sized from its own data: the trainer ran exactly the steps the stage recorded.
     for s in PRESET["seeds"]:
-        for method, key, _ in _models()[1:]:
+        for _method, key, _ in _models()[1:]:
             epoch = stages[f"s{s}/{key}"]["epoch"]
             run_file = json.loads((run / f"seed{s}" / key / "votabench_train.json").read_text())
             assert run_file["status"] == "finished"
