@@ -72,6 +72,13 @@ def tiny_vlm(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def make_data():
+    """:func:`write_data` for tests that need data of their own (``from conftest import`` is ambiguous
+    when several test folders with a conftest are collected together)."""
+    return write_data
+
+
+@pytest.fixture(scope="session")
 def text_data(tmp_path_factory) -> Path:
     return write_data(
         tmp_path_factory.mktemp("data") / "text", n_action=12, n_state=6, images=False, n_sft=12

@@ -7,7 +7,6 @@ import json
 import shutil
 
 import pytest
-from conftest import write_data
 from votabench_d2po.api import build_trainer, train
 from votabench_d2po.config import SFTConfig, preset
 from votabench_d2po.data import DataError
@@ -40,8 +39,8 @@ def test_sft_on_chosen_answers_encodes_them_as_the_pairs_do(tiny_text, text_data
     assert plain.report.kept == {"action": 12} and {e.source for e in plain.examples}.isdisjoint(by_source)
 
 
-def test_the_command_trains_sft_on_an_action_pairs_file(tiny_text, tmp_path, capsys) -> None:
-    data = write_data(tmp_path / "data", n_action=8, n_state=0, images=False)
+def test_the_command_trains_sft_on_an_action_pairs_file(tiny_text, make_data, tmp_path, capsys) -> None:
+    data = make_data(tmp_path / "data", n_action=8, n_state=0, images=False)
     pairs = data / "action_pairs.jsonl"
     assert pairs.is_file()
     base = ["train", "sft", "--model", str(tiny_text), "--data", str(pairs), "--no-progress"]
