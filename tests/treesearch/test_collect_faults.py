@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ts_helpers import collect_cmd, read_jsonl
+from ts_helpers import as_foreground, collect_cmd, read_jsonl
 
 HERE = Path(__file__).resolve().parent
 DATA = ("sft.jsonl", "action_pairs.jsonl", "state_pairs.jsonl")
@@ -32,7 +32,9 @@ def slow_cmd(out: Path, *extra: str, limit: int = 60) -> list[str]:
 
 
 def start(cmd: list[str]) -> subprocess.Popen:
-    return subprocess.Popen(cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        cmd, env=env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=as_foreground
+    )
 
 
 def wait_for_log(proc: subprocess.Popen, out: Path, n: int = 2) -> None:

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ts_helpers import LIMIT, collect_cmd, read_jsonl, run_collect
+from ts_helpers import LIMIT, as_foreground, collect_cmd, read_jsonl, run_collect
 
 from votabench.runs.training_data import check_row
 
@@ -36,7 +36,9 @@ def assert_same_data(a: Path, b: Path) -> None:
 def test_killed_then_resumed_gives_every_episode_once(collection: Path, tmp_path: Path, sig: int) -> None:
     out = tmp_path / "out"
     log = out / "collect" / "episodes.jsonl"
-    proc = subprocess.Popen(collect_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        collect_cmd(out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=as_foreground
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if log.exists() and log.read_text().count("\n") >= 3:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -31,6 +32,14 @@ def collect_cmd(out: Path, *extra: str, limit: int = LIMIT) -> list[str]:
         str(out),
         *extra,
     ]
+
+
+def as_foreground() -> None:
+    """``preexec_fn`` of a collection that a test interrupts with SIGINT, as Ctrl-C interrupts one in a
+    terminal: there the process's SIGINT is at its default. A shell without job control starts a background
+    job (``pytest ... &`` in a script) with SIGINT ignored and every child inherits that, so Python installs
+    no KeyboardInterrupt handler and a single-process collection would ignore the test's SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def run_collect(out: Path, *extra: str, limit: int = LIMIT) -> subprocess.CompletedProcess[str]:
