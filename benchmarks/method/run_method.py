@@ -73,6 +73,12 @@ def _write_json(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
+def has_weights(folder: Path) -> bool:
+    """Whether a checkpoint folder holds its weights (full or adapter, safetensors or torch)."""
+    names = ("model*.safetensors", "pytorch_model*.bin", "adapter_model.*")
+    return any(any(folder.glob(n)) for n in names)
+
+
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())
@@ -181,8 +187,10 @@ class Pipeline:
     # -------------------------------------------------------------------------------- helpers
     @staticmethod
     def collect_done(out: Path, n: int) -> bool:
+        # The rows themselves are checked too: a state copied without its large files (a backup that
+        # keeps only small text) must redo the stage, not fail the next one on a missing file.
         s = _read_json(out / "collect" / "summary.json")
-        return bool(s) and s.get("n_episodes") == n
+        return bool(s) and s.get("n_episodes") == n and any(out.rglob("*.jsonl"))
 
     @staticmethod
     def train_done(out: Path) -> bool:
@@ -192,12 +200,13 @@ class Pipeline:
         if not isinstance(run, dict):
             return False
         status = run.get("status")
-        return status == "finished" or (status is None and (out / "votabench.json").is_file())
+        finished = status == "finished" or (status is None and (out / "votabench.json").is_file())
+        return finished and has_weights(out)
 
     @staticmethod
     def eval_done(out: Path) -> bool:
         s = _read_json(out / "summary.json")
-        return bool(s) and bool(s.get("complete"))
+        return bool(s) and bool(s.get("complete")) and (out / "episodes.jsonl").is_file()
 
     def collect(
         self, key: str, ids: list[str], out: Path, cfg: dict[str, Any], policy_args: dict[str, Any]
@@ -409,7 +418,8 @@ class Pipeline:
             build_tiny_text_model(init, seed=seed, size=self.p["size"])
 
         cli = self.vb("tiny-model", "text", "--size", self.p["size"], "--seed", seed, "--out", init)
-        self.stage(f"s{seed}/model", (init / "votabench_tiny.json").is_file(), build, [cli])
+        built = (init / "votabench_tiny.json").is_file() and has_weights(init)
+        self.stage(f"s{seed}/model", built, build, [cli])
         S = self.ckpt(seed, "S")
         self.train(f"s{seed}/sft", "sft", init, sft_data, S, self.p["sft"], seed)
         return S

@@ -186,3 +186,31 @@ def test_one_epoch_is_sized_from_the_rows_and_the_batch(r2, tmp_path: Path) -> N
     chosen = tmp_path / "chosen"
     derive.chosen_answers(data, chosen)
     assert p.epoch(arms["sft-chosen"], chosen)["epoch"] == {"sft_rows": 30, "max_steps": 4}
+
+
+def test_a_stage_whose_large_files_are_gone_is_not_done(tmp_path):
+    """A state folder copied without its large files (a backup that keeps small text only) has every
+    marker of finished stages; each stage must be redone, not fail the next one on a missing file."""
+    rm = _load("run_method")
+    P = rm.Pipeline
+    ckpt = tmp_path / "S"
+    ckpt.mkdir()
+    (ckpt / "votabench_train.json").write_text(json.dumps({"status": "finished"}))
+    (ckpt / "training_args.bin").write_bytes(b"x")  # small, kept by such a backup: not weights
+    assert not P.train_done(ckpt)
+    (ckpt / "model.safetensors").write_bytes(b"x")
+    assert P.train_done(ckpt)
+
+    data = tmp_path / "data"
+    (data / "collect").mkdir(parents=True)
+    (data / "collect" / "summary.json").write_text(json.dumps({"n_episodes": 2}))
+    assert not P.collect_done(data, 2)
+    (data / "collect" / "action.jsonl").write_text("{}\n")
+    assert P.collect_done(data, 2) and not P.collect_done(data, 3)
+
+    ev = tmp_path / "eval"
+    ev.mkdir()
+    (ev / "summary.json").write_text(json.dumps({"complete": True}))
+    assert not P.eval_done(ev)
+    (ev / "episodes.jsonl").write_text("{}\n")
+    assert P.eval_done(ev)
