@@ -152,6 +152,7 @@ def _dev_summary(pipe, seed: int, key: str, sr: float) -> None:
     d = pipe.eval_dir(seed, key, "dev")
     d.mkdir(parents=True)
     (d / "summary.json").write_text(json.dumps({"sr": sr, "complete": True}))
+    (d / "episodes.jsonl").write_text("{}\n")
 
 
 def test_picks_average_dev_over_seeds_and_wait_for_a_live_invocation(r2, tmp_path: Path) -> None:
