@@ -24,6 +24,7 @@ CORE_COMMANDS = (
     "votabench.cli.data",
     "votabench.cli.eval",
     "votabench.cli.report",
+    "votabench.cli.view",
     "votabench.cli.compare",
     "votabench.cli.listing",
     "votabench.cli.fidelity",
