@@ -123,7 +123,8 @@ def test_episode_details_hold_goal_observations_answers_and_end_conditions(runs:
     index = blocks["vb-index"]
     expert, random = (read_run(runs[n]) for n in ("expert", "random"))
     assert page.n_episodes == len(index["rows"]) == 40 and page.n_replayed == 70
-    assert index["gc"] is False  # these records have no goal-condition fields
+    # These records carry no goal-condition counts: GC comes from the re-executed final state.
+    assert index["gc"] is True
     # Rows: the union, in the runs' selection order; an episode of one run only has no cell of the other.
     assert expert.manifest and random.manifest
     assert [r["id"] for r in index["rows"]] == random.manifest.episode_ids[:40]
@@ -139,6 +140,7 @@ def test_episode_details_hold_goal_observations_answers_and_end_conditions(runs:
             s.get("differs") for s in a["steps"]
         )
         assert a["conds"] and all(ok for _, ok in a["conds"])  # the expert meets every condition
+        assert row["r"][0]["gc"] == a["gc"] == 1.0 and a["gc_replayed"] is True
         assert "raw" not in first and a["answers"] is False  # the expert gives steps, not answers
     failed = [k for k, r in enumerate(index["rows"]) if r["r"][1] and not r["r"][1]["ok"]]
     assert failed
@@ -147,7 +149,11 @@ def test_episode_details_hold_goal_observations_answers_and_end_conditions(runs:
         assert b["conds"] and not all(ok for _, ok in b["conds"])
         assert {c for c, ok in b["conds"] if not ok} == set(b["fail"])  # re-executed = recorded
         assert index["rows"][k]["r"][1]["cat"]  # a failed episode has a failure category
+        met = sum(ok for _, ok in b["conds"])
+        assert index["rows"][k]["r"][1]["gc"] == b["gc"] == round(met / len(b["conds"]), 4) < 1
     assert len(random.records) == 40
+    # The runs' GC: the mean of their episodes' (the expert 100, the random policy below it).
+    assert index["runs"][0]["gc"] == 100.0 and index["runs"][1]["gc"] < 100
 
 
 def test_goal_condition_column_only_when_the_records_have_it(runs: dict[str, Path], tmp_path: Path) -> None:
@@ -164,6 +170,25 @@ def test_goal_condition_column_only_when_the_records_have_it(runs: dict[str, Pat
     assert index["gc"] is True and {r["r"][0]["gc"] for r in index["rows"]} == {0.5}
     detail = _blocks(build_page([run], observations=False).html)["ep-0"]["runs"][0]
     assert detail["rconds"] == [["a", True], ["b", False]] and "conds" not in detail
+
+
+def test_goal_condition_counts_of_the_records_come_first(runs: dict[str, Path], tmp_path: Path) -> None:
+    run = tmp_path / "with-counts"
+    shutil.copytree(runs["random"], run)
+    lines = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
+    for rec in lines:
+        rec["goal_conditions_met"], rec["goal_conditions_total"] = 1, 4
+    (run / "episodes.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    page = build_page([run])
+    blocks = _blocks(page.html)
+    assert {r["r"][0]["gc"] for r in blocks["vb-index"]["rows"]} == {0.25}
+    assert blocks["vb-index"]["runs"][0]["gc"] == 25.0
+    part = blocks["ep-0"]["runs"][0]
+    assert part["gc"] == 0.25 and "gc_replayed" not in part and part["conds"]  # the conditions still shown
+    # Without records' counts or re-execution there is no GC to show: no column.
+    plain = _blocks(build_page([runs["random"]], observations=False).html)["vb-index"]
+    assert plain["gc"] is False and not any("gc" in r["r"][0] for r in plain["rows"])
+    assert "gc" not in plain["runs"][0]
 
 
 def test_image_runs_embed_the_frames_the_model_saw(tmp_path: Path) -> None:
@@ -357,6 +382,22 @@ def test_page_loads_without_console_messages_and_filters_by_its_link(
     dom, _ = _dom(tmp_path, page, "#sort=n1:desc")
     steps = {r["id"]: r["r"][1]["n"] if r["r"][1] else -1 for r in index["rows"]}
     assert [steps[i] for i in dom.rows] == sorted(steps.values(), reverse=True)
+
+
+@pytest.mark.browser
+@needs_chromium
+def test_an_image_run_shows_its_frames_without_console_messages(tmp_path: Path) -> None:
+    run = _run(tmp_path / "img", limit=2, observation="image")
+    page = tmp_path / "view.html"
+    page.write_text(build_page([run]).html)
+    blocks = _blocks(page.read_text())
+    first = blocks["vb-index"]["rows"][0]["id"]
+    for width in (800, 1400):  # _dom asserts that the console stayed empty (a blocked image would log)
+        dom, _ = _dom(tmp_path, page, "#ep=" + first.replace("#", "%23"), width)
+        images = [a for t, a in dom.tags if t == "img"]
+        # One frame before each output, and the one after the last.
+        assert len(images) == len(blocks["ep-0"]["runs"][0]["steps"]) + 1
+        assert all(str(a["src"]).startswith(IMAGE_PREFIX) for a in images)
 
 
 @pytest.mark.browser

@@ -63,7 +63,7 @@
     function c(r) { return r.r[k]; }
     cols.push({ key: "ok" + k, label: p + "✓", title: (R > 1 ? "run " + LETTERS[k] + ": " : "") + "success", run: k, get: function (r) { return c(r) ? (c(r).ok ? 1 : 0) : null; } });
     cols.push({ key: "n" + k, label: p + "steps", num: true, run: k, get: function (r) { return c(r) ? c(r).n : null; } });
-    if (GC) cols.push({ key: "gc" + k, label: p + "GC", num: true, run: k, get: function (r) { return c(r) && c(r).gc !== undefined ? c(r).gc : null; } });
+    if (GC) cols.push({ key: "gc" + k, label: p + "GC", title: (R > 1 ? "run " + LETTERS[k] + ": " : "") + "goal-condition success, %", num: true, run: k, get: function (r) { return c(r) && c(r).gc !== undefined ? c(r).gc : null; } });
     cols.push({ key: "cat" + k, label: p + "failure", run: k, get: function (r) { return c(r) ? c(r).cat.join(" ") + (c(r).end === "done" ? "" : " " + c(r).end) : null; } });
   });
   rows.forEach(function (r, k) { r.k = k; });
@@ -80,7 +80,7 @@
     var facts = h("div", "run-facts", run.policy + " · " + run.split + " · observation " + run.observation +
       " · " + run.backend + " · rules " + run.rules);
     var score = h("div", "run-score", run.n + " episodes · " + run.n_success + " succeeded · SR " + pctOf(run.sr) +
-      " · PL " + pctOf(run.pl));
+      " · PL " + pctOf(run.pl) + (run.gc !== undefined ? " · GC " + pctOf(run.gc) : ""));
     add(card, name, facts, score);
     run.notes.forEach(function (n) { add(card, h("div", "note", n)); });
     add(cards, card);
@@ -401,8 +401,8 @@
     if (R > 1) add(card, add(h("div", "run-name"), h("span", "letter", LETTERS[k]), h("span", "u", runs[k].name)));
     if (!part) return add(card, h("div", "muted", "not in this run"));
     var line = add(h("div", "sline"), h("span", part.ok ? "badge ok" : "badge fail", part.ok ? "✓ success" : "✗ failed"));
-    var facts = part.n + " outputs · L " + part.L + (part.Lx !== undefined ? " · expert L* " + part.Lx : "") +
-      " · ended: " + endWord(part.end) + (part.gc !== undefined ? " · GC " + pct(part.gc) : "");
+    var facts = (part.seed !== detailOf(state.ep).seed ? "layout seed " + part.seed + " · " : "") + part.n + " outputs · L " + part.L + (part.Lx !== undefined ? " · expert L* " + part.Lx : "") +
+      " · ended: " + endWord(part.end) + (part.gc !== undefined ? " · GC " + pct(part.gc) + (part.gc_replayed ? " (re-executed)" : "") : "");
     add(line, h("span", null, " " + facts));
     add(card, line);
     if (part.error) add(card, labelled("error" + (part.ek ? " (" + part.ek + ")" : ""), pre(part.error, "bad")));

@@ -67,11 +67,15 @@ class ViewError(VotabenchError):
 def recorded_gc(rec: EpisodeRecord) -> float | None:
     """The episode's goal-condition success as its record gives it, or None when it gives none.
 
-    Read from the record's own fields only: ``gc`` (a fraction in [0, 1]), else the share of
+    Read from the record's own fields only: ``goal_conditions_met`` of ``goal_conditions_total`` (the
+    counts the session records), else ``gc`` (a fraction in [0, 1]), else the share of
     ``goal_conditions`` (``{"condition", "satisfied"}`` items, the shape of
-    :class:`votabench.backends.base.GoalCondition`) that hold. Older records have neither, and the page
-    then has no GC column.
+    :class:`votabench.backends.base.GoalCondition`) that hold. Older records have none of them: the
+    page then takes GC from the re-execution (:func:`replayed_gc`).
     """
+    met, total = getattr(rec, "goal_conditions_met", None), getattr(rec, "goal_conditions_total", None)
+    if isinstance(met, int) and isinstance(total, int) and 0 <= met <= total and total > 0:
+        return met / total
     extra = rec.model_extra or {}
     value = extra.get("gc")
     if isinstance(value, (int, float)) and not isinstance(value, bool) and 0 <= value <= 1:
@@ -94,8 +98,18 @@ def recorded_conditions(rec: EpisodeRecord) -> list[tuple[str, bool]] | None:
     return out or None
 
 
-def _cell(rec: EpisodeRecord, found: analysis.EpisodeAnalysis) -> dict[str, Any]:
-    """One run's cells of an episode's table row."""
+def replayed_gc(rec: EpisodeRecord, conditions: Sequence[tuple[str, bool]]) -> float | None:
+    """GC from the re-executed final state: the share of its goal conditions that hold; an episode
+    ended by a crash or a timeout meets none (its state is not checked), as the session counts it."""
+    if not conditions:
+        return None
+    if rec.end_reason in ("error", "timeout"):
+        return 0.0
+    return sum(ok for _, ok in conditions) / len(conditions)
+
+
+def _cell(rec: EpisodeRecord, found: analysis.EpisodeAnalysis, gc: float | None) -> dict[str, Any]:
+    """One run's cells of an episode's table row (``gc``: its goal-condition success, when known)."""
     cell: dict[str, Any] = {
         "ok": rec.success,
         "n": rec.n_outputs or len(rec.steps),
@@ -107,7 +121,6 @@ def _cell(rec: EpisodeRecord, found: analysis.EpisodeAnalysis) -> dict[str, Any]
     pl = metrics.episode_pl(rec)
     if pl is not None:
         cell["pl"] = round(pl, 4)
-    gc = recorded_gc(rec)
     if gc is not None:
         cell["gc"] = round(gc, 4)
     if rec.error_kind:
@@ -243,6 +256,7 @@ def episode_detail(
         "steps": steps,
         "fail": rec.goal_failures,
         "answers": any(s.raw is not None for s in rec.steps),
+        "seed": rec.seed,
     }
     if rec.expert_length is not None:
         out["Lx"] = rec.expert_length
@@ -257,6 +271,10 @@ def episode_detail(
     if conds is not None:
         out["rconds"] = conds
     gc = recorded_gc(rec)
+    if gc is None and replayed is not None:
+        gc = replayed_gc(rec, replayed.conditions)
+        if gc is not None:
+            out["gc_replayed"] = True
     if gc is not None:
         out["gc"] = round(gc, 4)
     if note:
@@ -424,7 +442,6 @@ def build_page(
         if why_not:
             v.notes.append(why_not)
         replays.append(why_not is None)
-    show_gc = any(recorded_gc(r) is not None for v in runs for r in v.run.records)
 
     rows: list[dict[str, Any]] = []
     details: list[str] = []
@@ -442,7 +459,6 @@ def build_page(
                 detail["runs"].append(None)
                 continue
             found = analysis.classify_episode(rec)
-            rows[-1]["r"].append(_cell(rec, found))
             replayed, note = None, None
             if replays_run and episode is None:
                 note = "no observations: the episode is not in the built data"
@@ -452,6 +468,7 @@ def build_page(
                 if replayed.observations and "objects" not in detail:
                     detail["objects"] = list(replayed.observations[0].object_words)
             part = episode_detail(rec, found, replayed, note)
+            rows[-1]["r"].append(_cell(rec, found, part.get("gc")))
             n_images += sum("img" in s for s in part["steps"]) + ("img" in part.get("final", {}))
             detail["runs"].append(part)
             done += 1
@@ -459,9 +476,14 @@ def build_page(
                 progress(done, total)
         details.append(_json_block(detail))
 
+    headers = [v.header() for v in runs]
+    for k, head in enumerate(headers):  # the run's GC: the mean over its episodes, when each has one
+        gcs = [r["r"][k].get("gc") for r in rows if r["r"][k] is not None]
+        if gcs and all(g is not None for g in gcs) and len(gcs) == len(runs[k].run.records):
+            head["gc"] = round(100 * sum(gcs) / len(gcs), 2)
     index = {
-        "runs": [v.header() for v in runs],
-        "gc": show_gc,
+        "runs": headers,
+        "gc": any(c is not None and "gc" in c for r in rows for c in r["r"]),
         "categories": list(analysis.CATEGORIES),
         "category_titles": analysis.CATEGORY_TITLES,
         "rows": rows,
@@ -559,6 +581,7 @@ __all__ = [
     "recorded_conditions",
     "recorded_gc",
     "replay_episode",
+    "replayed_gc",
     "serve_in_thread",
     "write_page",
 ]
