@@ -17,7 +17,7 @@
     timeout: "timeout", interrupted: "interrupted", parser_crash: "parser crash"
   };
   var state = { q: "", type: "", ok: [], cat: "", end: "", diff: false, sort: "", dir: 1, ep: null };
-  var details = {}, shown = [], rowEls = {}, lastHash = null;
+  var details = {}, shown = [], rowEls = {}, lastHash = null;  // rowEls: each row's element, made once
 
   // ------------------------------------------------------------------------------------- helpers
   function put(el, s) {
@@ -246,8 +246,11 @@
   function renderTable() {
     shown = rows.filter(matches).sort(compare);
     var frag = document.createDocumentFragment();
-    rowEls = {};
-    shown.forEach(function (r) { var tr = rowFor(r); rowEls[r.k] = tr; if (r.k === state.ep) tr.classList.add("sel"); frag.appendChild(tr); });
+    shown.forEach(function (r) {  // a filter or a sort moves the rows' elements, made once
+      var tr = rowEls[r.k] || (rowEls[r.k] = rowFor(r));
+      tr.classList.toggle("sel", r.k === state.ep);
+      frag.appendChild(tr);
+    });
     tbody.textContent = "";
     tbody.appendChild(frag);
     if (!shown.length) {
