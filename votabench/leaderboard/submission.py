@@ -435,7 +435,11 @@ def _object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return obj
 
 
-_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.S)
+# A string from its opening quote to its closing one, or to the end of the text when it never closes:
+# every attempt that starts at a quote matches, so no quote is scanned from twice (linear; a pattern
+# that may fail to match rescans the rest of the text from every quote of an unterminated string).
+# The brackets of an unterminated string vanish with it; json.loads then reports the string.
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*(?:"|\\?\Z)', re.S)
 _NOT_BRACKET = re.compile(r"[^\[\]{}]+")
 _DEPTH = {"[": 1, "{": 1, "]": -1, "}": -1}
 
