@@ -70,3 +70,62 @@ def test_registered_secrets_are_masked_in_any_text() -> None:
     assert scrub_text("echo: Bearer registered-key-abcdef!") == "echo: Bearer ***!"
     assert scrub_text("a short word") == "a short word"
     assert scrub_text("url-encoded registered-key-abcdef%21") == "url-encoded ***%21"
+
+
+# ------------------------------------------------------------------ linear scrubbing (issue 21, item 3)
+MIB = 1 << 20
+HOSTILE = {
+    # The old URL pattern started at every word boundary and ran over the whole 'a.a.a…' run each time.
+    "dots-then-url": "a." * (MIB // 2) + " http://h/v1?key=s3cretKEY",
+    "dots-glued-to-url": "a." * (MIB // 2) + "http://h/v1?key=s3cretKEY",
+    "schemes-without-a-rest": "abc:// " * (MIB // 7),
+    "separators-without-a-scheme": " ://" * (MIB // 4),
+    "many-urls": "http://h?k=v " * (MIB // 13),
+    "one-url-many-items": "http://h?" + "&a" * (MIB // 2),
+    "one-long-userinfo": "http://" + "a" * MIB,
+}
+
+
+@pytest.mark.parametrize("shape", list(HOSTILE))
+def test_scrubbing_is_linear_on_texts_made_to_be_costly(shape: str) -> None:
+    import time
+
+    text = HOSTILE[shape]
+    t0 = time.perf_counter()
+    out = scrub_text(text)
+    elapsed = time.perf_counter() - t0
+    assert "s3cretKEY" not in out
+    assert elapsed < 10.0, elapsed  # 0.5 s at most on the 2-core machine; the old pattern took hours
+
+
+@pytest.mark.parametrize(
+    "text, shown",
+    [
+        ("see https://h/v1?key=s3cretKEY.", "see https://h/v1?key=***"),
+        ("(http://u:pw@h/c?d=e)", "(http://***@h/c?d=***"),
+        ('"url": "http://h/v1?k=s3cretKEY", x', '"url": "http://h/v1?k=***", x'),
+        ("git+ssh://u:pw@h/r and ws://h/?t=1", "git+ssh://***@h/r and ws://h/?t=***"),
+        ("1a.b://h?k=v", "1a.b://h?k=***"),  # the scheme starts at its first letter
+        ("_http://h?k=s3cretKEY", "_http://h?k=***"),  # no word boundary needed
+        ("x" * 40 + "http://h?k=s3cretKEY", "x" * 40 + "http://h?k=***"),  # a run longer than a scheme
+        ("a :// b and ://h?k=v", "a :// b and ://h?k=v"),  # no scheme: not a URL
+    ],
+)
+def test_urls_in_text_are_found_as_before(text: str, shown: str) -> None:
+    assert scrub_text(text) == shown
+
+
+def test_url_identity_keeps_what_tells_servers_apart_and_no_secret() -> None:
+    from votabench.runs.redact import url_identity
+
+    register_secret("registered-in-query-1")
+    a = url_identity(
+        "https://u:pw12345678@h:8000/v1?api-version=2024-02-01&key=AIzaSECRET&x=registered-in-query-1"
+    )
+    assert a.startswith("https://h:8000/v1?api-version=sha256:") and "&key=***&x=***" in a
+    assert "pw12345678" not in a and "2024-02-01" not in a and "AIzaSECRET" not in a
+    assert url_identity("https://h:8000/v1?api-version=2024-06-01&key=OTHER&x=y") != a  # another version
+    rotated = url_identity("https://h:8000/v1?api-version=2024-02-01&key=ROTATED&x=registered-in-query-1")
+    assert rotated == a  # another key, same server
+    assert url_identity("http://h/v1?BARESECRET") != "http://h/v1?BARESECRET"  # a bare item is a value
+    assert url_identity("http://h/v1") == "http://h/v1"

@@ -12,7 +12,16 @@ or error bodies that echo it have it masked (:mod:`votabench.runs.redact`), as h
 Bounds: ``timeout`` is a total deadline per HTTP attempt (connecting, sending and reading the whole
 answer: a server trickling a byte every 2 s cannot hold a request longer), and an answer is read up to
 ``max_response_bytes`` (1 MiB): a longer one is abandoned unread and the request fails with an error,
-not retried (the same request would get the same answer), so it is never stored nor sent back.
+not retried (the same request would get the same answer), so it is never stored nor sent back. The cap
+holds for compressed answers too: the client asks for ``gzip`` or ``deflate`` and inflates the body
+itself, chunk by chunk, never more than the cap (a 2 KB ``gzip, gzip`` body can inflate to gigabytes in
+one step of httpx's own decoder); stacked or other encodings are refused as a server fault.
+
+Not the model's answer, so infrastructure errors (retried, then recorded as ``infra``: the run is not
+complete): no answer, a 429 or 5xx, a redirect (never followed: a POST redirected by 302 would arrive as
+a GET, and the key would go wherever it points; the preflight names a redirecting base URL in one line),
+an encoding the client did not ask for, and a 200 whose body is an error object instead of choices
+(``{"error": {"code": 429, ...}}``, as some proxies answer; an HTTP code in it is treated as that status).
 
 Why not the official ``openai`` SDK (``AsyncOpenAI``; evaluated for issue 12.8, openai 1.x-3.x): it
 would replace the retry loop, but cannot keep three behaviours the tests check against hostile servers.
@@ -38,6 +47,7 @@ import os
 import random
 import threading
 import time
+import zlib
 from collections.abc import Coroutine, Sequence
 from dataclasses import dataclass, field
 from typing import Annotated, Any, TypeVar
@@ -46,7 +56,7 @@ import httpx
 from pydantic import BaseModel, BeforeValidator, Field, ValidationInfo, field_validator
 
 from votabench.errors import VotabenchError
-from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text
+from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text, url_identity
 from votabench.validate import M, validated
 from votabench.vocab import parse_bool
 
@@ -54,6 +64,8 @@ T = TypeVar("T")
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
 DEFAULT_MAX_RESPONSE_BYTES = 1 << 20
 RETRY_STATUS = frozenset({408, 409, 429}) | frozenset(range(500, 600))
+REDIRECT_STATUS = frozenset(range(300, 400))  # never followed: an infra error, retried
+ACCEPT_ENCODING = "gzip, deflate"  # what _Inflate decodes (httpx would also offer br/zstd when installed)
 
 
 class OpenAIConfigError(VotabenchError, ValueError):
@@ -62,6 +74,48 @@ class OpenAIConfigError(VotabenchError, ValueError):
 
 class ResponseTooLarge(Exception):
     """An answer longer than ``max_response_bytes``; it is dropped unread."""
+
+
+class BadEncoding(Exception):
+    """An answer in a ``Content-Encoding`` the client did not ask for (stacked, unknown) or that does not
+    decode: the server's fault, an infra error."""
+
+
+class _Inflate:
+    """One ``Content-Encoding`` (gzip or deflate) decoded incrementally, never past a limit per call."""
+
+    def __init__(self, encoding: str) -> None:
+        self.encoding = encoding
+        self._raw_fallback = encoding == "deflate"  # some servers send raw deflate, without zlib's header
+        self._d = zlib.decompressobj(zlib.MAX_WBITS | 16 if encoding == "gzip" else zlib.MAX_WBITS)
+
+    def decode(self, data: bytes, limit: int) -> bytes:
+        """At most ``limit`` decoded bytes of ``data``; the rest of ``data`` is never inflated, so a
+        caller that finds the limit reached stops without the memory the whole chunk would take."""
+        try:
+            out = self._d.decompress(data, limit)
+        except zlib.error as e:
+            if not self._raw_fallback:
+                raise BadEncoding(f"the {self.encoding} body does not decode ({e})") from None
+            self._raw_fallback = False
+            self._d = zlib.decompressobj(-zlib.MAX_WBITS)
+            return self.decode(data, limit)
+        self._raw_fallback = False
+        return out
+
+
+def _decoder(header: str) -> _Inflate | None:
+    """The decoder of a ``Content-Encoding`` value; None for none (or identity)."""
+    codings = [c.strip().lower() for c in header.split(",")]
+    codings = [c for c in codings if c and c != "identity"]
+    shown = repr(header[:60] + ("..." if len(header) > 60 else ""))
+    if len(codings) > 1:
+        raise BadEncoding(f"stacked Content-Encoding {shown} (the client asked for one of {ACCEPT_ENCODING})")
+    if not codings:
+        return None
+    if codings[0] not in ("gzip", "x-gzip", "deflate"):
+        raise BadEncoding(f"Content-Encoding {shown} (the client asked for {ACCEPT_ENCODING})")
+    return _Inflate("deflate" if codings[0] == "deflate" else "gzip")
 
 
 @dataclass
@@ -87,6 +141,25 @@ class ChatResult:
     @property
     def content(self) -> str | None:
         return self.contents[0] if self.contents else None
+
+    @property
+    def infra(self) -> bool:
+        """A failure whose cause is the server or the network, not this request's content or the model's
+        answer: no answer, a 429 or 5xx after retries, a redirect, a wrong key or URL (401/403/404), an
+        encoding not asked for, a 200 carrying an error object (by its code, when it has an HTTP one).
+        Not infra: an over-size answer (the model's output; the same request would repeat it), a 400
+        such as a too-long prompt, a 200 whose body is unusable."""
+        if self.error is None or not self.attempts:
+            return self.error is not None
+        last = self.attempts[-1]
+        if last.get("too_large"):
+            return False
+        status = last.get("status")
+        if "error_object" in last:  # a 200 that is an error in disguise: its own code decides
+            status = _http_code(last["error_object"])
+        return (
+            status is None or status in RETRY_STATUS or status in REDIRECT_STATUS or status in (401, 403, 404)
+        )
 
     def meta(self) -> dict[str, Any]:
         body = self.response or {}
@@ -213,6 +286,7 @@ class ChatClient:
         self._client: httpx.AsyncClient | None = None
         self._sem: asyncio.Semaphore | None = None
         self._model_lock: asyncio.Lock | None = None
+        self._listed: list[dict[str, Any]] | None = None  # /models as the preflight read it
         self._lock = threading.Lock()
         # How many requests are in flight right now / at most so far (for tests and progress displays).
         self.in_flight = 0
@@ -241,7 +315,8 @@ class ChatClient:
             return self._loop
 
     async def _setup(self) -> None:
-        headers = {"Content-Type": "application/json"}
+        # Only encodings _read can inflate within the cap (no Accept-Encoding would get httpx's list).
+        headers = {"Content-Type": "application/json", "Accept-Encoding": ACCEPT_ENCODING}
         if self.__api_key:
             headers["Authorization"] = f"Bearer {self.__api_key}"
         self._client = httpx.AsyncClient(
@@ -285,16 +360,23 @@ class ChatClient:
 
         async def check() -> None:
             assert self._client is not None
+            r: _Answer | None = None
             try:
-                await self._request("GET", self.endpoint("models"), deadline=min(self.timeout, 10.0))
+                r = await self._request("GET", self.endpoint("models"), deadline=min(self.timeout, 10.0))
             except (httpx.TransportError, asyncio.TimeoutError) as e:
                 why = self._clean(f"{type(e).__name__}: {e or 'no answer'}")
                 raise OpenAIConfigError(
                     f"cannot reach {self.shown_url} ({why}); is the server "
                     "running and is --base-url right (it usually ends in /v1)?"
                 ) from None
-            except ResponseTooLarge:
-                pass  # it answers: enough for a preflight
+            except (ResponseTooLarge, BadEncoding):
+                pass  # it answers: enough for a preflight (each request reports its own trouble)
+            if r is not None and r.status in REDIRECT_STATUS:
+                raise OpenAIConfigError(
+                    f"{self.shown_url} redirects ({self._redirect(r)}); votabench does not follow "
+                    "redirects: give the address it redirects to as --base-url"
+                )
+            self._listed = _model_entries(r)
             if not self.model:
                 await self.resolve_model()
 
@@ -314,15 +396,19 @@ class ChatClient:
     async def _list_model(self) -> str:
         assert self._client is not None
         try:
-            r = await self._request("GET", self.endpoint("models"))
-            if r.status != 200:
-                raise ValueError(f"HTTP {r.status}")
-            data = r.json().get("data") or []
-            model = str(data[0]["id"])
+            if self._listed:  # the preflight's reading
+                model = str(self._listed[0]["id"])
+            else:
+                r = await self._request("GET", self.endpoint("models"))
+                if r.status != 200:
+                    raise ValueError(f"HTTP {r.status}")
+                data = r.json().get("data") or []
+                model = str(data[0]["id"])
         except (
             httpx.HTTPError,
             asyncio.TimeoutError,
             ResponseTooLarge,
+            BadEncoding,
             ValueError,
             KeyError,
             IndexError,
@@ -335,6 +421,16 @@ class ChatClient:
             ) from None
         self.model = model
         return model
+
+    def resolved(self) -> dict[str, Any]:
+        """What decides the answers beyond the options, for a run's manifest (compared on resume): the
+        model (as configured, else the one the server lists first), how the server's ``/models``
+        describes it (its ``id`` and, as vLLM gives it, the ``root`` checkpoint; None when not listed
+        or not read) and the base URL's identity (``$OPENAI_BASE_URL`` too; secrets left out). Call
+        :meth:`preflight` first for the server's side."""
+        entry = next((m for m in self._listed or () if m.get("id") == self.model), None)
+        listing = None if entry is None else {k: entry[k] for k in ("id", "root", "parent") if k in entry}
+        return {"model": self.model, "model_listing": listing, "base_url": url_identity(self.base_url)}
 
     async def chat(self, messages: list[dict[str, Any]], **params: Any) -> ChatResult:
         """POST /chat/completions with retries; never raises for network or server trouble."""
@@ -366,6 +462,8 @@ class ChatClient:
                     info["error"] = f"{e}: abandoned unread (max_response_bytes)"
                     info["too_large"] = True  # the answer's own size, not the server's health
                     too_large = True
+                except BadEncoding as e:
+                    info["error"] = self._clean(f"undecodable answer: {e}")
                 else:
                     info["status"] = r.status
                 finally:
@@ -378,11 +476,20 @@ class ChatClient:
             if "status" in info:
                 status = info["status"]
                 if status == 200:
-                    ok = self._read_body(r, res)
+                    ok = self._read_body(r, res, info)
                     if ok:
                         res.error = None
                         break
                     info["error"] = res.error
+                    if "error_object" in info:  # an error in disguise: retried as its code says
+                        code = _http_code(info["error_object"])
+                        if code is not None and code not in RETRY_STATUS and code not in REDIRECT_STATUS:
+                            break
+                elif status in REDIRECT_STATUS:
+                    info["error"] = res.error = (
+                        f"HTTP {status} redirect ({self._redirect(r)}), not followed: give the address "
+                        "it redirects to as --base-url"
+                    )
                 elif status in RETRY_STATUS:
                     info["error"] = res.error = f"HTTP {status}: {self._short_text(r)}"
                     retry_after = _retry_after(r)
@@ -416,10 +523,13 @@ class ChatClient:
             declared = r.headers.get("content-length", "")
             if declared.isdigit() and int(declared) > cap:
                 raise ResponseTooLarge(f"the answer has {int(declared)} bytes, more than {cap}")
-            buf = bytearray()
-            async for chunk in r.aiter_bytes():
-                buf += chunk
-                if len(buf) > cap:
+            decoder = _decoder(r.headers.get("content-encoding", ""))
+            buf, n_raw = bytearray(), 0
+            # Raw bytes, inflated here a bounded piece at a time: the cap holds after every piece.
+            async for chunk in r.aiter_raw():
+                n_raw += len(chunk)
+                buf += chunk if decoder is None else decoder.decode(chunk, cap - len(buf) + 1)
+                if len(buf) > cap or n_raw > cap:
                     raise ResponseTooLarge(f"the answer is longer than {cap} bytes")
             return _Answer(r.status_code, r.headers, bytes(buf))
 
@@ -428,6 +538,12 @@ class ChatClient:
         """A text as recorded: the registered secrets (this client's key among them) and any URL's
         user-info and query values masked."""
         return scrub_text(text)
+
+    def _redirect(self, r: _Answer) -> str:
+        """``HTTP 307 to https://...`` (the target without its secrets, shortened)."""
+        where = redact_url(r.headers.get("location", ""))
+        where = self._clean(where[:200] + ("..." if len(where) > 200 else ""))
+        return f"HTTP {r.status} to {where!r}" if where else f"HTTP {r.status} without a Location"
 
     def _short_text(self, r: _Answer, n: int = 300) -> str:
         text = r.content[: 4 * n].decode("utf-8", errors="replace")
@@ -440,9 +556,19 @@ class ChatClient:
         base = min(self.max_backoff, self.backoff * (2.0**attempt))
         return base * (0.5 + random.random() / 2)  # jitter: lanes that failed together retry apart
 
-    def _read_body(self, r: _Answer, res: ChatResult) -> bool:
+    def _read_body(self, r: _Answer, res: ChatResult, info: dict[str, Any]) -> bool:
         try:
             body = r.json()
+            if isinstance(body, dict) and body.get("error") and not body.get("choices"):
+                # Proxies answer some failures (a rate limit upstream) with a 200 and an error object.
+                err = body["error"]
+                code = err.get("code") if isinstance(err, dict) else None
+                message = err.get("message") if isinstance(err, dict) else err
+                info["error_object"] = code if isinstance(code, (int, str)) else None
+                what = f"code {code}: " if code is not None else ""
+                shown = " ".join(self._clean(str(message))[:300].split())
+                res.error = f"HTTP 200 with an error object instead of an answer ({what}{shown})"
+                return False
             choices = body["choices"]
             contents = []
             for c in choices:
@@ -477,6 +603,27 @@ def _url_secrets(url: str) -> list[str]:
     if user or password:  # httpx sends user-info as Basic auth: the header carries it base64-encoded
         found.append(base64.b64encode(f"{unquote(user)}:{unquote(password)}".encode()).decode())
     return [v for v in found if len(v) >= 8]
+
+
+def _http_code(code: Any) -> int | None:
+    """The HTTP status an error object's ``code`` names (429, "503"); None for another kind of code."""
+    if isinstance(code, str) and code.isdigit() and len(code) == 3:
+        code = int(code)
+    return code if isinstance(code, int) and not isinstance(code, bool) and 100 <= code <= 599 else None
+
+
+def _model_entries(r: _Answer | None) -> list[dict[str, Any]] | None:
+    """The entries of a ``/models`` answer (``{"data": [{"id": ...}, ...]}``); None when it has none."""
+    if r is None or r.status != 200:
+        return None
+    try:
+        data = r.json().get("data")
+    except (ValueError, AttributeError, RecursionError):
+        return None
+    if not isinstance(data, list):
+        return None
+    found = [m for m in data if isinstance(m, dict) and isinstance(m.get("id"), str)]
+    return [{k: v for k, v in m.items() if isinstance(v, str)} for m in found] or None
 
 
 def _retry_after(r: _Answer) -> float | None:

@@ -24,7 +24,6 @@ from votabench.policies.prompts import PromptBuilder
 from votabench.vocab import DEFAULT_PROMPT_MODE
 from votabench_openai.client import (
     DEFAULT_MAX_RESPONSE_BYTES,
-    RETRY_STATUS,
     Bool,
     ChatClient,
     ChatResult,
@@ -69,14 +68,9 @@ async def _guarded(coro: Coroutine[Any, Any, PolicyOutput]) -> PolicyOutput:
 
 
 def _infra(res: ChatResult) -> bool:
-    """A failed request whose cause is the server or the network (no answer, a 5xx or 429 after retries, a
-    wrong key or URL), not this request's content or answer (a 400 such as a too-long prompt, a 200 whose
-    body is unusable): the runner records the episode as a retryable infra error rather than as the
-    model's invalid output."""
-    if res.error is None or (res.attempts and res.attempts[-1].get("too_large")):
-        return False  # an over-size answer is the model's output (and the same request would repeat it)
-    status = res.attempts[-1].get("status") if res.attempts else None
-    return status is None or status in RETRY_STATUS or status in (401, 403, 404)
+    """A failed request whose cause is the server or the network (:attr:`ChatResult.infra`): the runner
+    records the episode as a retryable infra error rather than as the model's invalid output."""
+    return res.infra
 
 
 class OpenAIPolicy:
@@ -157,6 +151,26 @@ class OpenAIPolicy:
     def __repr__(self) -> str:
         return f"OpenAIPolicy({self.client!r}, prompt_mode={self.prompts.mode!r})"
 
+    @staticmethod
+    def resolved_config(options: dict[str, Any]) -> dict[str, Any]:
+        """What a run with ``options`` talks to, for its manifest (a resume refuses another): the model as
+        the server reports it, the base URL's identity (:meth:`ChatClient.resolved`). Asks the server's
+        ``/models`` once, as the preflight does (not with ``preflight=false``: then only the options'
+        model and the URL), with the preflight's clear error when the server cannot be reached."""
+        client = ChatClient(
+            options.get("base_url"),
+            options.get("model"),
+            timeout=options.get("timeout", 60.0),
+            api_key_env=options.get("api_key_env", "OPENAI_API_KEY"),
+            max_response_bytes=options.get("max_response_bytes", DEFAULT_MAX_RESPONSE_BYTES),
+        )
+        try:
+            if check(_PolicySettings, preflight=options.get("preflight", True)).preflight:
+                client.preflight()
+            return client.resolved()
+        finally:
+            client.close()
+
     # -------------------------------------------------------------------------------- Policy protocol
     def reset(self, episodes: Sequence[Any]) -> None:
         return None  # stateless: every prompt carries the episode's history
@@ -213,6 +227,10 @@ class OpenAIPolicy:
                 {"role": "user", "content": flow.pending},
             ]
             r = await self.client.chat(follow, **self._params())
+            if r.error is not None and r.infra:  # the step needed this answer: the server failed it
+                meta["retries"] = [*flow.exchanges, {"kind": flow.parsed.retry, "http": r.meta()}]
+                error = f"follow-up request failed: {r.error}"
+                return PolicyOutput(step="", raw=raw, meta=meta, error=error, infra=True)
             flow.feed(r.content, error=None if r.error is None else f"request failed: {r.error}")
             flow.exchanges[-1]["http"] = r.meta()
         meta.update(flow.meta())

@@ -50,6 +50,8 @@ class Reply:
     trickle: float = 0.0  # seconds between the bytes of the body (a server that trickles its answer)
     chunked: bool = False  # no Content-Length: the body comes in chunks (the client learns its size late)
     echo_auth: bool = False  # the answer (or the error body) quotes the request's Authorization header
+    body: bytes | None = None  # sent as it is instead of the scripted answer (with the status above)
+    headers: dict[str, str] = field(default_factory=dict)  # more headers (Location, Content-Encoding)
 
 
 @dataclass
@@ -64,6 +66,10 @@ class ChatServer:
     max_in_flight: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
     url: str = ""
+    # GET /models: the models listed, or (models_status other than 200) that status with models_headers.
+    models: list[dict[str, Any]] = field(default_factory=lambda: [{"id": "served-model", "object": "model"}])
+    models_status: int = 200
+    models_headers: dict[str, str] = field(default_factory=dict)
 
     def handle(self, handler: BaseHTTPRequestHandler) -> None:
         length = int(handler.headers.get("Content-Length") or 0)
@@ -84,7 +90,9 @@ class ChatServer:
                 handler.connection.shutdown(2)  # the client sees the connection vanish mid-request
                 return
             auth = handler.headers.get("Authorization", "")
-            if reply.malformed:
+            if reply.body is not None:
+                payload = reply.body
+            elif reply.malformed:
                 payload = b"<html>not json</html>"
             elif reply.status != 200:
                 why = f"scripted {reply.status}" + (
@@ -110,6 +118,8 @@ class ChatServer:
                 handler.send_header("Content-Length", str(len(payload)))
             if reply.retry_after is not None:
                 handler.send_header("Retry-After", str(reply.retry_after))
+            for name, value in reply.headers.items():
+                handler.send_header(name, value)
             handler.end_headers()
             if reply.chunked:
                 for i in range(0, len(payload), 1 << 16):
@@ -140,10 +150,13 @@ def _serve(server: ChatServer) -> Iterator[ChatServer]:
 
         def do_GET(self) -> None:
             if self.path.split("?")[0].rstrip("/").endswith("/models"):
-                payload = json.dumps({"data": [{"id": "served-model", "object": "model"}]}).encode()
-                self.send_response(200)
+                ok = server.models_status == 200
+                payload = json.dumps({"data": server.models} if ok else {"error": "scripted"}).encode()
+                self.send_response(server.models_status)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(payload)))
+                for name, value in server.models_headers.items():
+                    self.send_header(name, value)
                 self.end_headers()
                 self.wfile.write(payload)
             else:

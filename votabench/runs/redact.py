@@ -35,8 +35,15 @@ _SECRET_PARTS = frozenset(
 )
 _SECRET_NAME = re.compile(r"(api[_-]?key|access[_-]?key|secret[_-]?key|private[_-]?key)", re.I)
 _SECRET_VALUE = re.compile(r"^\s*(sk-|hf_|ghp_|gho_|ghs_|github_pat_|xox[bap]-|bearer\s|basic\s)", re.I)
-_URL = re.compile(r"\b[A-Za-z][A-Za-z0-9+.-]*://[^\s\"'<>`]+")
+# A URL is found from its "://": the scheme is looked for in the few characters before it, the rest is
+# matched forward once (:func:`_redact_urls`). A pattern starting at every word boundary (as this was)
+# rescans a long run of scheme characters ("a.a.a...") from each of them: quadratic in an answer's size.
+SCHEME_MAX = 32  # the longest scheme looked for (real ones are short: http, https, git+ssh, ...)
+_SCHEME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789+.-")
+_URL_REST = re.compile(r"[^\s\"'<>`]+")
 _USERINFO = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*://)[^/?#]*@")
+_ITEM_VALUE = re.compile(r"=[^?#&;]+")  # from an item's first "=" to its end: its value
+_ITEM_BARE = re.compile(r"(?<=[?#&;])[^?#&;=]+(?=[?#&;]|\Z)")  # an item without "=" (after _ITEM_VALUE)
 
 
 def register_secret(value: str | None) -> None:
@@ -72,19 +79,55 @@ def redact_url(url: str) -> str:
     """``url`` without user-info and with every query and fragment value masked."""
     if not isinstance(url, str) or "://" not in url:
         return url
-    out = _USERINFO.sub(lambda m: m.group(1) + MASK + "@", url, count=1)
+    out = _USERINFO.sub(lambda m: m.group(1) + MASK + "@", url, count=1) if "@" in url else url
     cut = min((i for i in (out.find("?"), out.find("#")) if i >= 0), default=-1)
     if cut < 0:
         return out
     head, tail = out[:cut], out[cut:]
+    # Each item of the query and fragment: ``key=value`` keeps its key; a bare ``value`` is masked whole.
+    # (Literal replacements: a template with a group is expanded in Python, once per item.)
+    return head + _ITEM_BARE.sub(MASK, _ITEM_VALUE.sub("=" + MASK, tail))
 
-    def item(m: re.Match[str]) -> str:
-        key, eq, value = m.group(2).partition("=")
-        if not eq:
-            return m.group(1) + (MASK if key else "")
-        return f"{m.group(1)}{key}={MASK if value else ''}"
 
-    return head + re.sub(r"([?#&;])([^?#&;]*)", item, tail)
+# Query keys that carry credentials in the wild (Google's ?key=, signed URLs' ?sig=, Azure's ?code=).
+_CREDENTIAL_KEYS = frozenset({"key", "sig", "signature", "code", "sas"})
+
+
+def url_identity(url: str) -> str:
+    """``url`` as it tells one server or deployment from another, with no secret in it: no user-info;
+    each query or fragment value replaced by a short digest (another ``api-version`` or deployment
+    gives another URL; the value is not written), or by ``***`` where the key names a credential or the
+    value holds a known secret or looks like a token (a rotated key leaves the identity as it was)."""
+    import hashlib
+    from urllib.parse import unquote_plus
+
+    if not isinstance(url, str) or "://" not in url:
+        return url
+    out = _USERINFO.sub(lambda m: m.group(1), url, count=1) if "@" in url else url
+    cut = min((i for i in (out.find("?"), out.find("#")) if i >= 0), default=-1)
+    if cut < 0:
+        return out
+    secrets = secret_values()
+    parts = [out[:cut]]
+    for sep, item in re.findall(r"([?#&;])([^?#&;]*)", out[cut:]):
+        key, eq, value = item.partition("=")
+        if not eq:  # a bare item is a value
+            key, value = "", key
+        name, plain = unquote_plus(key), unquote_plus(value)
+        shown = f"{sep}{key}=" if eq else sep
+        if not value:
+            parts.append(sep + item)
+        elif (
+            is_secret_name(name)
+            or name.lower() in _CREDENTIAL_KEYS
+            or looks_like_token(plain)
+            or any(x in plain or x in value for x in secrets)
+        ):
+            parts.append(shown + MASK)
+        else:
+            digest = hashlib.sha256(f"votabench-url\0{name}\0{plain}".encode()).hexdigest()[:12]
+            parts.append(f"{shown}sha256:{digest}")
+    return "".join(parts)
 
 
 def scrub_text(text: str, secrets: list[str] | None = None) -> str:
@@ -95,8 +138,37 @@ def scrub_text(text: str, secrets: list[str] | None = None) -> str:
         if s in text:
             text = text.replace(s, MASK)
     if "://" in text:
-        text = _URL.sub(lambda m: redact_url(m.group(0)), text)
+        text = _redact_urls(text)
     return text
+
+
+def _scheme_start(text: str, at: int, floor: int) -> int | None:
+    """Where the scheme of the ``://`` at ``at`` starts: the first ASCII letter of the run of scheme
+    characters before it (at most :data:`SCHEME_MAX` of them, none before ``floor``); None without one."""
+    i, lo = at, max(floor, at - SCHEME_MAX)
+    while i > lo and text[i - 1] in _SCHEME_CHARS:
+        i -= 1
+    while i < at and not ("a" <= text[i] <= "z" or "A" <= text[i] <= "Z"):
+        i += 1
+    return i if i < at else None
+
+
+def _redact_urls(text: str) -> str:
+    """``text`` with every URL passed through :func:`redact_url`, in one pass: each ``://`` is found with
+    ``str.find``, its scheme within :data:`SCHEME_MAX` characters before it, its rest matched once."""
+    parts: list[str] = []
+    done = 0  # text[:done] is in parts already
+    at = text.find("://")
+    while at >= 0:
+        rest = _URL_REST.match(text, at + 3)
+        start = _scheme_start(text, at, done) if rest is not None else None
+        if rest is None or start is None:
+            at = text.find("://", at + 3)
+            continue
+        parts += (text[done:start], redact_url(text[start : rest.end()]))
+        done = rest.end()
+        at = text.find("://", done)
+    return "".join((*parts, text[done:])) if parts else text
 
 
 def scrub(obj: Any, secrets: list[str] | None = None) -> Any:
