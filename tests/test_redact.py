@@ -118,14 +118,12 @@ def test_urls_in_text_are_found_as_before(text: str, shown: str) -> None:
 def test_url_identity_keeps_what_tells_servers_apart_and_no_secret() -> None:
     from votabench.runs.redact import url_identity
 
-    register_secret("registered-in-query-1")
-    a = url_identity(
-        "https://u:pw12345678@h:8000/v1?api-version=2024-02-01&key=AIzaSECRET&x=registered-in-query-1"
-    )
-    assert a.startswith("https://h:8000/v1?api-version=sha256:") and "&key=***&x=***" in a
+    a = url_identity("https://u:pw12345678@h:8000/v1?api-version=2024-02-01&key=AIzaSECRET&t=sk-abcdefgh")
+    assert a.startswith("https://h:8000/v1?api-version=sha256:") and a.endswith("&key=***&t=***")
     assert "pw12345678" not in a and "2024-02-01" not in a and "AIzaSECRET" not in a
-    assert url_identity("https://h:8000/v1?api-version=2024-06-01&key=OTHER&x=y") != a  # another version
-    rotated = url_identity("https://h:8000/v1?api-version=2024-02-01&key=ROTATED&x=registered-in-query-1")
+    assert url_identity("https://h:8000/v1?api-version=2024-06-01&key=AIzaSECRET&t=sk-abcdefgh") != a
+    rotated = url_identity("https://h:8000/v1?api-version=2024-02-01&key=ROTATED1&t=sk-rotated99")
     assert rotated == a  # another key, same server
-    assert url_identity("http://h/v1?BARESECRET") != "http://h/v1?BARESECRET"  # a bare item is a value
+    bare = url_identity("http://h/v1?BARESECRET")
+    assert bare.startswith("http://h/v1?sha256:") and "BARESECRET" not in bare  # a bare item is a value
     assert url_identity("http://h/v1") == "http://h/v1"

@@ -4,7 +4,8 @@ nothing.
 A checkpoint trained by ``votabench train`` records the prompt mode and observation mode of its data;
 evaluating it with another prompt silently lowers its score. A policy factory may offer
 ``recorded_recipe(options) -> Recipe | None`` (the ``hf`` policy reads the checkpoint's
-``votabench.json``); explicit options always win. Nothing heavy is imported here.
+``votabench.json``); explicit options always win. A factory may also offer
+``resolved_config(options) -> dict`` (:func:`resolved_config`). Nothing heavy is imported here.
 """
 
 from __future__ import annotations
@@ -34,6 +35,23 @@ def recorded_recipe(policy: str, options: dict[str, Any]) -> Recipe | None:
     except Exception:  # a broken hook of a third-party policy must not be what stops a run
         return None
     return found if isinstance(found, Recipe) else None
+
+
+def resolved_config(policy: str, options: dict[str, Any]) -> dict[str, Any] | None:
+    """What ``policy`` resolves at start beyond ``options`` (the model a server serves, the identity of a
+    URL read from the environment): its factory's ``resolved_config(options)`` hook, recorded in a run's
+    manifest and compared on resume. None when it offers none; its errors are raised (they say why the
+    policy cannot start)."""
+    from votabench.registry import policies
+
+    try:
+        hook = getattr(policies.get(policy), "resolved_config", None)
+    except VotabenchError:  # an unknown policy fails later, with the runner's own message
+        return None
+    if not callable(hook):
+        return None
+    found = hook(dict(options))
+    return dict(found) if isinstance(found, dict) else None
 
 
 class Applied(NamedTuple):

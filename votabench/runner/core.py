@@ -14,9 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from votabench.data.models import Episode
+from votabench.errors import VotabenchError
 from votabench.loop.workers import soft_interrupts
 from votabench.policies.base import Policy
-from votabench.policies.recorded import run_settings
+from votabench.policies.recorded import resolved_config, run_settings
 from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
 from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
 from votabench.runner.progress import _progress
@@ -27,6 +28,7 @@ from votabench.runs.records import (
     RunSummary,
     check_resume,
     data_provenance,
+    differences,
     episodes_digest,
     git_commit,
     package_versions,
@@ -88,6 +90,9 @@ class Runner:
         self.stop_reason: str | None = None
         self._infra_streak = 0
         self._n_retried = 0
+        self._old_manifest: RunManifest | None = None  # the recorded run a resume continues
+        self._resolved: dict[str, Any] | None = None  # what the policy resolved (resolved_config)
+        self._resolved_read = False
         self.executor_stats: dict[str, Any] = {}  # per-worker throughput of this attempt (manifest)
         # Workers (processes, Ray actors) build their own policy from its name and options.
         self._remote = cfg.executor == "ray" or cfg.workers > 1
@@ -110,6 +115,8 @@ class Runner:
                 from votabench.registry import backends
 
                 backends.get(self.cfg.backend)  # an unknown name fails before the run folder exists
+            if todo and policy is None:  # what the policy talks to: recorded, and a resume must match it
+                self._resolve()
             if todo and policy is None:  # so does a policy that cannot start
                 if self._remote:  # built by each worker; a bad name or option fails here, not N times
                     policy_factory(self.cfg.policy, self.cfg.policy_args)
@@ -173,9 +180,39 @@ class Runner:
             episode_ids=[e.id for e in episodes],
             episodes_sha256=episodes_digest(episodes),
             data=data_provenance(),
+            resolved=self._resolved,
             packages=package_versions(),
             git_commit=git_commit(),
         )
+
+    def _resolve(self) -> None:
+        """Ask the policy what it resolves beyond its options (:func:`resolved_config`), once: a new run
+        records it, a resume refuses a run whose recorded one differs."""
+        if not self._resolved_read:
+            try:
+                self._resolved = resolved_config(self.cfg.policy, self.cfg.policy_args)
+            except VotabenchError:
+                raise
+            except Exception as e:  # a hook that cannot work is a policy that cannot start
+                why = f"{type(e).__name__}: {e}".strip().splitlines()[0][:500]
+                raise RunError(f"cannot start policy {self.cfg.policy!r}: {why}") from e
+            self._resolved_read = True
+        if self._new_manifest is not None:
+            self._new_manifest = self._new_manifest.model_copy(update={"resolved": self._resolved})
+        if self._old_manifest is not None:
+            self._check_resolved(self._old_manifest)
+
+    def _check_resolved(self, old: RunManifest) -> None:
+        if old.resolved is None or self._resolved is None or not self._resolved_read:
+            return  # a run recorded before resolved configurations, or a policy that resolves nothing
+        diff = differences({"resolved": old.resolved}, {"resolved": self._resolved})
+        if diff:
+            verb = "differs" if len(diff) == 1 else "differ"
+            where = self.run_dir.path if self.run_dir is not None else "the run"
+            raise RunError(
+                f"cannot resume {where}: {', '.join(diff)} {verb} from the recorded run (the server, its "
+                "model or the base URL changed); resume against the recorded ones, or choose another --out"
+            )
 
     def _prepare_dir(self, episodes: list[Episode]) -> set[str]:
         if self.run_dir is None:
@@ -196,10 +233,14 @@ class Runner:
             raise RunError(
                 f"{rd.path} has episode records but no {MANIFEST}; cannot check it is the same run"
             )
+        # The recipe holds the template's content hash: a template file edited in place is another run.
+        also = (*RunManifest.COMPARED, *(("recipe",) if old.recipe is not None else ()))
         check_resume(
-            old, new, rd.path, error=RunError, also=RunManifest.COMPARED,
+            old, new, rd.path, error=RunError, also=also,
             hint="resume with the recorded options, or choose another --out",
         )  # fmt: skip
+        self._old_manifest = old
+        self._check_resolved(old)
         recorded = read_resumable(rd)
         if any(r.error_kind == "infra" for r in recorded):
             self._n_retried = rd.set_aside_retryable()  # their episodes run again

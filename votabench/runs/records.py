@@ -432,8 +432,14 @@ class RunManifest(Manifest[RunConfig]):
     episode_ids: list[str] = Field(default_factory=list)
     episodes_sha256: str = Field(default="", description="hash of the selected episodes' content")
     data: dict[str, Any] = Field(default_factory=dict, description="format version and digest of the sources")
+    resolved: dict[str, Any] | None = Field(
+        default=None,
+        description="what the policy resolved at start beyond its options (the openai policy: the model as "
+        "the server reports it, the base URL's identity without secrets); a resume refuses another",
+    )
 
-    # The manifest fields a resume compares besides the config: the selection and its data.
+    # The manifest fields a resume compares besides the config: the selection and its data. (The recipe
+    # and ``resolved`` too, where the recorded run has them: runs written before them resume as before.)
     COMPARED: ClassVar[tuple[str, ...]] = ("episode_ids", "episodes_sha256")
 
     # The settings every reader of a run needs, by their old names (they were top-level in version 2).

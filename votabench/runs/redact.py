@@ -97,7 +97,8 @@ def url_identity(url: str) -> str:
     """``url`` as it tells one server or deployment from another, with no secret in it: no user-info;
     each query or fragment value replaced by a short digest (another ``api-version`` or deployment
     gives another URL; the value is not written), or by ``***`` where the key names a credential or the
-    value holds a known secret or looks like a token (a rotated key leaves the identity as it was)."""
+    value looks like a token (a rotated key leaves the identity as it was). (Registered secrets are not
+    the test: the OpenAI client registers every long query value of its URL, ``api-version`` too.)"""
     import hashlib
     from urllib.parse import unquote_plus
 
@@ -107,7 +108,6 @@ def url_identity(url: str) -> str:
     cut = min((i for i in (out.find("?"), out.find("#")) if i >= 0), default=-1)
     if cut < 0:
         return out
-    secrets = secret_values()
     parts = [out[:cut]]
     for sep, item in re.findall(r"([?#&;])([^?#&;]*)", out[cut:]):
         key, eq, value = item.partition("=")
@@ -117,12 +117,7 @@ def url_identity(url: str) -> str:
         shown = f"{sep}{key}=" if eq else sep
         if not value:
             parts.append(sep + item)
-        elif (
-            is_secret_name(name)
-            or name.lower() in _CREDENTIAL_KEYS
-            or looks_like_token(plain)
-            or any(x in plain or x in value for x in secrets)
-        ):
+        elif is_secret_name(name) or name.lower() in _CREDENTIAL_KEYS or looks_like_token(plain):
             parts.append(shown + MASK)
         else:
             digest = hashlib.sha256(f"votabench-url\0{name}\0{plain}".encode()).hexdigest()[:12]
