@@ -6,7 +6,11 @@ and those skips are added to the same :class:`DataReport`.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import stat
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,6 +100,58 @@ def data_files(path: str | Path) -> list[Path]:
     if not files:
         raise DataError(f"no *.jsonl files in {p}")
     return files
+
+
+# Digests already computed in this process, by the files' (path, size, mtime, ctime, inode): build_trainer
+# and train each define the run, and a notebook may train twice. A file modified in the last _RACY_NS
+# before its hash began is never cached (timestamps are coarse: a same-size rewrite in that window could
+# keep its stat), as git does for its index.
+_DIGESTS: dict[tuple[tuple[str, int, int, int, int], ...], str] = {}
+_RACY_NS = 2_000_000_000
+_CHUNK = 1 << 20
+
+
+def _regular(path: Path) -> os.stat_result | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st if stat.S_ISREG(st.st_mode) else None
+
+
+def data_digest(path: str | Path) -> str:
+    """The sha256 of the training data at ``path``: each row file's name, size and bytes (the ``*.jsonl``
+    files :func:`data_files` reads), then each file under the ``images/`` folder beside them (path
+    relative to that folder's parent), in sorted order. What a resumed training must find again
+    (``train --resume`` refuses other data under the same path). Read once, a MiB at a time; only
+    regular files are read (a fifo or a device would block or never end; the row reader reports those
+    itself); a copy of the same files has the same digest wherever it is."""
+    files = data_files(path)
+    base = files[0].parent
+    images = base / "images"
+    found = [(f.name, f) for f in files]
+    if images.is_dir():
+        found += sorted((p.relative_to(base).as_posix(), p) for p in images.rglob("*"))
+    stats = [(name, f, st) for name, f in found if (st := _regular(f)) is not None]
+    key = tuple((str(f), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino) for _, f, st in stats)
+    if key in _DIGESTS:
+        return _DIGESTS[key]
+    began = time.time_ns()
+    h = hashlib.sha256()
+    buf = bytearray(_CHUNK)
+    view = memoryview(buf)
+    for name, f, st in stats:
+        h.update(f"{name}\0{st.st_size}\0".encode())
+        try:
+            with open(f, "rb", buffering=0) as fh:
+                while n := fh.readinto(buf):
+                    h.update(view[:n])
+        except OSError as e:
+            raise DataError(f"cannot read {f}: {e.strerror or e}") from None
+    digest = h.hexdigest()
+    if all(max(st.st_mtime_ns, st.st_ctime_ns) < began - _RACY_NS for _, _, st in stats):
+        _DIGESTS[key] = digest
+    return digest
 
 
 def load_rows(

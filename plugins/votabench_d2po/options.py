@@ -206,6 +206,8 @@ class TrainRun:
     base_model: str  # resolved path of the base checkpoint
     data: str  # resolved path of the data directory or file
     options: dict[str, Any] = field(default_factory=dict)
+    # The data's content (votabench_d2po.data.data_digest); None in run files written before it.
+    data_sha256: str | None = None
 
 
 @dataclass(frozen=True)

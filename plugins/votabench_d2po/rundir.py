@@ -8,7 +8,8 @@ what is computed. So:
 * a new run refuses an ``--out`` that holds a run (finished or not) unless ``overwrite``, which first
   removes that run's outputs (checkpoints, metrics, final model);
 * ``--resume`` refuses options that differ from the recorded ones, naming them, with the check ``eval``
-  and ``collect`` use (:func:`votabench.runs.records.check_resume`);
+  and ``collect`` use (:func:`votabench.runs.records.check_resume`), and data whose content changed under
+  the recorded path (``data_sha256``, :func:`votabench_d2po.data.data_digest`);
 * ``--resume last`` takes the newest *complete* checkpoint. Checkpoints are written into a staging folder
   and renamed into place when complete (:meth:`votabench_d2po.trainers._Base._save_checkpoint`), and one
   without ``trainer_state.json`` is never taken;
@@ -29,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from votabench.io import atomic_write_text
 from votabench.runs.records import Manifest, check_resume, git_commit, package_versions
 from votabench.runs.rundir import RunDirError, manifest_from, read_manifest_file
+from votabench_d2po.data import data_digest
 from votabench_d2po.options import ConfigError, TrainRun
 
 if TYPE_CHECKING:
@@ -92,7 +94,10 @@ def definition(method: str, model: str | Path, data: str | Path, cfg: TrainConfi
     # votabench's options only (not the whole TrainingArguments); FREE_OPTIONS are recorded, not compared
     given = cfg.options().items()
     options = _jsonable({k: asdict(v) if _instance(v) else v for k, v in given})
-    run = TrainRun(method=method, base_model=_resolved(model), data=_resolved(data), options=options)
+    run = TrainRun(
+        method=method, base_model=_resolved(model), data=_resolved(data), options=options,
+        data_sha256=data_digest(data),
+    )  # fmt: skip
     manifest = TrainManifest(config=run, packages=package_versions(_ML_PACKAGES), git_commit=git_commit())
     return manifest.model_dump(mode="json")
 
@@ -202,10 +207,18 @@ def prepare(
 
         recorded = _recorded(read_checkpoint_meta(checkpoint).get("run"))
     if recorded is not None:
+        new = manifest_from(run, TrainManifest)
         check_resume(
-            recorded, manifest_from(run, TrainManifest), out, error=ConfigError, free=FREE_OPTIONS,
+            recorded, new, out, error=ConfigError, free=FREE_OPTIONS | {"data_sha256"},
             hint="resume with the recorded options, or pass --overwrite to start over",
         )  # fmt: skip
+        was, now = recorded.config.data_sha256, new.config.data_sha256
+        if was is not None and was != now:  # the same path, other content: replaced or edited rows
+            raise ConfigError(
+                f"cannot resume {out}: the training data in {new.config.data} changed since the run "
+                f"started (content sha256 {was[:12]}..., now {str(now)[:12]}...); put the recorded data "
+                "back, or pass --overwrite to start over"
+            )
     if write:
         step = checkpoint_step(checkpoint)
         trim_metrics(out / METRICS_FILE, step)
