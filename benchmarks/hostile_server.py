@@ -68,7 +68,7 @@ class Case:
 
 def cases() -> list[Case]:
     bomb2g = gzip_of_zeros(2 << 30)  # ~2 MB, 2 GiB inflated
-    stacked = gzip.compress(bomb2g)  # ~2 KB on the wire: the 1,942-byte answer
+    stacked = gzip.compress(bomb2g)  # ~3.5 KB on the wire (the answer was 1,942 B)
     bomb512 = gzip_of_zeros(512 << 20)  # ~500 KB, under the cap on the wire
     dots = "a." * 520_000 + " see http://h/v1?key=echoed-secret-123\n" + ANSWER  # ~1 MB, under the cap
     rate = json.dumps({"error": {"code": 429, "message": "rate limited upstream"}}).encode()
