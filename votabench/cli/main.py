@@ -28,6 +28,7 @@ CORE_COMMANDS = (
     "votabench.cli.listing",
     "votabench.cli.fidelity",
     "votabench.cli.leaderboard",
+    "votabench.cli.cache",
 )
 
 
