@@ -137,6 +137,7 @@ class ChatResult:
     attempts: list[dict[str, Any]] = field(default_factory=list)  # per HTTP attempt: status/error/latency
     response: dict[str, Any] | None = None  # the final JSON body (choices, usage, id, model)
     latency_s: float = 0.0
+    cached: bool | None = None  # from the cache of model calls (None: no cache in use)
 
     @property
     def content(self) -> str | None:
@@ -167,6 +168,8 @@ class ChatResult:
         for key in ("id", "model", "usage"):
             if key in body:
                 out[key] = body[key]
+        if self.cached is not None:
+            out["cached"] = self.cached
         choices = body.get("choices")
         if isinstance(choices, list) and choices and isinstance(choices[0], dict):
             out["finish_reason"] = choices[0].get("finish_reason")

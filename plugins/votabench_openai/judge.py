@@ -17,8 +17,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from votabench.policies.base import JudgeRequest
+from votabench.policies.cache import open_active
 from votabench.policies.parsing import extract_score
 from votabench.policies.prompts import JUDGE_PLACEHOLDERS, build_judge_prompt, load_template
+from votabench_openai.cached import CachedChat
 from votabench_openai.client import (
     DEFAULT_MAX_RESPONSE_BYTES,
     ChatClient,
@@ -66,6 +68,7 @@ class OpenAIJudge:
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None
         self.last_raw: list[str | None] = []
         self.last_errors: list[str | None] = []
+        self.calls = CachedChat(self.client, open_active())  # the cache of model calls, when asked for
 
     def prompt(self, req: JudgeRequest) -> str:
         return build_judge_prompt(
@@ -81,7 +84,7 @@ class OpenAIJudge:
     def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:
         async def one(req: JudgeRequest) -> tuple[str | None, str | None]:
             msg = user_message(self.prompt(req), req.image if self.send_image else None)
-            res = await self.client.chat([msg], temperature=self.temperature, max_tokens=self.max_tokens)
+            res = await self.calls.chat([msg], temperature=self.temperature, max_tokens=self.max_tokens)
             return res.content, res.error
 
         results: list[tuple[str | None, str | None]] = self.client.run([one(r) for r in requests])
@@ -91,6 +94,7 @@ class OpenAIJudge:
 
     def close(self) -> None:
         self.client.close()
+        self.calls.close()
 
     def __repr__(self) -> str:
         return f"OpenAIJudge({self.client!r})"

@@ -19,9 +19,12 @@ from typing import Any
 from pydantic import field_validator
 
 from votabench.policies.base import AgentInput, PolicyOutput
+from votabench.policies.cache import open_active
+from votabench.policies.calls import from_usage
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
 from votabench.vocab import DEFAULT_PROMPT_MODE
+from votabench_openai.cached import CachedChat
 from votabench_openai.client import (
     DEFAULT_MAX_RESPONSE_BYTES,
     Bool,
@@ -65,6 +68,11 @@ async def _guarded(coro: Coroutine[Any, Any, PolicyOutput]) -> PolicyOutput:
         return await coro
     except Exception as e:
         return PolicyOutput(step="", error=f"openai policy: {type(e).__name__}: {e}")
+
+
+def _call(res: ChatResult) -> dict[str, Any]:
+    """What one request cost (:mod:`votabench.policies.calls`): the server's ``usage``, the latency."""
+    return from_usage((res.response or {}).get("usage"), res.latency_s, res.cached)
 
 
 def _infra(res: ChatResult) -> bool:
@@ -141,11 +149,12 @@ class OpenAIPolicy:
         self.system_prompt = system_prompt
         self.extra_body = dict(o.extra_body or {})
         self.prompts = PromptBuilder(prompt_mode, template)
+        self.calls = CachedChat(self.client, open_active())  # the cache of model calls, when asked for
         if o.preflight:
             try:
                 self.client.preflight()
             except BaseException:
-                self.client.close()
+                self.close()
                 raise
 
     def __repr__(self) -> str:
@@ -184,6 +193,7 @@ class OpenAIPolicy:
 
     def close(self) -> None:
         self.client.close()
+        self.calls.close()
 
     # -------------------------------------------------------------------------------- internals
     def _messages(self, inp: AgentInput) -> tuple[list[dict[str, Any]], str]:
@@ -208,13 +218,14 @@ class OpenAIPolicy:
 
     def _base_meta(self, inp: AgentInput, prompt: str, res: ChatResult) -> dict[str, Any]:
         meta = {**self.prompts.describe(), **res.meta(), "prompt_chars": len(prompt)}
+        meta["calls"] = [_call(res)]
         if inp.observation.image is not None and self.send_image:
             meta["image"] = True
         return meta
 
     async def _act_one(self, inp: AgentInput) -> PolicyOutput:
         msgs, prompt = self._messages(inp)
-        res = await self.client.chat(msgs, **self._params())
+        res = await self.calls.chat(msgs, **self._params())
         meta = self._base_meta(inp, prompt, res)
         if res.error is not None:
             error = f"request failed: {res.error}"
@@ -226,7 +237,8 @@ class OpenAIPolicy:
                 {"role": "system", "content": FOLLOW_UP_SYSTEM},
                 {"role": "user", "content": flow.pending},
             ]
-            r = await self.client.chat(follow, **self._params())
+            r = await self.calls.chat(follow, **self._params())
+            meta["calls"].append(_call(r))
             if r.error is not None and r.infra:  # the step needed this answer: the server failed it
                 meta["retries"] = [*flow.exchanges, {"kind": flow.parsed.retry, "http": r.meta()}]
                 error = f"follow-up request failed: {r.error}"
@@ -239,21 +251,25 @@ class OpenAIPolicy:
 
     async def _sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
         msgs, prompt = self._messages(inp)
-        res = await self.client.chat(msgs, **self._params(temperature, n=k if k > 1 else None))
+        res = await self.calls.chat(msgs, **self._params(temperature, n=k if k > 1 else None))
         pairs: list[tuple[str | None, ChatResult]] = [] if res.error else [(c, res) for c in res.contents[:k]]
         if len(pairs) < k:
             # Servers that refuse or ignore n > 1: one request per missing candidate, concurrently, each
             # with its own seed (one seed for all would make seeded servers return k copies).
             extra = await asyncio.gather(
                 *(
-                    self.client.chat(msgs, **self._params(temperature, offset=1 + j))
+                    self.calls.chat(msgs, **self._params(temperature, offset=1 + j))
                     for j in range(k - len(pairs))
                 )
             )
             pairs += [(r.content, r) for r in extra]
         outs = []
+        counted: set[int] = set()
         for i, (content, r) in enumerate(pairs):
             meta = {**self._base_meta(inp, prompt, r), "sample_index": i, "temperature": temperature}
+            if id(r) in counted:  # one request answered several candidates: its cost is counted once
+                meta["calls"] = []
+            counted.add(id(r))
             if r.error is not None:
                 error = f"request failed: {r.error}"
                 outs.append(PolicyOutput(step="", meta=meta, error=error, infra=_infra(r)))

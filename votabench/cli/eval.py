@@ -117,6 +117,7 @@ def eval_cmd(**values: Any) -> None:
     )
     Console().print(rich_table(res.summary, name=policy, title=title))
     console.print(counts_line(res.summary))
+    _accounting_lines(console, res.summary)
     if res.n_skipped:
         console.print(f"resumed: {res.n_skipped} episodes were already recorded, {res.n_new} run now")
     console.print(f"run written to [bold]{res.out_dir}[/]")
@@ -144,3 +145,14 @@ def _infra_lines(console: Any, res: Any) -> None:
             f"worker), not the model; rerun with --resume --out {res.out_dir} to run them again"
         )
         raise typer.Exit(3)
+
+
+def _accounting_lines(console: Any, summary: dict[str, Any]) -> None:
+    """What the model calls cost, and what the cache of model calls answered."""
+    from votabench.scoring.usage import usage_lines
+
+    for line in usage_lines(summary.get("usage")):
+        console.print(line, soft_wrap=True)
+    cache = summary.get("cache")
+    if cache:
+        console.print(f"cache: {cache['hits']} hits, {cache['misses']} misses", soft_wrap=True)

@@ -49,11 +49,16 @@ def policy_factory(name: str, args: dict[str, Any] | None = None) -> Callable[..
     return factory
 
 
-def make_policy(name: str, args: dict[str, Any] | None = None) -> Policy:
-    """Build a policy by registry name or ``module:Class``, with a clear error for unknown options."""
+def make_policy(name: str, args: dict[str, Any] | None = None, *, cache: str | None = None) -> Policy:
+    """Build a policy by registry name or ``module:Class``, with a clear error for unknown options;
+    ``cache``: the directory of the cache of model calls it uses (:mod:`votabench.policies.cache`;
+    None: ``$VOTABENCH_CACHE``, else none)."""
+    from votabench.policies.cache import using
+
     factory = policy_factory(name, args)
     try:
-        policy = factory(**(args or {}))
+        with using(cache):
+            policy = factory(**(args or {}))
     except (TypeError, ValueError) as e:
         raise RunError(f"cannot create policy {name!r}: {e}") from e
     except VotabenchError:

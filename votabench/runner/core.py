@@ -121,7 +121,10 @@ class Runner:
                 if self._remote:  # built by each worker; a bad name or option fails here, not N times
                     policy_factory(self.cfg.policy, self.cfg.policy_args)
                 else:
-                    policy, owned = make_policy(self.cfg.policy, self.cfg.policy_args), True
+                    policy, owned = (
+                        make_policy(self.cfg.policy, self.cfg.policy_args, cache=self.cfg.cache),
+                        True,
+                    )
             self._created = _missing_folders(self.run_dir.path) if self.run_dir else []
             interrupted = False
             try:
@@ -265,6 +268,7 @@ class Runner:
         summary["interrupted"] = interrupted
         if self.stop_reason is not None:
             summary["stop_reason"] = self.stop_reason
+        summary |= _accounting(list(latest.values()))
         if self.run_dir is not None:
             self.run_dir.write_summary(RunSummary.model_validate(summary))
         return summary
@@ -344,6 +348,7 @@ class Runner:
             finally:
                 self.executor_stats = job.stats
                 self._record_throughput()
+                self._record_cache()
 
     def _record_throughput(self) -> None:
         """Per-worker throughput of this attempt, in the manifest (``executor``; not compared on resume)."""
@@ -353,6 +358,30 @@ class Runner:
         manifest = rd.read_manifest()
         if manifest is not None:
             rd.write_manifest(manifest.model_copy(update={"executor": self.executor_stats}))
+
+    def _record_cache(self) -> None:
+        """The cache of model calls this attempt used, and its hits and misses, in the manifest
+        (``cache``; not compared on resume). Nothing without a cache."""
+        from votabench.policies.cache import active_dir, using
+        from votabench.scoring.usage import cache_counts
+
+        with using(self.cfg.cache):
+            where = active_dir()
+        rd = self.run_dir
+        if rd is None or where is None:
+            return
+        manifest = rd.read_manifest()
+        if manifest is not None:
+            counts = cache_counts(self.records) or {"hits": 0, "misses": 0, "cached_outputs": 0}
+            rd.write_manifest(manifest.model_copy(update={"cache": {"dir": str(where), **counts}}))
+
+
+def _accounting(records: list[EpisodeRecord]) -> dict[str, Any]:
+    """The summary's ``usage`` and ``cache`` (:mod:`votabench.scoring.usage`), where the records have any."""
+    from votabench.scoring.usage import cache_counts, usage_summary
+
+    found = {"usage": usage_summary(records), "cache": cache_counts(records)}
+    return {k: v for k, v in found.items() if v is not None}
 
 
 def run(cfg: RunConfig, out_dir: Path | None = None, **kwargs: Any) -> RunResult:

@@ -187,7 +187,7 @@ def _worker_main(
 
         cfg = RunConfig(**cfg_dict)
         episodes = load_episodes(cfg.split, ids=ids)
-        policy = make_policy(cfg.policy, cfg.policy_args)
+        policy = make_policy(cfg.policy, cfg.policy_args, cache=cfg.cache)
 
         def send(rec: EpisodeRecord) -> None:
             results.put((worker, encode_record(rec)[0]))

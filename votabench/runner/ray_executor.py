@@ -205,7 +205,7 @@ class EvalWorker:
         out: list[str] = []
         try:
             if self.policy is None:
-                self.policy = make_policy(self.cfg.policy, self.cfg.policy_args)
+                self.policy = make_policy(self.cfg.policy, self.cfg.policy_args, cache=self.cfg.cache)
             run_lanes(
                 self.cfg,
                 self.policy,

@@ -373,6 +373,14 @@ class RunSummary(BaseModel):
     complete: bool | None = None
     interrupted: bool = False
     stop_reason: str | None = Field(default=None, description="why the run stopped early on its own")
+    usage: dict[str, Any] | None = Field(
+        default=None,
+        description="tokens and latency of the model calls (votabench.scoring.usage); absent without any",
+    )
+    cache: dict[str, int] | None = Field(
+        default=None,
+        description="calls answered from the cache of model calls (hits) and sent to the model (misses)",
+    )
 
     def to_json(self) -> str:
         """The file's text: the fields as computed (a field never set is left out), two-space indented."""
@@ -436,6 +444,11 @@ class RunManifest(Manifest[RunConfig]):
         default=None,
         description="what the policy resolved at start beyond its options (the openai policy: the model as "
         "the server reports it, the base URL's identity without secrets); a resume refuses another",
+    )
+    cache: dict[str, Any] | None = Field(
+        default=None,
+        description="the cache of model calls the last attempt used (dir) and its hits and misses in it; "
+        "not compared on resume",
     )
 
     # The manifest fields a resume compares besides the config: the selection and its data. (The recipe

@@ -125,6 +125,13 @@ class RunConfig:
         cli=Cli(min=0),
         compared=False,
     )
+    # Where answers come from, not what they are: a resume may use another cache, or none.
+    cache: str | None = option(
+        None,
+        "Cache of model calls (a directory; SQLite) for the openai and hf policies: a repeated call is "
+        "answered from it. Default: $VOTABENCH_CACHE, else none.",
+        compared=False,
+    )
     executor: str = same_as(ExecutorOptions, "executor")
     ray_address: str | None = same_as(ExecutorOptions, "ray_address")
     ray_workers: int = same_as(ExecutorOptions, "ray_workers")
