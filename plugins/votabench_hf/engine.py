@@ -34,6 +34,7 @@ class Generation:
     prompt_tokens: list[int]
     new_tokens: list[list[int]]
     seconds: float
+    cached: list[bool] | None = None  # per prompt, from the cache of model calls (None: no cache in use)
 
 
 def _is_oom(e: BaseException) -> bool:

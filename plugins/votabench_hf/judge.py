@@ -12,6 +12,7 @@ from pathlib import Path
 
 from votabench.errors import VotabenchError
 from votabench.policies.base import JudgeRequest
+from votabench.policies.cache import open_active
 from votabench.policies.parsing import extract_score
 from votabench.policies.prompts import JUDGE_PLACEHOLDERS, build_judge_prompt, load_template
 from votabench.vocab import parse_bool
@@ -58,6 +59,9 @@ class HFJudge:
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None
         self.send_image = send_image
         self.last_raw: list[str] = []
+        from votabench_hf.cached import CachedGenerate
+
+        self.gen = CachedGenerate(self.lm, open_active())  # the cache of model calls, when asked for
 
     def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:
         if not requests:
@@ -71,9 +75,9 @@ class HFJudge:
             )
             for r, im in zip(requests, images, strict=True)
         ]  # fmt: skip
-        gen = self.lm.generate_safely(prompts, images, max_new_tokens=self.max_tokens, temperature=0.0)
+        gen = self.gen(prompts, images, max_new_tokens=self.max_tokens, temperature=0.0)
         self.last_raw = [t[0] for t in gen.texts]
         return [extract_score(t) for t in self.last_raw]
 
     def close(self) -> None:
-        return None
+        self.gen.close()

@@ -17,6 +17,8 @@ from typing import Any
 
 from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, PolicyOutput
+from votabench.policies.cache import open_active
+from votabench.policies.calls import call_entry
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
 from votabench.policies.prompts import PromptBuilder
 from votabench.policies.recipe import Recipe, read_checkpoint_recipe
@@ -92,6 +94,9 @@ class HFPolicy:
         )
         self.lm.name = str(model)
         self._torch_seed()
+        from votabench_hf.cached import CachedGenerate
+
+        self.gen = CachedGenerate(self.lm, open_active(), self.seed)  # the cache of model calls, if asked
 
     @staticmethod
     def recorded_recipe(options: dict[str, Any]) -> Recipe | None:
@@ -129,7 +134,8 @@ class HFPolicy:
             RetryFlow(raw, inp.observation.object_words, self.parse_retries)
             for raw, inp in zip(raws, inputs, strict=True)
         ]
-        self._follow_ups(flows)
+        calls = [[_call(gen, i)] for i in range(len(inputs))]
+        self._follow_ups(flows, calls)
         outs = []
         for i, flow in enumerate(flows):
             meta = {
@@ -141,7 +147,10 @@ class HFPolicy:
                 "prompt_chars": len(texts[i]),
                 **({"image": True} if images[i] is not None else {}),
                 **flow.meta(),
+                "calls": calls[i],
             }
+            if gen.cached is not None:
+                meta["cached"] = all(c.get("cached") for c in calls[i])
             p = flow.parsed
             outs.append(PolicyOutput(step=p.step, raw=raws[i], meta=meta, error=p.error))
         return outs
@@ -167,13 +176,13 @@ class HFPolicy:
                 p = parse_response(raw, inp.observation.object_words)
                 meta = {**described, "sample_index": j, "temperature": temperature,
                         "new_tokens": gen.new_tokens[i][j], "action": p.action, "object": p.object,
-                        "reasoning": p.reasoning}  # fmt: skip
+                        "reasoning": p.reasoning, "calls": [_call(gen, i)] if j == 0 else []}  # fmt: skip
                 outs.append(PolicyOutput(step=p.step, raw=raw, meta=meta, error=p.error))
             result.append(outs)
         return result
 
     def close(self) -> None:
-        return None
+        self.gen.close()
 
     # -------------------------------------------------------------------------------- internals
     def _render(self, inputs: Sequence[AgentInput]) -> tuple[list[str], list[Any], list[str]]:
@@ -191,7 +200,7 @@ class HFPolicy:
         parts = []
         for s in range(0, len(prompts), size):
             parts.append(
-                self.lm.generate_safely(
+                self.gen(
                     prompts[s : s + size],
                     images[s : s + size],
                     max_new_tokens=self.max_tokens,
@@ -208,12 +217,15 @@ class HFPolicy:
             [t for g in parts for t in g.prompt_tokens],
             [t for g in parts for t in g.new_tokens],
             sum(g.seconds for g in parts),
+            None if parts[0].cached is None else [c for g in parts for c in g.cached or []],
         )
 
-    def _follow_ups(self, flows: list[RetryFlow]) -> None:
-        """Batched remap/regen rounds: each round asks all lanes that still need it, in one generate."""
+    def _follow_ups(self, flows: list[RetryFlow], calls: list[list[dict[str, Any]]]) -> None:
+        """Batched remap/regen rounds: each round asks all lanes that still need it, in one generate
+        (each call's cost appended to its lane's ``calls``)."""
         while True:
-            todo = [f for f in flows if f.pending is not None]
+            at = [i for i, f in enumerate(flows) if f.pending is not None]
+            todo = [flows[i] for i in at]
             if not todo:
                 return
             prompts = [self.lm.render(f.pending or "", None, system=FOLLOW_UP_SYSTEM) for f in todo]
@@ -223,5 +235,13 @@ class HFPolicy:
                 for f in todo:
                     f.feed(None, error=f"follow-up generate failed: {type(e).__name__}: {e}")
                 continue
-            for f, texts in zip(todo, gen.texts, strict=True):
+            for j, (f, texts) in enumerate(zip(todo, gen.texts, strict=True)):
                 f.feed(texts[0])
+                calls[at[j]].append(_call(gen, j))
+
+
+def _call(gen: Any, i: int) -> dict[str, Any]:
+    """What prompt ``i`` of a ``generate`` cost (:mod:`votabench.policies.calls`): the tokenizer's counts
+    of its prompt and of its first answer's new tokens, the batch's time (a cache hit's: the lookup's)."""
+    cached = None if gen.cached is None else gen.cached[i]
+    return call_entry(gen.prompt_tokens[i], gen.new_tokens[i][0], gen.seconds, cached)
