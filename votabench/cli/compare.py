@@ -46,6 +46,7 @@ def compare_cmd(
     """Compare runs on the episodes they share: SR and PL of each, the paired difference to the first run
     with a seeded bootstrap 95% interval, and McNemar's exact test for SR (docs/metrics.md)."""
     from votabench.scoring import compare as cmp
+    from votabench.scoring import usage
 
     groups = [
         cmp.load_group(name, [d]) for name, d in zip(cmp.name_runs(runs or []), runs or [], strict=True)
@@ -62,11 +63,12 @@ def compare_cmd(
     warnings = cmp.check_comparable(groups, force=force)
     result = cmp.compare(groups, resamples=resamples, seed=seed)
     result["warnings"] = warnings + result["warnings"]
+    result["usage"] = usage.compare_usage(groups)  # tokens and latency of each run
     if plot is not None:
         cmp.plot(result, plot)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
     else:
-        typer.echo(cmp.markdown(result), nl=False)
+        typer.echo(cmp.markdown(result) + usage.compare_markdown(result["usage"]), nl=False)
     if plot is not None:
         typer.echo(f"wrote {plot}", err=True)

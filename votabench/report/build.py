@@ -15,6 +15,7 @@ from votabench.report.run import load_run, partial_note
 from votabench.report.trajectories import trajectory_strip
 from votabench.scoring import analysis as an
 from votabench.scoring import metrics
+from votabench.scoring.usage import accounting
 
 
 @dataclass
@@ -57,6 +58,7 @@ def build_report(
     if not run.records:
         warnings.append("the run has no finished episodes yet")
     summary = metrics.summarize(run.records)
+    summary |= accounting(run.records)  # tokens, latency and the cache's counts, where there are any
     if run.n_selected is not None:
         summary |= {"n_selected": run.n_selected, "n_recorded": len(run.records), "complete": not run.partial}
     result = an.analyze(run.records)

@@ -14,6 +14,7 @@ from votabench.runs.records import EpisodeRecord
 from votabench.scoring import analysis as an
 from votabench.scoring import metrics
 from votabench.scoring.compare import wilson_markdown
+from votabench.scoring.usage import usage_markdown
 
 
 def pick_failures(
@@ -143,6 +144,7 @@ def render(
             *[f"| {k} | {v} |" for k, v in ends.most_common()],
             "",
         ]
+    lines += usage_markdown(summary.get("usage"), summary.get("cache"))
     for p in plot_paths:
         if p.stem != "errors":
             lines += [f"![{p.stem}]({rel(p, out)})", ""]

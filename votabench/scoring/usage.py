@@ -127,6 +127,13 @@ def cache_counts(records: Iterable[EpisodeRecord | Mapping[str, Any]]) -> dict[s
     return {"hits": hits, "misses": misses, "cached_outputs": outputs}
 
 
+def accounting(records: Iterable[EpisodeRecord | Mapping[str, Any]]) -> dict[str, Any]:
+    """A summary's ``usage`` and ``cache`` entries, where the records have any (else neither)."""
+    recs = _latest(records)
+    found = {"usage": usage_summary(recs), "cache": cache_counts(recs)}
+    return {k: v for k, v in found.items() if v is not None}
+
+
 def usage_lines(usage: Mapping[str, Any] | None) -> list[str]:
     """The accounting in a few lines of text (``report``, ``eval``)."""
     if not usage:
@@ -142,14 +149,83 @@ def usage_lines(usage: Mapping[str, Any] | None) -> list[str]:
         f"({num(usage.get('prompt_tokens'))} prompt, {num(usage.get('completion_tokens'))} completion)",
         f"per episode {num(ep.get('total_tokens'), ',.1f')} tokens, per step "
         f"{num(st.get('total_tokens'), ',.1f')} tokens",
-        f"latency of {num(lat.get('n'))} calls to the model: p50 {num(lat.get('p50'), '.3f')} s, "
-        f"p95 {num(lat.get('p95'), '.3f')} s, mean {num(lat.get('mean'), '.3f')} s",
     ]
-    if usage.get("n_cached_calls"):
+    if lat.get("n"):
         lines.append(
-            f"{num(usage['n_cached_calls'])} calls answered from the cache "
-            f"({num(usage.get('cached_tokens'))} of the tokens)"
+            f"latency of {num(lat.get('n'))} calls to the model: p50 {num(lat.get('p50'), '.3f')} s, "
+            f"p95 {num(lat.get('p95'), '.3f')} s, mean {num(lat.get('mean'), '.3f')} s"
         )
+    else:
+        lines.append("no call went to the model (every answer came from the cache)")
     if usage.get("n_calls_without_usage"):
         lines.append(f"{num(usage['n_calls_without_usage'])} calls without token counts")
     return lines
+
+
+def _cell(v: Any, fmt: str) -> str:
+    return "–" if v is None else format(v, fmt)
+
+
+def usage_markdown(usage: Mapping[str, Any] | None, cache: Mapping[str, int] | None = None) -> list[str]:
+    """The report's "Cost" section: calls and tokens in all, per episode and per step, the latency of the
+    calls to the model, the cache's hits and misses. No lines for a run without model calls."""
+    if not usage:
+        return []
+    ep, st, lat = usage.get("per_episode") or {}, usage.get("per_step") or {}, usage.get("latency_s") or {}
+    lines = ["## Cost", "", "| | total | per episode | per step |", "|:---|---:|---:|---:|"]
+    for key, name in (("calls", "model calls"), ("prompt_tokens", "prompt tokens"),
+                      ("completion_tokens", "completion tokens"), ("total_tokens", "tokens")):  # fmt: skip
+        total = usage.get("n_calls" if key == "calls" else key)
+        lines.append(
+            f"| {name} | {_cell(total, ',')} | {_cell(ep.get(key), ',.2f')} | {_cell(st.get(key), ',.2f')} |"
+        )
+    lines += [
+        "",
+        f"Latency of the {_cell(lat.get('n'), ',')} calls that went to the model: p50 "
+        f"{_cell(lat.get('p50'), '.3f')} s, p95 {_cell(lat.get('p95'), '.3f')} s, mean "
+        f"{_cell(lat.get('mean'), '.3f')} s.",
+    ]
+    if usage.get("n_calls_without_usage"):
+        lines.append(f"{usage['n_calls_without_usage']} calls came without token counts (counted as 0).")
+    if cache:
+        lines.append(
+            f"Cache of model calls: {cache['hits']} hits, {cache['misses']} misses "
+            f"({usage.get('cached_tokens', 0):,} of the tokens were answered from it)."
+        )
+    return [*lines, ""]
+
+
+def compare_usage(groups: Sequence[Any]) -> list[dict[str, Any]]:
+    """Per run of each compared group (``votabench.scoring.compare.Group``), the accounting of the episodes
+    every run shares (those ``compare`` compares); runs without model calls have ``usage`` None."""
+    all_runs = [recs for g in groups for recs in g.records]
+    shared = [eid for eid in all_runs[0] if all(eid in r for r in all_runs[1:])] if all_runs else []
+    rows = []
+    for g in groups:
+        for d, recs in zip(g.dirs, g.records, strict=True):
+            rows.append({"group": g.name, "run": str(d), "usage": usage_summary([recs[e] for e in shared])})
+    return rows
+
+
+def compare_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The cost of each compared run, one row each (empty when no run made model calls)."""
+    if not any(r.get("usage") for r in rows):
+        return ""
+    several = len({r["group"] for r in rows}) < len(rows)
+    head = "| run | calls | tokens | tokens / episode | tokens / step | p50 latency s | p95 latency s |"
+    lines = ["", "**Cost** (the shared episodes)", "", head, "|:---|" + "---:|" * 6]
+    for r in rows:
+        u = r.get("usage") or {}
+        lat, ep, st = u.get("latency_s") or {}, u.get("per_episode") or {}, u.get("per_step") or {}
+        name = f"{r['group']} ({r['run']})" if several else str(r["group"])
+        cells = [
+            name,
+            _cell(u.get("n_calls"), ","),
+            _cell(u.get("total_tokens"), ","),
+            _cell(ep.get("total_tokens"), ",.1f"),
+            _cell(st.get("total_tokens"), ",.1f"),
+            _cell(lat.get("p50"), ".3f"),
+            _cell(lat.get("p95"), ".3f"),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
