@@ -257,6 +257,12 @@ class Provenance(_Strict):
     )
     packages: dict[Key, Line64] = Field(default_factory=dict, max_length=32)
     created_at: Line40 | None = None
+    cache_hits: int | None = Field(
+        default=None,
+        ge=0,
+        description="Model calls of the runs answered from a cache of model calls (votabench eval --cache) "
+        "instead of the model; 0: every answer came from the model. Absent in submissions made before it.",
+    )
 
     @field_validator("git_commit")
     @classmethod

@@ -285,12 +285,20 @@ def build_submission(
                 withheld_options=withheld,
                 packages=dict(first.packages),
                 created_at=first.created_at,
+                cache_hits=sum(_cache_hits(records) for _, _, records in runs),
             ),
             splits={s: by_split[s].result for s in sorted(by_split, key=LEADERBOARD_SPLITS.index)},
             notes=notes,
         )
     except ValidationError as e:
         raise _schema_error(e) from None
+
+
+def _cache_hits(records: Sequence[EpisodeRecord]) -> int:
+    """The model calls of a run answered from the cache of model calls (:mod:`votabench.scoring.usage`)."""
+    from votabench.scoring.usage import cache_counts
+
+    return (cache_counts(records) or {}).get("hits", 0)
 
 
 def _schema_error(e: ValidationError) -> SubmissionError:
