@@ -75,7 +75,10 @@ class Runner:
         policy: Policy | None = None,
         on_record: Callable[[EpisodeRecord], None] | None = None,
     ) -> None:
-        self.cfg = cfg
+        from votabench.policies.cache import active_dir
+
+        where = active_dir()  # $VOTABENCH_CACHE: named in the config, so workers and actors use it too
+        self.cfg = replace(cfg, cache=str(where)) if cfg.cache is None and where is not None else cfg
         self.run_dir = RunDir(out_dir) if out_dir is not None else None
         self.resume = resume
         self.progress = progress
@@ -256,6 +259,7 @@ class Runner:
 
     def _summarize(self, n_selected: int, interrupted: bool) -> dict[str, Any]:
         from votabench.scoring.metrics import summarize
+        from votabench.scoring.usage import accounting
 
         records: list[Any] = [*self._resumed, *self.records]
         summary = summarize(records)
@@ -268,7 +272,7 @@ class Runner:
         summary["interrupted"] = interrupted
         if self.stop_reason is not None:
             summary["stop_reason"] = self.stop_reason
-        summary |= _accounting(list(latest.values()))
+        summary |= accounting(list(latest.values()))  # tokens, latency, the cache's hits and misses
         if self.run_dir is not None:
             self.run_dir.write_summary(RunSummary.model_validate(summary))
         return summary
@@ -362,26 +366,15 @@ class Runner:
     def _record_cache(self) -> None:
         """The cache of model calls this attempt used, and its hits and misses, in the manifest
         (``cache``; not compared on resume). Nothing without a cache."""
-        from votabench.policies.cache import active_dir, using
         from votabench.scoring.usage import cache_counts
 
-        with using(self.cfg.cache):
-            where = active_dir()
-        rd = self.run_dir
+        where, rd = self.cfg.cache, self.run_dir
         if rd is None or where is None:
             return
         manifest = rd.read_manifest()
         if manifest is not None:
             counts = cache_counts(self.records) or {"hits": 0, "misses": 0, "cached_outputs": 0}
-            rd.write_manifest(manifest.model_copy(update={"cache": {"dir": str(where), **counts}}))
-
-
-def _accounting(records: list[EpisodeRecord]) -> dict[str, Any]:
-    """The summary's ``usage`` and ``cache`` (:mod:`votabench.scoring.usage`), where the records have any."""
-    from votabench.scoring.usage import cache_counts, usage_summary
-
-    found = {"usage": usage_summary(records), "cache": cache_counts(records)}
-    return {k: v for k, v in found.items() if v is not None}
+            rd.write_manifest(manifest.model_copy(update={"cache": {"dir": where, **counts}}))
 
 
 def run(cfg: RunConfig, out_dir: Path | None = None, **kwargs: Any) -> RunResult:
