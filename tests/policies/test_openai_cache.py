@@ -155,3 +155,40 @@ def test_the_cache_directory_may_come_from_the_environment(chat_server, reply_cl
     assert (tmp_path / "env-cache" / FILE_NAME).is_file()
     assert _eval(tmp_path / "b", server.url, env=env).exit_code == 0
     assert len(server.requests) == n
+
+
+def test_report_and_compare_show_what_the_runs_cost(chat_server, reply_cls, tmp_path):
+    server = chat_server(lambda body, i: reply_cls(_answer(body)))
+    assert _eval(tmp_path / "a", server.url).exit_code == 0
+    n = len(server.requests)
+    assert _eval(tmp_path / "b", server.url, "--cache", str(tmp_path / "cache")).exit_code == 0
+    r = CliRunner().invoke(app, ["report", str(tmp_path / "a"), "--trajectories", "0", "--no-plots"])
+    assert r.exit_code == 0, r.output
+    md = (tmp_path / "a" / "report" / "report.md").read_text()
+    assert "## Cost" in md and f"| tokens | {15 * n:,} |" in md and "p50 " in md
+    analysis = json.loads((tmp_path / "a" / "report" / "analysis.json").read_text())
+    assert analysis["summary"]["usage"]["prompt_tokens"] == 10 * n
+    r = CliRunner().invoke(app, ["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--resamples", "50"])
+    assert r.exit_code == 0, r.output
+    assert "**Cost** (the shared episodes)" in r.output
+    rows = [line for line in r.output.splitlines() if line.startswith(("| a |", "| b |"))]
+    assert len(rows) == 2 and all(f"| {n:,} | {15 * n:,} |" in row for row in rows), rows
+    r = CliRunner().invoke(
+        app, ["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--json", "--resamples", "50"]
+    )
+    usage = {u["group"]: u["usage"] for u in json.loads(r.output)["usage"]}
+    assert usage["a"]["total_tokens"] == usage["b"]["total_tokens"] == 15 * n
+
+
+def test_a_submission_says_how_many_answers_came_from_the_cache(chat_server, reply_cls, tmp_path):
+    from votabench.leaderboard.submit import build_submission
+
+    server = chat_server(lambda body, i: reply_cls(_answer(body)))
+    cache = tmp_path / "cache"
+    assert _eval(tmp_path / "a", server.url, "--cache", str(cache)).exit_code == 0
+    n = len(server.requests)
+    assert _eval(tmp_path / "b", server.url, "--cache", str(cache)).exit_code == 0
+    fresh = build_submission([tmp_path / "a"], name="fresh", allow_partial=True)
+    cached = build_submission([tmp_path / "b"], name="cached", allow_partial=True)
+    assert fresh.provenance is not None and fresh.provenance.cache_hits == 0
+    assert cached.provenance is not None and cached.provenance.cache_hits == n
