@@ -192,3 +192,42 @@ def test_a_submission_says_how_many_answers_came_from_the_cache(chat_server, rep
     cached = build_submission([tmp_path / "b"], name="cached", allow_partial=True)
     assert fresh.provenance is not None and fresh.provenance.cache_hits == 0
     assert cached.provenance is not None and cached.provenance.cache_hits == n
+
+
+def test_worker_processes_share_the_cache(chat_server, reply_cls, tmp_path):
+    server = chat_server(lambda body, i: reply_cls(_answer(body)))
+    cache = tmp_path / "cache"
+    assert _eval(tmp_path / "a", server.url, "--cache", str(cache), "--workers", "2").exit_code == 0
+    n = len(server.requests)
+    r = _eval(tmp_path / "b", server.url, "--workers", "2", env={"VOTABENCH_CACHE": str(cache)})
+    assert r.exit_code == 0, r.output
+    assert len(server.requests) == n  # both workers answered from the one cache
+    assert json.loads((tmp_path / "b" / "manifest.json").read_text())["config"]["cache"] == str(cache)
+
+
+def test_sampled_calls_are_stored_per_draw(chat_server, reply_cls, tmp_path):
+    from votabench_openai.policy import OpenAIPolicy
+
+    from votabench.backends.base import Observation
+    from votabench.data import load_episodes
+    from votabench.policies.base import AgentInput
+    from votabench.policies.cache import using
+
+    objects = ["apple", "fridge", "microwave", "counter top"]
+    server = chat_server(lambda body, i: reply_cls(f"Action: find\nObject: {objects[i % 4]}"))
+    ep = load_episodes("seen")[0]
+    obs = Observation(ep.instruction, "", tuple(objects), 0)
+    inp = AgentInput(lane=0, episode=ep, observation=obs, history=[])
+
+    def draws() -> list[str]:
+        with using(tmp_path / "cache"):
+            policy = OpenAIPolicy(model="M", base_url=server.url, prompt_mode="zero-shot", max_retries=0)
+        try:
+            return [o.step for _ in range(2) for o in policy.sample(inp, 2, 0.8)]
+        finally:
+            policy.close()
+
+    first = draws()
+    # One request per sample call (n=2: two choices); the second identical request is a new draw.
+    assert len(server.requests) == 2 and first == ["find apple"] * 2 + ["find fridge"] * 2
+    assert draws() == first and len(server.requests) == 2  # a re-run meets the same draws, in order
