@@ -122,6 +122,9 @@ CASES = [
     ("train sft --data {root} --out {root}/t6", "--model"),
     # compare
     ("compare {root}/nonexistent-a {root}/nonexistent-b", "is not a directory"),
+    ("cache stats --cache {afile}", "is not a directory"),
+    ("cache clear --cache {afile}", "is not a directory"),
+    ("eval -p expert --cache {afile}", "--cache"),
     # tiny-model
     ("tiny-model foo --out {root}/m1", "'text', 'vlm'"),
     ("tiny-model text --out {afile}", "is a file"),

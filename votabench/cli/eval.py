@@ -78,6 +78,9 @@ def eval_cmd(**values: Any) -> None:
     check.seconds(run["episode_timeout"], "--episode-timeout")
     check.out_dir(out)
     check.url(values["base_url"], "--base-url")
+    cache = None if run["cache"] is None else Path(run["cache"]).expanduser()
+    if cache is not None and cache.exists() and not cache.is_dir():
+        raise typer.BadParameter(f"{run['cache']} is not a directory", param_hint="--cache")
     console = Console(stderr=True)
     ensure_built()  # fetches or builds the data, or raises with the commands to run
 
