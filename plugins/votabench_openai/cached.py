@@ -16,7 +16,6 @@ import time
 from typing import Any
 
 from votabench.policies.cache import CallCache, Draws, request_key
-from votabench.runs.redact import url_identity
 from votabench_openai.client import ChatClient, ChatResult, OpenAIConfigError
 
 KIND = "openai-chat"
@@ -31,9 +30,11 @@ class CachedChat:
         self.draws = Draws()
 
     def identity(self, model: str) -> dict[str, Any]:
-        entry = next((m for m in self.client._listed or () if m.get("id") == model), None)
-        root = None if entry is None else entry.get("root")
-        return {"model": model, "root": root, "base_url": url_identity(self.client.base_url)}
+        """The model a call goes to (:meth:`ChatClient.resolved`: its ``/models`` root, the base URL's
+        identity); ``model`` is the name the call sends."""
+        resolved = self.client.resolved()
+        root = (resolved.get("model_listing") or {}).get("root")
+        return {"model": model, "root": root, "base_url": resolved["base_url"]}
 
     async def chat(self, messages: list[dict[str, Any]], **params: Any) -> ChatResult:
         cache = self.cache
