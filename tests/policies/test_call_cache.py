@@ -131,3 +131,14 @@ def test_the_cache_command_shows_and_clears(tmp_path: Path) -> None:
     assert CallCache(tmp_path / "c").stats().entries == 0
     r = CliRunner().invoke(app, ["cache", "stats"], env={"VOTABENCH_CACHE": ""})
     assert r.exit_code != 0 and "no cache directory" in str(r.exception or r.output)
+
+
+def test_the_runner_names_the_cache_by_an_absolute_path(tmp_path: Path, monkeypatch) -> None:
+    from votabench.runner import RunConfig, Runner
+
+    monkeypatch.chdir(tmp_path)
+    assert Runner(RunConfig(policy="expert", cache="calls"), None).cfg.cache == str(tmp_path / "calls")
+    monkeypatch.setenv("VOTABENCH_CACHE", "from-env")  # workers and actors get it through the config
+    assert Runner(RunConfig(policy="expert"), None).cfg.cache == str(tmp_path / "from-env")
+    monkeypatch.delenv("VOTABENCH_CACHE")
+    assert Runner(RunConfig(policy="expert"), None).cfg.cache is None

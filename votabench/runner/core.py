@@ -7,6 +7,7 @@ written here, so manifest, records, resume and summary are the same.
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -77,8 +78,10 @@ class Runner:
     ) -> None:
         from votabench.policies.cache import active_dir
 
-        where = active_dir()  # $VOTABENCH_CACHE: named in the config, so workers and actors use it too
-        self.cfg = replace(cfg, cache=str(where)) if cfg.cache is None and where is not None else cfg
+        # The cache of model calls (--cache, else $VOTABENCH_CACHE) named in the config as an absolute
+        # path, so worker processes and Ray actors, whatever their working directory, use the same one.
+        where = Path(cfg.cache).expanduser() if cfg.cache is not None else active_dir()
+        self.cfg = cfg if where is None else replace(cfg, cache=os.path.abspath(where))
         self.run_dir = RunDir(out_dir) if out_dir is not None else None
         self.resume = resume
         self.progress = progress
