@@ -78,6 +78,9 @@ def eval_cmd(**values: Any) -> None:
     check.seconds(run["episode_timeout"], "--episode-timeout")
     check.out_dir(out)
     check.url(values["base_url"], "--base-url")
+    cache = None if run["cache"] is None else Path(run["cache"]).expanduser()
+    if cache is not None and cache.exists() and not cache.is_dir():
+        raise typer.BadParameter(f"{run['cache']} is not a directory", param_hint="--cache")
     console = Console(stderr=True)
     ensure_built()  # fetches or builds the data, or raises with the commands to run
 
@@ -117,6 +120,7 @@ def eval_cmd(**values: Any) -> None:
     )
     Console().print(rich_table(res.summary, name=policy, title=title))
     console.print(counts_line(res.summary))
+    _accounting_lines(console, res.summary)
     if res.n_skipped:
         console.print(f"resumed: {res.n_skipped} episodes were already recorded, {res.n_new} run now")
     console.print(f"run written to [bold]{res.out_dir}[/]")
@@ -144,3 +148,14 @@ def _infra_lines(console: Any, res: Any) -> None:
             f"worker), not the model; rerun with --resume --out {res.out_dir} to run them again"
         )
         raise typer.Exit(3)
+
+
+def _accounting_lines(console: Any, summary: dict[str, Any]) -> None:
+    """What the model calls cost, and what the cache of model calls answered."""
+    from votabench.scoring.usage import usage_lines
+
+    for line in usage_lines(summary.get("usage")):
+        console.print(line, soft_wrap=True)
+    cache = summary.get("cache")
+    if cache:
+        console.print(f"cache: {cache['hits']} hits, {cache['misses']} misses", soft_wrap=True)

@@ -7,6 +7,7 @@ written here, so manifest, records, resume and summary are the same.
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -75,7 +76,12 @@ class Runner:
         policy: Policy | None = None,
         on_record: Callable[[EpisodeRecord], None] | None = None,
     ) -> None:
-        self.cfg = cfg
+        from votabench.policies.cache import active_dir
+
+        # The cache of model calls (--cache, else $VOTABENCH_CACHE) named in the config as an absolute
+        # path, so worker processes and Ray actors, whatever their working directory, use the same one.
+        where = Path(cfg.cache).expanduser() if cfg.cache is not None else active_dir()
+        self.cfg = cfg if where is None else replace(cfg, cache=os.path.abspath(where))
         self.run_dir = RunDir(out_dir) if out_dir is not None else None
         self.resume = resume
         self.progress = progress
@@ -121,7 +127,10 @@ class Runner:
                 if self._remote:  # built by each worker; a bad name or option fails here, not N times
                     policy_factory(self.cfg.policy, self.cfg.policy_args)
                 else:
-                    policy, owned = make_policy(self.cfg.policy, self.cfg.policy_args), True
+                    policy, owned = (
+                        make_policy(self.cfg.policy, self.cfg.policy_args, cache=self.cfg.cache),
+                        True,
+                    )
             self._created = _missing_folders(self.run_dir.path) if self.run_dir else []
             interrupted = False
             try:
@@ -253,6 +262,7 @@ class Runner:
 
     def _summarize(self, n_selected: int, interrupted: bool) -> dict[str, Any]:
         from votabench.scoring.metrics import summarize
+        from votabench.scoring.usage import accounting
 
         records: list[Any] = [*self._resumed, *self.records]
         summary = summarize(records)
@@ -265,6 +275,7 @@ class Runner:
         summary["interrupted"] = interrupted
         if self.stop_reason is not None:
             summary["stop_reason"] = self.stop_reason
+        summary |= accounting(list(latest.values()))  # tokens, latency, the cache's hits and misses
         if self.run_dir is not None:
             self.run_dir.write_summary(RunSummary.model_validate(summary))
         return summary
@@ -344,6 +355,7 @@ class Runner:
             finally:
                 self.executor_stats = job.stats
                 self._record_throughput()
+                self._record_cache()
 
     def _record_throughput(self) -> None:
         """Per-worker throughput of this attempt, in the manifest (``executor``; not compared on resume)."""
@@ -353,6 +365,19 @@ class Runner:
         manifest = rd.read_manifest()
         if manifest is not None:
             rd.write_manifest(manifest.model_copy(update={"executor": self.executor_stats}))
+
+    def _record_cache(self) -> None:
+        """The cache of model calls this attempt used, and its hits and misses, in the manifest
+        (``cache``; not compared on resume). Nothing without a cache."""
+        from votabench.scoring.usage import cache_counts
+
+        where, rd = self.cfg.cache, self.run_dir
+        if rd is None or where is None:
+            return
+        manifest = rd.read_manifest()
+        if manifest is not None:
+            counts = cache_counts(self.records) or {"hits": 0, "misses": 0, "cached_outputs": 0}
+            rd.write_manifest(manifest.model_copy(update={"cache": {"dir": where, **counts}}))
 
 
 def run(cfg: RunConfig, out_dir: Path | None = None, **kwargs: Any) -> RunResult:
