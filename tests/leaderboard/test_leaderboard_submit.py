@@ -40,6 +40,7 @@ def test_submit_builds_a_valid_verifiable_submission(replay_run: Path, tmp_path:
             "open loop",
             "--out",
             str(out),
+            "--baseline",  # replay is privileged: a reference point, never a model row
             "--verify",
         ],
     )
@@ -65,7 +66,9 @@ def test_submit_builds_a_valid_verifiable_submission(replay_run: Path, tmp_path:
     assert sub.provenance.rule_flags is not None and sub.provenance.rule_flags["pl_length"] == "executed"
     assert validate(sub).ok and verify(sub).ok
     # Refuses to overwrite.
-    again = CliRunner().invoke(app, ["submit", str(replay_run), "--name", "test-replay", "--out", str(out)])
+    again = CliRunner().invoke(
+        app, ["submit", str(replay_run), "--name", "test-replay", "--out", str(out), "--baseline"]
+    )
     assert again.exit_code != 0 and "exists; pass --force" in str(again.exception or again.output)
 
 
@@ -134,7 +137,9 @@ def test_submit_publishes_an_allow_list_of_options(replay_run: Path, tmp_path: P
     manifest["config"]["policy_args"] = SECRET_ARGS
     (run / "manifest.json").write_text(json.dumps(manifest))
     out = tmp_path / "sub.json"
-    res = CliRunner().invoke(app, ["submit", str(run), "--name", "secretive", "--out", str(out)])
+    res = CliRunner().invoke(
+        app, ["submit", str(run), "--name", "secretive", "--out", str(out), "--baseline"]
+    )
     assert res.exit_code == 0, res.output
     text = out.read_text()
     assert "SECRET" not in text and "llm.internal" not in text and "MY_PROVIDER_KEY" not in text
@@ -244,7 +249,11 @@ def test_allow_partial_marks_the_row(interrupted_run: Path, tmp_path: Path) -> N
     out = site / "submissions" / "part.json"
     res = CliRunner().invoke(
         app,
-        ["submit", str(interrupted_run), "--name", "part", "--out", str(out), "--allow-partial", "--verify"],
+        [
+            "submit",
+            str(interrupted_run),
+            *("--name", "part", "--out", str(out), "--allow-partial", "--baseline", "--verify"),
+        ],
     )
     assert res.exit_code == 0, res.output
     assert f"marked partial: seen covers {n} of 549 episodes (shown so on the leaderboard)" in res.output
@@ -290,7 +299,7 @@ def test_partial_rows_are_checked_against_their_sequences() -> None:
 def test_bad_options_are_one_line(replay_run: Path, option: str, value: str, words: str) -> None:
     from votabench.leaderboard.submit import build_submission
 
-    kwargs = {"name": "ok-name", option: value}
+    kwargs = {"name": "ok-name", "baseline": True, option: value}
     with pytest.raises(SubmissionError) as e:
         build_submission([replay_run], **kwargs)  # type: ignore[arg-type]
     assert words in str(e.value) and "\n" not in str(e.value), str(e.value)
@@ -307,7 +316,7 @@ def test_a_torn_last_line_reads_as_a_partial_run(replay_run: Path, tmp_path: Pat
     (run / "episodes.jsonl").write_bytes(data[: data.rstrip(b"\n").rfind(b"\n") + 1] + data[-200:-80])
     with pytest.raises(SubmissionError, match=r"a partial run \(1 selected not recorded; 548 of the 549"):
         build_submission([run], name="x")
-    sub = build_submission([run], name="x", allow_partial=True)
+    sub = build_submission([run], name="x", allow_partial=True, baseline=True)
     assert sub.partial and sub.splits["seen"].overall.n == 548
 
 

@@ -245,6 +245,10 @@ class Provenance(_Strict):
     observation: Line40 | None = None
     seed: int = Field(ge=0, description="The layout seed of every episode.")
     policy: Line80
+    privileged: bool = Field(
+        description="The policy declared privileged = True: it was given the episode's expert plan and the "
+        "simulator's true state (the expert, replay). Only a baseline row may be privileged."
+    )
     policy_args: dict[Key, Scalar] = Field(
         default_factory=dict,
         max_length=32,
@@ -356,6 +360,11 @@ class Submission(_Strict):
                 )
             if self.published_inconsistencies:
                 raise ValueError("only reported rows may acknowledge published inconsistencies")
+            if prov.privileged and not self.baseline:
+                raise ValueError(
+                    f"provenance.privileged: policy {prov.policy!r} was privileged (given the expert plan "
+                    "and the true state); only a baseline row may be"
+                )
             for split, r in self.splits.items():
                 other = [ep for ep in r.episodes or () if ep.seed != prov.seed]
                 if other:

@@ -91,6 +91,27 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
     return public, withheld
 
 
+def run_privileged(run_dir: Path, manifest: RunManifest) -> bool:
+    """Whether the run's policy was privileged (given the episode's expert plan and the true state): what
+    its manifest records, or what the policy's class declares (``privileged = True``) where it can be
+    loaded here; either saying so is enough. Refuses a run that neither can tell."""
+    from votabench.policies.base import is_privileged
+    from votabench.registry import policies
+
+    recorded = manifest.policy_privileged
+    try:
+        derived: bool | None = is_privileged(policies.get(manifest.policy))
+    except Exception:  # a module:Class that does not import here (any error of its own): not derivable
+        derived = None
+    if recorded is None and derived is None:
+        raise SubmissionError(
+            f"{run_dir}: cannot tell whether policy {manifest.policy!r} was privileged: manifest.json "
+            "does not record it (a run of an older votabench) and the policy does not load here; rerun "
+            "it with this votabench"
+        )
+    return bool(recorded) or bool(derived)
+
+
 def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
     """The manifest and the (deduplicated, last-wins) episode records of a run directory, read strictly
     through :func:`votabench.runs.rundir.read_run`: a damaged complete line is an error naming ``file:line``
@@ -245,6 +266,13 @@ def build_submission(
         except ValidationError as e:
             raise _schema_error(e) from None
 
+    privileged = [d for d, m, _ in runs if run_privileged(d, m)]
+    if privileged and not baseline:
+        raise SubmissionError(
+            f"{privileged[0]}: policy {first.policy!r} is privileged (it was given the episode's expert "
+            "plan and the simulator's true state), so its run is not a model's result; submit it as a "
+            "reference point with --baseline"
+        )
     data: dict[str, str | int] = {
         k: v
         for k, v in first.data.items()
@@ -281,6 +309,7 @@ def build_submission(
                 rule_flags=flags,
                 seed=first.seed,
                 policy=first.policy,
+                privileged=bool(privileged),
                 policy_args=args,
                 withheld_options=withheld,
                 packages=dict(first.packages),

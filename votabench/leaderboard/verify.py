@@ -52,6 +52,93 @@ def replay_episode(
     return replay(backend, episode, outputs, rules=rules, seed=ep.seed if seed is None else seed, end=ep.end)
 
 
+# A model row whose sequences are a privileged built-in's (expert, replay) on this share of its episodes,
+# and on at least MIN_TWINS of them, is a privileged run, whatever it is named.
+TWIN_SHARE = 0.9
+MIN_TWINS = 10
+
+
+def registered_privilege(policy: str) -> tuple[bool, str] | None:
+    """(whether it is privileged, its target) for a policy this installation registers (a built-in or a
+    plugin's entry point), named by its registry name or its ``module:Class`` target; None for any
+    other name. Nothing a submission names is imported: only the registry's own targets are."""
+    from votabench.policies.base import is_privileged
+    from votabench.registry import policies
+
+    names = policies.names()
+    name = policy if policy in names else next((n for n in names if policies.spec(n) == policy), None)
+    if name is None:
+        return None
+    try:
+        factory = policies.get(name)
+    except Exception:  # a plugin whose extra is not installed here: nothing to tell from
+        return None
+    return is_privileged(factory), policies.spec(name) or name
+
+
+def privilege_differences(sub: Submission) -> list[str]:
+    """What the recorded privilege of ``sub`` contradicts: the schema's rule (only baselines), and the
+    class of the policy it names where this installation registers that policy."""
+    prov = sub.provenance
+    assert prov is not None
+    out = []
+    if prov.privileged and not sub.baseline:  # the schema refuses this; a hand-built object may not
+        out.append(f"provenance.privileged: policy {prov.policy!r} was privileged; only a baseline may be")
+    found = registered_privilege(prov.policy)
+    if found is not None and found[0] != prov.privileged:
+        said = "declares" if found[0] else "does not declare"
+        out.append(
+            f"provenance.privileged is {str(prov.privileged).lower()}, but policy {prov.policy!r} "
+            f"({found[1]}) {said} privileged = True"
+        )
+        if found[0] and not sub.baseline:
+            out.append(f"policy {prov.policy!r} is privileged: its row can only be a baseline")
+    return out
+
+
+def expert_outputs(split: str, ids: list[str], rules: str, seed: int) -> dict[str, list[str]]:
+    """Episode id -> the step texts the ``expert`` policy gives on the episodes ``ids`` under ``rules``
+    and layout ``seed`` (an in-memory run: nothing is written)."""
+    from votabench.runner import RunConfig, Runner
+
+    cfg = RunConfig(policy="expert", split=split, episodes=ids, rules=rules, seed=seed, observation="none")
+    runner = Runner(cfg, None, progress=False)
+    runner.run()
+    return {r.episode_id: [s.step for s in r.steps] for r in runner.records}
+
+
+def twin_differences(
+    split: str, episodes: list[EpisodeSteps], index: Mapping[str, Any], rules: str, seed: int
+) -> list[str]:
+    """A model row whose sequences are a privileged built-in's on most of its episodes (the expert's, or
+    the upstream plans that replay feeds) was produced with privileged inputs, whatever its provenance
+    says. The expert's outputs are recomputed; replay's need no run: it says the plan, then ``done``, so
+    a replayed sequence (one that ends its episode, as verify checks) of those words is replay's own."""
+    from votabench.vocab import DONE
+
+    unique = list(dict.fromkeys(ep.id for ep in episodes))
+    if len(unique) < MIN_TWINS:
+        return []
+    by_expert = expert_outputs(split, unique, rules, seed)
+
+    def same_as(name: str, ep: EpisodeSteps) -> bool:
+        if name == "expert":
+            return by_expert.get(ep.id) == ep.steps
+        plan: list[str] = index[ep.id].expert_plan
+        return ep.steps == [*plan, DONE][: len(ep.steps)]
+
+    out = []
+    for name in ("expert", "replay"):
+        same = sum(1 for ep in episodes if ep.steps and same_as(name, ep))
+        if same >= MIN_TWINS and same >= TWIN_SHARE * len(episodes):
+            out.append(
+                f"{split}: {same} of {len(episodes)} episodes repeat the outputs of the privileged "
+                f"{name!r} policy exactly (it is given the expert plan or the true state): a privileged "
+                "run is a baseline, not a model row"
+            )
+    return out
+
+
 def _fmt(x: float | None) -> str:
     return "–" if x is None else f"{x:.4f}"
 
@@ -149,6 +236,7 @@ def verify(
                 res.differences.append(
                     f"rules {prov.rules!r}: {flag} was {was!r} when the row was produced, is {is_!r} now"
                 )
+    res.differences += privilege_differences(sub)
     try:
         backend = make_backend(prov.rules)
     except (ValueError, KeyError, TypeError) as e:
@@ -206,6 +294,15 @@ def verify(
         if missing:
             total = len(submitted) if sub.partial else len(index)
             res.differences.append(f"{split}: {len(missing)} of {total} episodes were not re-executed")
+        if not sub.baseline and result.episodes:
+            try:
+                known = [ep for ep in result.episodes if ep.id in index]
+                res.differences += twin_differences(split, known, index, prov.rules, prov.seed)
+            except Exception as e:  # cannot run the expert here (a rules spec it cannot start under): say so
+                res.differences.append(
+                    f"{split}: cannot recompute the privileged policies' outputs to compare: "
+                    f"{type(e).__name__}: {e}"
+                )
         summary = metrics.summarize(records)
         res.recomputed[split] = summary
         compare_split(split, result, summary, res.differences)

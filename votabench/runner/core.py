@@ -15,7 +15,7 @@ from typing import Any
 
 from votabench.data.models import Episode
 from votabench.loop.workers import soft_interrupts
-from votabench.policies.base import Policy
+from votabench.policies.base import Policy, is_privileged
 from votabench.policies.recorded import run_settings
 from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
 from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
@@ -78,6 +78,7 @@ class Runner:
         self.resume = resume
         self.progress = progress
         self._policy = policy
+        self._built: Policy | None = policy
         self.on_record = on_record
         self.records: list[EpisodeRecord] = []
         self._resumed: list[EpisodeRecord] = []
@@ -115,6 +116,7 @@ class Runner:
                     policy_factory(self.cfg.policy, self.cfg.policy_args)
                 else:
                     policy, owned = make_policy(self.cfg.policy, self.cfg.policy_args), True
+            self._built = policy  # what the lanes decide privilege by (the manifest records it)
             self._created = _missing_folders(self.run_dir.path) if self.run_dir else []
             interrupted = False
             try:
@@ -173,9 +175,19 @@ class Runner:
             episode_ids=[e.id for e in episodes],
             episodes_sha256=episodes_digest(episodes),
             data=data_provenance(),
+            policy_privileged=self._privileged(),
             packages=package_versions(),
             git_commit=git_commit(),
         )
+
+    def _privileged(self) -> bool:
+        """Whether the run's policy gets privileged inputs: the lanes ask the policy object; before it is
+        built, or where workers build their own, its factory (the class attribute) tells."""
+        if self._built is not None:
+            return is_privileged(self._built)
+        from votabench.registry import policies
+
+        return is_privileged(policies.get(self.cfg.policy))
 
     def _prepare_dir(self, episodes: list[Episode]) -> set[str]:
         if self.run_dir is None:

@@ -432,6 +432,11 @@ class RunManifest(Manifest[RunConfig]):
     episode_ids: list[str] = Field(default_factory=list)
     episodes_sha256: str = Field(default="", description="hash of the selected episodes' content")
     data: dict[str, Any] = Field(default_factory=dict, description="format version and digest of the sources")
+    policy_privileged: bool | None = Field(
+        default=None,
+        description="the policy declared privileged = True (it was given the episode's expert plan and the "
+        "true state); None in manifests written before votabench recorded it",
+    )
 
     # The manifest fields a resume compares besides the config: the selection and its data.
     COMPARED: ClassVar[tuple[str, ...]] = ("episode_ids", "episodes_sha256")

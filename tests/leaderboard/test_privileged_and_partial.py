@@ -1,0 +1,135 @@
+"""Issue 21, item 6, reproduced first: a privileged run passes as a model row (and its privilege can be
+edited away)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from lb_helpers import committed
+
+from votabench.leaderboard.checks import validate
+from votabench.leaderboard.submission import Submission, SubmissionError, parse_submission
+from votabench.leaderboard.submit import build_submission
+from votabench.leaderboard.verify import verify
+from votabench.runner import RunConfig, Runner
+
+N = 60  # episodes per run: rows of them are partial, which every check here treats as a full row
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Seen-split runs of N episodes: the expert, random skills and a privileged user policy."""
+    base = tmp_path_factory.mktemp("runs")
+    configs = {
+        "expert": RunConfig(policy="expert", split="seen", limit=N),
+        "random": RunConfig(policy="random", split="seen", limit=N),
+        "peek": RunConfig(policy="lb_policies:PeekingPlanner", split="seen", limit=N),
+    }
+    for name, cfg in configs.items():
+        Runner(cfg, base / name, progress=False).run()
+    return {name: base / name for name in configs}
+
+
+def _manifest(run: Path) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((run / "manifest.json").read_text())
+    return data
+
+
+def _edited(run: Path, to: Path, **changes: Any) -> Path:
+    shutil.copytree(run, to)
+    manifest = _manifest(to)
+    for key, value in changes.items():
+        if key == "policy":
+            manifest["config"]["policy"] = value
+        elif value is None:
+            manifest.pop(key, None)
+        else:
+            manifest[key] = value
+    (to / "manifest.json").write_text(json.dumps(manifest))
+    return to
+
+
+# ------------------------------------------------------------------------------- 6. privileged policies
+def test_the_manifest_records_the_policys_privilege(runs: dict[str, Path]) -> None:
+    assert _manifest(runs["expert"])["policy_privileged"] is True
+    assert _manifest(runs["random"])["policy_privileged"] is False
+    assert _manifest(runs["peek"])["policy_privileged"] is True  # module:Class, privileged = True
+
+
+def test_submit_refuses_a_privileged_run_as_a_model_row(runs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "gpt-5.json"
+    cmd = [sys.executable, "-m", "votabench", "submit", str(runs["expert"]), "--name", "gpt-5"]
+    res = subprocess.run(
+        [*cmd, "--model", "gpt-5", "--allow-partial", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 2 and not out.exists(), res.stderr
+    assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert res.stderr.startswith(f"error: {runs['expert']}: policy 'expert' is privileged"), res.stderr
+    assert "submit it as a reference point with --baseline" in res.stderr
+    with pytest.raises(SubmissionError, match="policy 'lb_policies:PeekingPlanner' is privileged"):
+        build_submission([runs["peek"]], name="peek", model="my-model", allow_partial=True)
+    # As a baseline it is a row, and says what it was.
+    sub = build_submission([runs["expert"]], name="expert", baseline=True, allow_partial=True)
+    assert sub.baseline and sub.provenance is not None and sub.provenance.privileged
+    assert validate(sub).ok
+    honest = build_submission([runs["random"]], name="random", allow_partial=True)
+    assert honest.provenance is not None and honest.provenance.privileged is False
+
+
+def test_privilege_cannot_be_edited_out_of_a_manifest(runs: dict[str, Path], tmp_path: Path) -> None:
+    # The class says so, whatever the manifest says.
+    lied = _edited(runs["expert"], tmp_path / "lied", policy_privileged=False)
+    with pytest.raises(SubmissionError, match="policy 'expert' is privileged"):
+        build_submission([lied], name="x", allow_partial=True)
+    # A class that does not load here: the manifest's record decides.
+    gone = _edited(runs["peek"], tmp_path / "gone", policy="lb_policies_gone:PeekingPlanner")
+    with pytest.raises(SubmissionError, match="is privileged"):
+        build_submission([gone], name="x", allow_partial=True)
+    # Neither can tell (an older manifest of a class that does not load): refused, not guessed.
+    old = _edited(gone, tmp_path / "old", policy_privileged=None)
+    with pytest.raises(SubmissionError, match="cannot tell whether policy 'lb_policies_gone:Peeking"):
+        build_submission([old], name="x", allow_partial=True)
+
+
+def _forged(data: dict[str, Any], **prov: Any) -> Submission:
+    data = json.loads(json.dumps(data))
+    data.update(baseline=False, model="gpt-5", label="GPT-5 (ours)", method="zero-shot")
+    data["provenance"].update(prov)
+    return Submission.model_validate(data)
+
+
+def test_verify_rederives_privilege_from_the_policy_and_its_outputs(runs: dict[str, Path]) -> None:
+    expert = build_submission([runs["expert"]], name="expert", baseline=True, allow_partial=True)
+    expert_data = expert.model_dump(mode="json")
+    # The schema: a privileged row is a baseline.
+    bad = {**expert_data, "baseline": False}
+    with pytest.raises(SubmissionError, match=r"provenance\.privileged: policy 'expert' was privileged"):
+        parse_submission(json.dumps(bad).encode())
+    # The label edited away, the policy named as it is: its class says otherwise.
+    res = verify(_forged(expert_data, privileged=False))
+    assert any(
+        "provenance.privileged is false, but policy 'expert' (votabench.policies.builtin:ExpertPolicy) "
+        "declares privileged = True" in d
+        for d in res.differences
+    ), res.differences
+    # The name edited too: the outputs are the expert's (and the upstream plans, replay's).
+    replay = committed("votabench-replay")
+    replay["splits"]["seen"]["episodes"] = replay["splits"]["seen"]["episodes"][:N]
+    replay["partial"] = True
+    for source, twin in ((replay, "replay"), (expert_data, "expert")):
+        res = verify(_forged(source, privileged=False, policy="openai"))
+        want = f"of {N} episodes repeat the outputs of the privileged {twin!r} policy exactly"
+        assert any(d.startswith("seen: ") and want in d for d in res.differences), res.differences
+        assert not any("declares" in d for d in res.differences)  # openai is not privileged
+    # An honest model row is not mistaken for one.
+    honest = build_submission([runs["random"]], name="random", allow_partial=True)
+    assert verify(honest).ok
