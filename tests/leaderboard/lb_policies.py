@@ -3,6 +3,7 @@ this folder on sys.path)."""
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Sequence
 from typing import Any
 
@@ -23,4 +24,32 @@ class PeekingPlanner:
             assert i.privileged is not None
             plan, n = i.privileged.episode.expert_plan, len(i.history)
             out.append(PolicyOutput(step=plan[n] if n < len(plan) else "done"))
+        return out
+
+
+def flaky(episode_id: str, every: int) -> bool:
+    """The episodes on which :class:`FlakyServer` fails (about one in ``every``, fixed by the id)."""
+    return zlib.crc32(episode_id.encode()) % every == 0
+
+
+class FlakyServer:
+    """A planner behind a server that fails for some episodes: those end on an infrastructure error
+    (``infra=True``, as the HTTP policies report a dead server), the others find the first object and
+    say done."""
+
+    def __init__(self, every: int = 10) -> None:
+        self.every = int(every)
+
+    def reset(self, episodes: Sequence[Any]) -> None:
+        return None
+
+    def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
+        out = []
+        for i in inputs:
+            if flaky(i.episode.id, self.every):
+                out.append(PolicyOutput(step="", error="HTTP 503 after 3 retries", infra=True))
+            elif i.history:
+                out.append(PolicyOutput(step="done"))
+            else:
+                out.append(PolicyOutput(step=f"find {i.observation.object_words[0]}"))
         return out

@@ -1,5 +1,5 @@
-"""Issue 21, item 6, reproduced first: a privileged run passes as a model row (and its privilege can be
-edited away)."""
+"""Issue 21, items 6 and 7, each reproduced first: a privileged run passes as a model row (and its
+privilege can be edited away), and a run with infrastructure errors passes as complete."""
 
 from __future__ import annotations
 
@@ -12,7 +12,10 @@ from typing import Any
 
 import pytest
 from lb_helpers import committed
+from lb_policies import flaky
+from typer.testing import CliRunner
 
+from votabench.cli.main import app
 from votabench.leaderboard.checks import validate
 from votabench.leaderboard.submission import Submission, SubmissionError, parse_submission
 from votabench.leaderboard.submit import build_submission
@@ -133,3 +136,62 @@ def test_verify_rederives_privilege_from_the_policy_and_its_outputs(runs: dict[s
     # An honest model row is not mistaken for one.
     honest = build_submission([runs["random"]], name="random", allow_partial=True)
     assert verify(honest).ok
+
+
+# -------------------------------------------------------------------------- 7. infrastructure errors
+@pytest.fixture(scope="module")
+def flaky_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("runs") / "flaky"
+    res = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            *("--policy", "lb_policies:FlakyServer", "--split", "seen", "--out", str(out)),
+            *("--limit", "100", "--max-infra-errors", "0", "--no-progress"),
+        ],
+    )
+    assert res.exit_code == 3, res.output  # the run is not complete
+    return out
+
+
+def test_a_run_with_infrastructure_errors_is_not_complete(flaky_run: Path, tmp_path: Path) -> None:
+    summary = json.loads((flaky_run / "summary.json").read_text())
+    n_infra = summary["n_infra_errors"]
+    assert summary["complete"] is False and n_infra > 0
+    res = subprocess.run(
+        [
+            *(sys.executable, "-m", "votabench", "submit", str(flaky_run)),
+            *("--name", "flaky", "--out", str(tmp_path / "flaky.json")),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.strip() == (
+        f"error: {flaky_run}: {n_infra} episodes ended on infrastructure errors, not by the model (the "
+        "run is not complete; `votabench eval` exited 3): run them again with `votabench eval --resume`, "
+        "or pass --allow-partial to submit the other episodes marked partial"
+    )
+    sub = build_submission([flaky_run], name="flaky", allow_partial=True)
+    seen = sub.splits["seen"]
+    assert sub.partial and seen.overall.n == 100 - n_infra
+    assert seen.n_crashed == 0  # the infrastructure's failures are not the model's crashed episodes
+    ids = {ep.id for ep in seen.episodes or ()}
+    assert not any(flaky(i, 10) for i in ids) and len(ids) == 100 - n_infra
+    report = validate(sub)
+    assert report.ok and report.flags == [f"partial: seen covers {100 - n_infra} of 549 episodes"]
+    assert verify(sub).ok
+
+
+def test_a_summary_edited_to_look_complete_is_refused(flaky_run: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(flaky_run, run)
+    summary = json.loads((run / "summary.json").read_text())
+    n_infra = summary["n_infra_errors"]
+    summary.update(complete=True, n_infra_errors=0)
+    (run / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(SubmissionError, match=f"{n_infra} episodes ended on infrastructure errors"):
+        build_submission([run], name="x")  # the records say so, whatever summary.json says
+    with pytest.raises(SubmissionError, match=f"n_infra_errors = 0, but episodes.jsonl gives {n_infra}"):
+        build_submission([run], name="x", allow_partial=True)

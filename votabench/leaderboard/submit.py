@@ -139,8 +139,12 @@ def _split_result(
 
     episodes = load_episodes(split)
     by_id = {e.id: e for e in episodes}
-    have = {r.episode_id: r for r in records}
-    extra = sorted(set(have) - set(by_id))
+    # An episode that ended on an infrastructure error (network, a dead worker) has no result of the
+    # model's: it is not recorded for the row (`eval --resume` runs it again), never a crashed episode.
+    have = {r.episode_id: r for r in records if not r.retryable}
+    infra = {r.episode_id for r in records if r.retryable}
+    n_infra = len(infra)
+    extra = sorted({r.episode_id for r in records} - set(by_id))
     if extra:
         raise SubmissionError(f"{run_dir}: {len(extra)} records are not {split} episodes (e.g. {extra[0]})")
     selected = [by_id[i] for i in manifest.episode_ids if i in by_id]
@@ -159,7 +163,13 @@ def _split_result(
             "a leaderboard row is one seed, every episode run with it"
         )
     written = _read_summary(run_dir)
-    n_missing = sum(1 for e in selected if e.id not in have)
+    n_missing = sum(1 for e in selected if e.id not in have and e.id not in infra)
+    if n_infra and not allow_partial and written.get("interrupted") is not True:
+        raise SubmissionError(
+            f"{run_dir}: {n_infra} episodes ended on infrastructure errors, not by the model (the run is "
+            "not complete; `votabench eval` exited 3): run them again with `votabench eval --resume`, or "
+            "pass --allow-partial to submit the other episodes marked partial"
+        )
     if (written.get("interrupted") is True or n_missing) and not allow_partial:
         why = "interrupted" if written.get("interrupted") is True else f"{n_missing} selected not recorded"
         raise SubmissionError(
@@ -174,11 +184,15 @@ def _split_result(
             "--allow-partial to submit it marked partial"
         )
     if not have:
-        raise SubmissionError(f"{run_dir}: the run has no recorded episodes")
+        why = f" ({n_infra} ended on infrastructure errors)" if n_infra else ""
+        raise SubmissionError(f"{run_dir}: the run has no recorded episodes{why}")
     covered = [e for e in episodes if e.id in have]
     ordered = [have[e.id] for e in covered]
     summary = metrics.summarize(ordered)
-    _check_summary_file(run_dir, written, metrics.summarize(records))
+    complete = not n_infra and not n_missing and len(have) >= len(selected)
+    _check_summary_file(
+        run_dir, written, {**metrics.summarize(records), "n_infra_errors": n_infra, "complete": complete}
+    )
 
     def score(d: dict[str, Any]) -> Score:
         return Score(n=d["n"], n_success=d["n_success"], sr=d["sr"] or 0.0, pl=d["pl"] or 0.0)
@@ -222,7 +236,7 @@ def _read_summary(run_dir: Path) -> dict[str, Any]:
 
 def _check_summary_file(run_dir: Path, written: dict[str, Any], summary: dict[str, Any]) -> None:
     # A summary.json that disagrees with the records means the run directory was edited or is stale.
-    for key in ("n_episodes", "n_success"):
+    for key in ("n_episodes", "n_success", "n_infra_errors", "complete"):
         if key in written and written[key] != summary[key]:
             raise SubmissionError(
                 f"{run_dir / 'summary.json'}: {key} = {written[key]}, but episodes.jsonl gives "
