@@ -9,6 +9,8 @@ from typing import Any
 
 from votabench.policies.base import AgentInput, PolicyOutput
 
+ANSWER = "Reasoning: the goal needs it.\nAction: find\nObject: {obj}"
+
 
 class PeekingPlanner:
     """Replays the upstream plan it is handed: privileged (``privileged = True``), user code."""
@@ -52,4 +54,24 @@ class FlakyServer:
                 out.append(PolicyOutput(step="done"))
             else:
                 out.append(PolicyOutput(step=f"find {i.observation.object_words[0]}"))
+        return out
+
+
+class EmptyBrackets:
+    """A model that answers ``Action: []`` on the second output of every other episode (the reference's
+    parser raises on it), and otherwise finds objects, then says done."""
+
+    def reset(self, episodes: Sequence[Any]) -> None:
+        return None
+
+    def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
+        out = []
+        for i in inputs:
+            n, words = len(i.history), i.observation.object_words
+            if n == 1 and zlib.crc32(i.episode.id.encode()) % 2:
+                out.append(PolicyOutput(step="", raw="Reasoning: unsure.\nAction: []\nObject: []"))
+            elif n < 3:
+                out.append(PolicyOutput(step="", raw=ANSWER.format(obj=words[n % len(words)])))
+            else:
+                out.append(PolicyOutput(step="done"))
         return out

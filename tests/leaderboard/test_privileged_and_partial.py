@@ -1,5 +1,6 @@
-"""Issue 21, items 6 and 7, each reproduced first: a privileged run passes as a model row (and its
-privilege can be edited away), and a run with infrastructure errors passes as complete."""
+"""Issue 21, items 6, 7 and 9a, each reproduced first: a privileged run passes as a model row (and its
+privilege can be edited away), a run with infrastructure errors passes as complete, and an honest run
+under ``empty_brackets=drop`` does not verify."""
 
 from __future__ import annotations
 
@@ -22,17 +23,20 @@ from votabench.leaderboard.submit import build_submission
 from votabench.leaderboard.verify import verify
 from votabench.runner import RunConfig, Runner
 
+DROP = "reference:empty_brackets=drop"
 N = 60  # episodes per run: rows of them are partial, which every check here treats as a full row
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Seen-split runs of N episodes: the expert, random skills and a privileged user policy."""
+    """Seen-split runs of N episodes: the expert, random skills, a privileged user policy, a model whose
+    answers crash the reference's parser (under the rules that then end the episode)."""
     base = tmp_path_factory.mktemp("runs")
     configs = {
         "expert": RunConfig(policy="expert", split="seen", limit=N),
         "random": RunConfig(policy="random", split="seen", limit=N),
         "peek": RunConfig(policy="lb_policies:PeekingPlanner", split="seen", limit=N),
+        "brackets": RunConfig(policy="lb_policies:EmptyBrackets", split="seen", rules=DROP, limit=N),
     }
     for name, cfg in configs.items():
         Runner(cfg, base / name, progress=False).run()
@@ -195,3 +199,32 @@ def test_a_summary_edited_to_look_complete_is_refused(flaky_run: Path, tmp_path:
         build_submission([run], name="x")  # the records say so, whatever summary.json says
     with pytest.raises(SubmissionError, match=f"n_infra_errors = 0, but episodes.jsonl gives {n_infra}"):
         build_submission([run], name="x", allow_partial=True)
+
+
+# ------------------------------------------------------------- 9a. a parser crash that ended an episode
+def test_an_honest_run_under_empty_brackets_drop_verifies(runs: dict[str, Path]) -> None:
+    sub = build_submission([runs["brackets"]], name="brackets", allow_partial=True)
+    episodes = sub.splits["seen"].episodes or []
+    crashed = [ep for ep in episodes if ep.end == "parser_crash"]
+    assert 0 < len(crashed) < len(episodes) and all(len(ep.steps) == 2 for ep in crashed)
+    assert sub.provenance is not None and sub.provenance.rule_flags["empty_brackets"] == "drop"
+    assert validate(sub).ok
+    res = verify(sub)
+    assert res.ok, res.differences[:5]
+    # Without the flag the episode does not end where it did: that is a difference, not a pass.
+    data = sub.model_dump(mode="json", exclude_none=True)
+    for ep in data["splits"]["seen"]["episodes"]:
+        ep.pop("end", None)
+    res = verify(Submission.model_validate(data))
+    assert any("end without 'done'" in d for d in res.differences), res.differences[:3]
+
+
+def test_a_parser_crash_claimed_under_rules_that_do_not_end_the_episode_is_a_difference(
+    runs: dict[str, Path],
+) -> None:
+    sub = build_submission([runs["brackets"]], name="brackets", allow_partial=True)
+    data = sub.model_dump(mode="json")
+    prov = data["provenance"]
+    prov["rules"], prov["rule_flags"]["empty_brackets"] = "reference", "regen"
+    res = verify(Submission.model_validate(data))
+    assert any("end without 'done'" in d for d in res.differences), res.differences[:3]

@@ -165,8 +165,11 @@ class EpisodeSteps(_Strict):
         max_length=MAX_OUTPUTS_PER_EPISODE,
         description="0-based indices of outputs that carried a policy or parse error (replayed as invalid).",
     )
-    end: Literal["error", "timeout"] | None = Field(
-        default=None, description="Set when the episode ended on a crash or a timeout, not by its steps."
+    end: Literal["error", "timeout", "parser_crash"] | None = Field(
+        default=None,
+        description="Set when the episode ended on a crash or a timeout, not by its steps; 'parser_crash': "
+        "the reference evaluator's parser raised on the last output, which ended the episode (rules "
+        "empty_brackets=drop).",
     )
 
     @field_validator("steps")

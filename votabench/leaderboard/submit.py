@@ -204,7 +204,7 @@ def _split_result(
             steps=[s.step for s in r.steps],
             success=r.success,
             policy_errors=[s.index for s in r.steps if s.policy_error],
-            end=r.end_reason if r.end_reason in ("error", "timeout") else None,
+            end=r.end_reason if r.end_reason in ("error", "timeout", "parser_crash") else None,
         )
         for r in ordered
     ]

@@ -49,7 +49,15 @@ def replay_episode(
         PolicyOutput(step=text, error="recorded policy error" if i in flagged else None)
         for i, text in enumerate(ep.steps)
     ]
-    return replay(backend, episode, outputs, rules=rules, seed=ep.seed if seed is None else seed, end=ep.end)
+    end = ep.end
+    if end == "parser_crash":
+        # The reference's parser raised on the last output (what the session flags, from the answer or
+        # the policy's own parse); the rules then end the episode there, or the replay says they do not.
+        if not outputs:
+            raise ReplayError("the sequence is marked as ended by the parser, but it has no outputs")
+        outputs[-1].meta["reference_parser_crash"] = True
+        end = None
+    return replay(backend, episode, outputs, rules=rules, seed=ep.seed if seed is None else seed, end=end)
 
 
 # A model row whose sequences are a privileged built-in's (expert, replay) on this share of its episodes,
