@@ -1,6 +1,6 @@
-"""Issue 21, items 6, 7 and 9a, each reproduced first: a privileged run passes as a model row (and its
-privilege can be edited away), a run with infrastructure errors passes as complete, and an honest run
-under ``empty_brackets=drop`` does not verify."""
+"""Issue 21, items 6, 7, 9a and 9b, each reproduced first: a privileged run passes as a model row (and
+its privilege can be edited away), a run with infrastructure errors passes as complete, an honest run
+under ``empty_brackets=drop`` does not verify, and ``verify`` alone passes a duplicated episode."""
 
 from __future__ import annotations
 
@@ -228,3 +228,14 @@ def test_a_parser_crash_claimed_under_rules_that_do_not_end_the_episode_is_a_dif
     prov["rules"], prov["rule_flags"]["empty_brackets"] = "reference", "regen"
     res = verify(Submission.model_validate(data))
     assert any("end without 'done'" in d for d in res.differences), res.differences[:3]
+
+
+# -------------------------------------------------------------------- 9b. verify alone, duplicates
+def test_verify_alone_refuses_a_duplicated_episode() -> None:
+    data = committed("votabench-random")
+    eps = data["splits"]["seen"]["episodes"]
+    eps.insert(1, dict(eps[0]))
+    sub = Submission.model_validate(data)
+    res = verify(sub)
+    assert res.differences == [f"seen: episode {eps[0]['id']} appears more than once"], res.differences
+    assert not validate(sub).ok  # as validate says too

@@ -265,12 +265,17 @@ def verify(
             )
         records: list[EpisodeRecord] = []
         mismatched: list[str] = []
+        replayed: set[str] = set()
         for ep in result.episodes or ():
             try:
                 episode = index.get(ep.id)
                 if episode is None:
                     res.differences.append(f"{split}: episode {ep.id!r} is not in the {split} split")
                     continue
+                if ep.id in replayed:  # scores count an episode once (the last record would win)
+                    res.differences.append(f"{split}: episode {ep.id} appears more than once")
+                    continue
+                replayed.add(ep.id)
                 if ep.seed != prov.seed:  # the schema refuses this; the row's seed is what is replayed
                     res.differences.append(
                         f"{split} episode {ep.id}: recorded seed {ep.seed}, the row's seed is {prov.seed}"
