@@ -26,6 +26,8 @@ from votabench.leaderboard.submission import (
     Submission,
     SubmissionError,
     load_submission,
+    name_skeleton,
+    visible,
 )
 
 NON_REFERENCE_MARK = "‡"
@@ -54,14 +56,25 @@ def scan_entries(submissions_dir: Path) -> tuple[list[Entry], list[str]]:
         except SubmissionError as err:
             errors.append(str(err))
     seen: dict[str, Path] = {}
+    looks: dict[tuple[str, str], Entry] = {}  # (source, what the label looks like) -> the first row
     kept = []
     for e in entries:
+        look = (e.sub.source, name_skeleton(e.sub.label))
         if e.sub.name in seen:
             errors.append(f"{e.path}: name {e.sub.name!r} is also used by {seen[e.sub.name]}")
         elif e.path.stem != e.sub.name:
             errors.append(f"{e.path}: its name is {e.sub.name!r}; name the file {e.sub.name}.json")
+        elif look in looks:
+            # Two rows of one kind that the tables would show under the same name: a reader cannot tell
+            # them apart (and a row could pass for another one).
+            other = looks[look]
+            errors.append(
+                f"{e.path}: label {e.sub.label!r} looks the same as {other.sub.label!r} of {other.path} "
+                "on the leaderboard; give the row a label of its own"
+            )
         else:
             seen[e.sub.name] = e.path
+            looks[look] = e
             kept.append(e)
     return kept, errors
 
@@ -182,7 +195,7 @@ def md_text(s: str) -> str:
     """``s`` as literal Markdown text on one line: whitespace runs (newlines, tabs, control and Unicode
     line separators) become one space, and every syntax character is backslash-escaped, so that no
     string can end a table cell, start a row or heading, or become a link, image, emphasis or HTML."""
-    text = _MD_SYNTAX.sub(r"\\\1", _MD_SPACE.sub(" ", s).strip())
+    text = _MD_SYNTAX.sub(r"\\\1", _MD_SPACE.sub(" ", visible(s)).strip())
     text = _MD_ENTITY.sub(r"\\&", text)
     text = _MD_SCHEME.sub(lambda m: m.group(1).replace(":", "\\:"), text)
     return _MD_WWW.sub(r"\1\\.", text)
@@ -190,7 +203,8 @@ def md_text(s: str) -> str:
 
 def _md_code(s: str) -> str:
     # A code span where the text cannot break out of it (no backtick or pipe), escaped text otherwise.
-    return f"`{s}`" if _MD_CODE_SAFE.fullmatch(s) else md_text(s)
+    shown = visible(s)
+    return f"`{shown}`" if _MD_CODE_SAFE.fullmatch(shown) else md_text(s)
 
 
 def render_markdown(entries: Sequence[Entry]) -> str:
@@ -356,7 +370,7 @@ _JS = """
 
 
 def _esc(s: object) -> str:
-    return html.escape(str(s), quote=True)
+    return html.escape(visible(str(s)), quote=True)
 
 
 def _col_id(label: str, metric: str) -> str:

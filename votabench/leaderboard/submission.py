@@ -17,6 +17,7 @@ import math
 import os
 import re
 import stat
+import unicodedata
 from itertools import accumulate
 from pathlib import Path
 from typing import Annotated, Any, Final, Literal, TypeGuard
@@ -78,14 +79,98 @@ class SubmissionError(VotabenchError):
     """A submission file that cannot be read or does not match the schema; the message says where."""
 
 
+# Characters that show nothing, or change how the text around them shows: bidirectional controls
+# (U+202E turns "GPT-4o" around), zero-width characters, other format characters, private-use and
+# unassigned code points, spaces other than U+0020, and letters that render blank.
+_BLANK_LETTERS = frozenset("\u115f\u1160\u3164\uffa0\u034f\u2800\u17b4\u17b5\u180e")
+_HIDDEN_CATEGORIES = frozenset({"Cf", "Co", "Cn", "Cs", "Zl", "Zp"})
+
+
+def hidden_char(c: str) -> bool:
+    """Whether ``c`` is invisible or changes how the text around it shows (see above)."""
+    if c.isascii():
+        return False
+    cat = unicodedata.category(c)
+    return cat in _HIDDEN_CATEGORIES or cat == "Zs" or c in _BLANK_LETTERS
+
+
+def char_name(c: str) -> str:
+    """``U+202E (RIGHT-TO-LEFT OVERRIDE)``: a character named so a reader can see it."""
+    return f"U+{ord(c):04X} ({unicodedata.name(c, 'unnamed')})"
+
+
+def visible(s: str) -> str:
+    """``s`` with every hidden character (:func:`hidden_char`) written as ``<U+XXXX>``, so it shows."""
+    if s.isascii():
+        return s
+    return "".join(f"<U+{ord(c):04X}>" if hidden_char(c) else c for c in s)
+
+
 def _one_line(v: str) -> str:
-    # Shown in tables and lists: a newline or control character could start a new row or heading.
+    # Shown in tables and lists: a newline or control character could start a new row or heading, and an
+    # invisible or direction-changing one makes a string look like another.
     if _NOT_ONE_LINE.search(v):
         raise ValueError("must be one line of printable text (no newline or control character)")
+    if not v.isascii():
+        bad = next((c for c in v if hidden_char(c)), None)
+        if bad is not None:
+            raise ValueError(
+                f"must be visible text: {char_name(bad)} is invisible or changes the direction of the text"
+            )
     return v
 
 
 _ONE_LINE = AfterValidator(_one_line)
+
+# Latin look-alikes from other scripts (Cyrillic, Greek, Armenian, Cherokee), by what they look like.
+# Unicode's confusables list has more; these are the ones a row name could pass for a Latin one with.
+_LOOKALIKES = dict(
+    zip(
+        "АВСЕНІЈКМОРЅТХУЬаеорсухіјѕԁһԛԝӏѵΑΒΕΖΗΙΚΜΝΟΡΤΥΧαοριτυνχκՕՍՏօսհոլᎪᏴᏟᎬᎻᏆᎫᏦᎷᎾᏢᏚᎢᏔᏙᎳ",
+        "ABCEHIJKMOPSTXYbaeopcyxijsdhqwlvABEZHIKMNOPTYXaopituvxkOUSouhnlABCEHIJKMOPSTWVW",
+        strict=True,
+    )
+)
+
+
+def _display_name(v: str) -> str:
+    """A row's name (label, model, method): no ASCII look-alike from another script mixed into a Latin
+    word (``GPT-4о`` with a Cyrillic о), and no compatibility form of an ASCII letter or digit (fullwidth
+    ``Ｇ``, mathematical ``𝐆``): either makes one row's name pass for another's."""
+    if v.isascii():
+        return v
+    for c in v:
+        if not c.isascii() and unicodedata.category(c)[0] in "LN" and unicodedata.category(c) != "No":
+            folded = unicodedata.normalize("NFKC", c)
+            if folded.isascii() and folded.isalnum():
+                raise ValueError(f"{char_name(c)} is a look-alike of {folded!r}: write {folded!r}")
+    for word in v.split():
+        latin = any(c.isascii() and c.isalpha() for c in word)
+        alike = next((c for c in word if c in _LOOKALIKES), None)
+        if latin and alike is not None:
+            raise ValueError(
+                f"{word!r} mixes Latin letters with {char_name(alike)}, a look-alike of "
+                f"{_LOOKALIKES[alike]!r}: write the name in one script"
+            )
+    return v
+
+
+def name_skeleton(s: str) -> str:
+    """What a name looks like, for telling names apart: compatibility forms folded, case folded,
+    look-alikes mapped to the Latin letters they resemble (and 0/O, 1/l/I, every dash to ``-``), marks,
+    hidden characters and repeated spaces dropped. Two labels with one skeleton look the same."""
+    folded = unicodedata.normalize("NFKD", unicodedata.normalize("NFKC", s))
+    kept = (
+        "-" if unicodedata.category(c) == "Pd" else _LOOKALIKES.get(c, c)
+        for c in folded
+        if not hidden_char(c) and unicodedata.category(c) != "Mn"
+    )
+    text = "".join(kept).casefold().translate(_DIGIT_LOOKALIKES)
+    return " ".join(text.split())
+
+
+_DIGIT_LOOKALIKES = str.maketrans({"0": "o", "1": "l", "i": "l", "|": "l"})
+_DISPLAY = AfterValidator(_display_name)
 
 # Bounded, one-line strings (by maximum length).
 Line40 = Annotated[str, StringConstraints(min_length=1, max_length=40), _ONE_LINE]
@@ -93,6 +178,9 @@ Line64 = Annotated[str, StringConstraints(min_length=1, max_length=64), _ONE_LIN
 Line80 = Annotated[str, StringConstraints(min_length=1, max_length=80), _ONE_LINE]
 Line100 = Annotated[str, StringConstraints(min_length=1, max_length=100), _ONE_LINE]
 Line120 = Annotated[str, StringConstraints(min_length=1, max_length=120), _ONE_LINE]
+# Row names shown in the tables: one line, and no look-alike characters (:func:`_display_name`).
+Name80 = Annotated[str, StringConstraints(min_length=1, max_length=80), _ONE_LINE, _DISPLAY]
+Name120 = Annotated[str, StringConstraints(min_length=1, max_length=120), _ONE_LINE, _DISPLAY]
 Line200 = Annotated[str, StringConstraints(min_length=1, max_length=200), _ONE_LINE]
 Line300 = Annotated[str, StringConstraints(min_length=1, max_length=300), _ONE_LINE]
 Line500 = Annotated[str, StringConstraints(min_length=1, max_length=500), _ONE_LINE]
@@ -309,10 +397,10 @@ class Submission(_Strict):
 
     schema_version: Literal[1] = SCHEMA_VERSION
     name: str = Field(description="Unique id, lower-case; the file is leaderboard/submissions/<name>.json.")
-    label: Line80 = Field(description="Row name shown in the tables.")
-    model: Line120
-    method: Line80 = Field(description="zero-shot, ICL, SFT, DPO, D²PO, oracle, ...")
-    base_model: Line120 | None = None
+    label: Name80 = Field(description="Row name shown in the tables.")
+    model: Name120
+    method: Name80 = Field(description="zero-shot, ICL, SFT, DPO, D²PO, oracle, ...")
+    base_model: Name120 | None = None
     settings: dict[Key, Scalar] = Field(default_factory=dict, max_length=32)
     source: Literal["reported", "reproduced"]
     baseline: bool = Field(
