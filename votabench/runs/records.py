@@ -200,6 +200,10 @@ def _sanitize_fields(
     return {**data, **changes} if changes else data
 
 
+# The most planner outputs (or plan steps) a record may count: far above any episode (the loop stops at 25
+# outputs, the longest upstream plan is far shorter), far below where a count stops being a number.
+MAX_COUNT = 10_000
+
 # Why an episode ended. "done": the planner said done; "step_limit": 25 planner outputs;
 # "first_step_invalid": the first output was invalid (the reference drops such episodes, we count them
 # as failures); "error": the policy or the backend raised; "timeout": a policy call or the episode ran
@@ -259,10 +263,17 @@ class EpisodeRecord(BaseModel):
     seed: int = 0
     success: bool
     steps: list[StepRecord] = Field(default_factory=list)
-    n_outputs: int = Field(default=0, description="planner outputs, done and invalid ones included")
-    L: int = Field(default=0, description="executed non-done steps (the L of PL)")
-    expert_length: int | None = Field(default=None, description="L*: length of the upstream expert plan")
-    n_invalid: int = 0
+    # Counts are whole numbers in [0, MAX_COUNT] (true, -7 or 10**30 would give a PL that means nothing).
+    n_outputs: int = Field(
+        default=0, ge=0, le=MAX_COUNT, strict=True, description="planner outputs, done and invalid included"
+    )
+    L: int = Field(
+        default=0, ge=0, le=MAX_COUNT, strict=True, description="executed non-done steps (the L of PL)"
+    )
+    expert_length: int | None = Field(
+        default=None, ge=0, le=MAX_COUNT, strict=True, description="L*: length of the upstream expert plan"
+    )
+    n_invalid: int = Field(default=0, ge=0, le=MAX_COUNT, strict=True)
     end_reason: EndReason
     first_step_invalid: bool = Field(
         default=False, description="the first output was invalid (episode failed)"

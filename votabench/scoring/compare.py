@@ -321,6 +321,22 @@ def compare(
         if len(r) > len(shared)
     ]
     label_of = {eid: metrics.type_label(ref[eid]) for eid in shared}
+    # PL needs one L* per episode: an episode that some run records without one, or with another one
+    # than the first run (the data or the record differ), is left out of PL, and said so.
+    lengths = {eid: {r[eid].expert_length for r in all_runs} for eid in shared}
+    no_pl = [eid for eid in shared if None in lengths[eid] or len(lengths[eid]) > 1]
+    no_length = sum(None in lengths[eid] for eid in no_pl)
+    if no_length:
+        left_out.append(
+            f"{no_length} of the {len(shared)} shared episodes have no expert_length (L*) in some run "
+            "and are left out of PL"
+        )
+    if len(no_pl) > no_length:
+        left_out.append(
+            f"{len(no_pl) - no_length} of the {len(shared)} shared episodes have different expert_length "
+            "(L*) values in the runs (their data or records differ) and are left out of PL"
+        )
+    pl_ok = set(shared) - set(no_pl)
     rows = []
     for label in (*LABEL_ORDER, metrics.OVERALL):
         ids = shared if label == metrics.OVERALL else [e for e in shared if label_of[e] == label]
@@ -328,7 +344,7 @@ def compare(
             continue
         rng = _row_rng(seed, label)
         sr = [np.array([[float(r[e].success) for e in ids] for r in g.records]) for g in groups]
-        pl_ids = [e for e in ids if metrics.episode_pl(ref[e]) is not None]
+        pl_ids = [e for e in ids if e in pl_ok]
         pl = [np.array([[metrics.episode_pl(r[e]) for e in pl_ids] for r in g.records]) for g in groups]
         pl = [y.reshape(len(g.records), len(pl_ids)) for y, g in zip(pl, groups, strict=True)]
         sr_stats, sr_boot = _stats(sr, resamples, rng, level)
