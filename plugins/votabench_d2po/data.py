@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,16 @@ def data_files(path: str | Path) -> list[Path]:
     return files
 
 
+def _lines(f: Path) -> Iterator[tuple[int, str | None]]:
+    """(line number, text) of each line of ``f``; the text is None for a line that is not UTF-8."""
+    with open(f, "rb") as fh:
+        for lineno, raw in enumerate(fh, 1):
+            try:
+                yield lineno, raw.decode("utf-8")
+            except UnicodeDecodeError:
+                yield lineno, None
+
+
 def load_rows(
     path: str | Path,
     want: str,
@@ -116,33 +127,36 @@ def load_rows(
     rows: list[Row] = []
     for f in data_files(path):
         report.files.append(str(f))
-        with open(f, encoding="utf-8") as fh:
-            for lineno, line in enumerate(fh, 1):
-                if not line.strip():
+        for lineno, line in _lines(f):
+            if line is not None and not line.strip():
+                continue
+            report.read += 1
+            source = f"{f.name}:{lineno}"
+            try:
+                if line is None:
+                    raise RowError("not UTF-8 text")
+                obj = json.loads(line)
+                typ = check_row(obj, f.parent)
+            except json.JSONDecodeError as e:
+                err: Exception = RowError(f"invalid JSON ({e.msg})")
+            except RecursionError:  # nested deeper than the parser goes: not a row
+                err = RowError("invalid JSON (nested too deeply)")
+            except RowError as e:
+                err = e
+            else:
+                if typ != want:
+                    report.ignored_other_type += 1
                     continue
-                report.read += 1
-                source = f"{f.name}:{lineno}"
-                try:
-                    obj = json.loads(line)
-                    typ = check_row(obj, f.parent)
-                except json.JSONDecodeError as e:
-                    err: Exception = RowError(f"invalid JSON ({e.msg})")
-                except RowError as e:
-                    err = e
+                row = Row(obj, source, f.parent)
+                if row.kind in kinds:
+                    rows.append(row)
+                    report.kept[row.kind] += 1
                 else:
-                    if typ != want:
-                        report.ignored_other_type += 1
-                        continue
-                    row = Row(obj, source, f.parent)
-                    if row.kind in kinds:
-                        rows.append(row)
-                        report.kept[row.kind] += 1
-                    else:
-                        report.ignored_other_type += 1
-                    continue
-                if strict:
-                    raise DataError(f"{f}:{lineno}: {err}") from None
-                report.skip(source, _reason(err))
+                    report.ignored_other_type += 1
+                continue
+            if strict:
+                raise DataError(f"{f}:{lineno}: {err}") from None
+            report.skip(source, _reason(err))
     if not rows:
         raise DataError(
             f"no usable {'preference' if want == 'pair' else 'SFT'} rows of kind {'/'.join(kinds)} "

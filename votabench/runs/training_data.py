@@ -159,7 +159,8 @@ def message_text(messages: Iterable[dict[str, Any]]) -> str:
         if isinstance(c, str):
             out.append(c)
         else:
-            out.extend(p.get("text", "") for p in c or [] if isinstance(p, dict))
+            # Only strings: a checked row has nothing else, and an unchecked one must not stop a join.
+            out.extend(t for p in c or [] if isinstance(p, dict) and isinstance(t := p.get("text"), str))
     return "".join(out)
 
 
@@ -187,6 +188,8 @@ def _check_messages(field: str, msgs: Any, need_assistant_last: bool) -> None:
                     )
                 if p["type"] == "text" and not isinstance(p.get("text"), str):
                     raise RowError(f"'{field}'[{i}] has a text part without a 'text' string")
+                if p["type"] == "image" and "text" in p and not isinstance(p["text"], str):
+                    raise RowError(f"'{field}'[{i}] has an image part whose 'text' is not a string")
         elif not isinstance(c, str):
             raise RowError(f"'{field}'[{i}] content must be a string or a list of parts")
     if need_assistant_last and msgs[-1]["role"] != "assistant":
