@@ -268,9 +268,9 @@ def test_allow_partial_marks_the_row(interrupted_run: Path, tmp_path: Path) -> N
     res = CliRunner().invoke(app, ["leaderboard", "build", "--dir", str(site)])
     assert res.exit_code == 0, res.output
     md = (site / "README.md").read_text()
-    assert f"| replay † (partial: {n}/549) |" in md
+    assert f"| replay † (baseline) (partial: {n}/549) |" in md  # replay is privileged: a baseline
     rows = [line for line in md.splitlines() if line.startswith("| ") and "SR" not in line]
-    assert rows[-1].startswith("| replay † (partial")  # ranked after the complete rows
+    assert rows[-1].startswith("| replay † (baseline) (partial")  # ranked after the complete rows
     assert '<span class="badge partial"' in (site / "index.html").read_text()
 
 
