@@ -7,13 +7,18 @@ checkpoints hold the adapters (PEFT format) and the trainer state for resuming. 
 ``votabench.json`` with the recipe of its data (prompt mode, template, observation mode:
 :mod:`votabench_d2po.meta`), which the ``hf`` policy uses by default. The output directory's rules
 (refusing to overwrite a run, resume checks, complete checkpoints only): :mod:`votabench_d2po.rundir`.
-SIGINT/SIGTERM stop after the current step with a checkpoint to resume from.
+SIGINT/SIGTERM stop after the current step with a checkpoint to resume from (before the first step, at
+once: there is nothing to save yet).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -21,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 from votabench.loop.workers import soft_interrupts
 from votabench.policies.recipe import Recipe
 from votabench_d2po.config import ConfigError, DPOConfig, LoraOptions, SFTConfig, TrainConfig, preset
-from votabench_d2po.data import DataError, DataReport, load_rows
+from votabench_d2po.data import DataError, DataReport, data_files, load_rows
 
 if TYPE_CHECKING:
     import torch
@@ -203,7 +208,8 @@ def train(
     ``resume``: a checkpoint directory, or True for the newest complete ``checkpoint-*`` in ``out``; the
     run's method, model, data and options must be the recorded ones. Without it, an ``out`` that holds a
     run is refused unless ``overwrite``. SIGINT/SIGTERM (in the main thread) end the current step, save a
-    checkpoint and return with ``interrupted=True``; a second signal stops at once.
+    checkpoint and return with ``interrupted=True``; a second signal stops at once. One that arrives while
+    the model and the data load (before the first step) raises ``rundir.Interrupted`` at once.
     """
     from votabench_hf.engine import resolve_model
 
@@ -214,6 +220,7 @@ def train(
     cfg.validate()
     _check_method(method, cfg)
     model_path = resolve_model(str(model), allow_download)  # fails at once, before torch even loads
+    data_files(data)  # so does a data path that is missing or no regular file (a fifo would never end)
 
     from accelerate import PartialState
     from votabench_hf.quiet import quiet_transformers
@@ -231,10 +238,13 @@ def train(
     note = "saving a checkpoint after this step (again: stop at once)"
     on_signal = soft_interrupts(stopper.request, lambda: stopper.requested, message=note)
     with quiet_transformers(), on_signal:
-        built = build_trainer(method, model_path, data, out, cfg, [stopper, *(callbacks or ())])
+        try:
+            with stop_at_once():  # before the first step there is nothing to save: a signal ends it now
+                built = build_trainer(method, model_path, data, out, cfg, [stopper, *(callbacks or ())])
+        except KeyboardInterrupt:
+            why = "interrupted before the first training step; nothing was saved"
+            raise rundir.Interrupted(why) from None
         trainer, report, ref_cache = built.trainer, built.report, built.ref_cache
-        if stopper.requested:
-            raise rundir.Interrupted("interrupted before the first training step; nothing was saved")
         record = {**run, "status": "running", "recipe": trainer.checkpoint_meta["recipe"]}
         if main:
             rundir.write_run_file(out, record)
@@ -262,6 +272,31 @@ def train(
         rundir.write_run_file(out, _run_info(record, report, ref_cache, steps[0]))
     state.wait_for_everyone()
     return TrainResult(out, method, last, report, history, ref_cache, False, None, *steps)
+
+
+class SetupInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM before the first training step: nothing was saved. A KeyboardInterrupt, so that
+    no library's ``except Exception`` swallows it on the way out."""
+
+
+@contextlib.contextmanager
+def stop_at_once() -> Iterator[None]:
+    """While the block runs (in the main thread), SIGINT and SIGTERM raise :class:`SetupInterrupted` at
+    once, even in a blocking call (importing torch, loading a model, reading a file), which a stop request
+    would only end later. ``train`` runs its setup so; the CLI from before the run folder is locked."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise SetupInterrupted(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def _precomputed(

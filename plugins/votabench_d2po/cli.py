@@ -78,7 +78,7 @@ def _run(
 ) -> None:
     from rich.console import Console
 
-    from votabench_d2po.api import train
+    from votabench_d2po.api import SetupInterrupted, stop_at_once, train
     from votabench_d2po.config import preset
     from votabench_d2po.rundir import Interrupted
 
@@ -89,10 +89,15 @@ def _run(
         resume_arg = True if resume in ("", "last") else resume
     hint = f"rerun the same command with --resume last (or --resume {out}/checkpoint-N) to continue"
     try:
-        with _one_writer(out):
+        # Until the first step a signal ends the command at once (nothing to save); from then on the
+        # trainer's own handling saves a checkpoint first.
+        with stop_at_once(), _one_writer(out):
             result = train(
                 method, model, data, out, cfg, resume_arg, overwrite=overwrite, allow_download=allow_download
             )
+    except SetupInterrupted as e:
+        console.print(f"[yellow]interrupted[/] ({e}) before the first training step; nothing was saved")
+        raise typer.Exit(130) from None
     except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, the last saved checkpoint resumes
         console.print(f"[yellow]stopped[/]: {hint}", soft_wrap=True)
         raise typer.Exit(130) from None

@@ -7,6 +7,7 @@ and those skips are added to the same :class:`DataReport`.
 from __future__ import annotations
 
 import json
+import stat
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -87,16 +88,39 @@ def _reason(e: Exception) -> str:
     return "image file not found" if msg.startswith("image file not found") else msg
 
 
+_KINDS = (
+    (stat.S_ISFIFO, "a fifo"),
+    (stat.S_ISSOCK, "a socket"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISDIR, "a directory"),
+)
+
+
+def _regular(p: Path) -> Path:
+    """``p`` if it is a regular file (a link to one is fine); a fifo, a device or a folder is refused
+    before it is opened (reading a fifo would wait for a writer forever)."""
+    try:
+        mode = p.stat().st_mode
+    except OSError as e:
+        raise DataError(f"{p}: cannot read ({e.strerror})") from None
+    if not stat.S_ISREG(mode):
+        kind = next((name for test, name in _KINDS if test(mode)), "a special file")
+        raise DataError(f"{p} is {kind}, not a regular file; training data are *.jsonl files")
+    return p
+
+
 def data_files(path: str | Path) -> list[Path]:
+    """The JSONL files of ``path`` (a file, or a folder's ``*.jsonl``), each a regular file."""
     p = Path(path)
-    if p.is_file():
-        return [p]
-    if not p.is_dir():
+    if not p.exists():
         raise DataError(f"data path not found: {p}")
+    if not p.is_dir():
+        return [_regular(p)]
     files = sorted(p.glob("*.jsonl"))
     if not files:
         raise DataError(f"no *.jsonl files in {p}")
-    return files
+    return [_regular(f) for f in files]
 
 
 def _lines(f: Path) -> Iterator[tuple[int, str | None]]:
