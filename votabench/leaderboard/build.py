@@ -194,8 +194,9 @@ _MD_CODE_SAFE = re.compile(r"[^`|\s\x00-\x1f\x7f-\x9f]+(?: [^`|\s\x00-\x1f\x7f-\
 def md_text(s: str) -> str:
     """``s`` as literal Markdown text on one line: whitespace runs (newlines, tabs, control and Unicode
     line separators) become one space, and every syntax character is backslash-escaped, so that no
-    string can end a table cell, start a row or heading, or become a link, image, emphasis or HTML."""
-    text = _MD_SYNTAX.sub(r"\\\1", _MD_SPACE.sub(" ", visible(s)).strip())
+    string can end a table cell, start a row or heading, or become a link, image, emphasis or HTML. An
+    invisible or direction-changing character that is not whitespace is written out (``<U+202E>``)."""
+    text = _MD_SYNTAX.sub(r"\\\1", visible(_MD_SPACE.sub(" ", s).strip()))
     text = _MD_ENTITY.sub(r"\\&", text)
     text = _MD_SCHEME.sub(lambda m: m.group(1).replace(":", "\\:"), text)
     return _MD_WWW.sub(r"\1\\.", text)
