@@ -78,7 +78,9 @@ def test_submit_refuses_cherry_picked_seeds(seed_runs: dict[int, Path], tmp_path
 def _forged_file(seed_runs: dict[int, Path], tmp_path: Path) -> Path:
     """The honest seed-0 submission with its sequences and scores replaced by the cherry-picked ones."""
     picked = _cherry_picked(seed_runs)
-    data = build_submission([seed_runs[0]], name="cherry").model_dump(mode="json", exclude_none=True)
+    # noisy-expert is privileged, so its row is a baseline; the seeds are checked all the same.
+    honest = build_submission([seed_runs[0]], name="cherry", baseline=True)
+    data = honest.model_dump(mode="json", exclude_none=True)
     summary = metrics.summarize(picked)
     seen = data["splits"]["seen"]
 

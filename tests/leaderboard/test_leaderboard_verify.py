@@ -173,13 +173,16 @@ def test_a_changed_rules_preset_is_a_difference() -> None:
 
 
 def test_retired_rule_flags_in_a_row_are_not_differences() -> None:
-    # The committed rows were produced while Rules still had object_list_order and remap_calls; neither
-    # ever changed a run, so whatever value a row records for them, verify finds nothing.
+    # Rows produced while Rules still had object_list_order and remap_calls record them (as the committed
+    # rows did until they were regenerated); neither ever changed a run, so whatever value a row records
+    # for them, verify finds nothing.
     from votabench.leaderboard.submit import rule_flags
     from votabench.world.rules import FLAGS_RETIRED
 
     data = _seen_only("votabench-random")
-    recorded = data["provenance"]["rule_flags"]
-    assert set(FLAGS_RETIRED) <= set(recorded) and not set(FLAGS_RETIRED) & set(rule_flags("reference") or {})
-    data["provenance"]["rule_flags"] = {**recorded, "remap_calls": False}
-    assert verify(Submission.model_validate(data)).differences == []
+    old = {"object_list_order": "sorted", "remap_calls": True}  # what such a row recorded
+    assert set(old) == set(FLAGS_RETIRED) and not set(FLAGS_RETIRED) & set(rule_flags("reference") or {})
+    recorded = {**data["provenance"]["rule_flags"], **old}
+    for flags in (recorded, {**recorded, "remap_calls": False}):
+        data["provenance"]["rule_flags"] = flags
+        assert verify(Submission.model_validate(data)).differences == []
