@@ -12,6 +12,7 @@ import os
 import stat
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -90,16 +91,49 @@ def _reason(e: Exception) -> str:
     return "image file not found" if msg.startswith("image file not found") else msg
 
 
+_KINDS = (
+    (stat.S_ISFIFO, "a fifo"),
+    (stat.S_ISSOCK, "a socket"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISDIR, "a directory"),
+)
+
+
+def _regular(p: Path) -> Path:
+    """``p`` if it is a regular file (a link to one is fine); a fifo, a device or a folder is refused
+    before it is opened (reading a fifo would wait for a writer forever)."""
+    try:
+        mode = p.stat().st_mode
+    except OSError as e:
+        raise DataError(f"{p}: cannot read ({e.strerror})") from None
+    if not stat.S_ISREG(mode):
+        kind = next((name for test, name in _KINDS if test(mode)), "a special file")
+        raise DataError(f"{p} is {kind}, not a regular file; training data are *.jsonl files")
+    return p
+
+
 def data_files(path: str | Path) -> list[Path]:
+    """The JSONL files of ``path`` (a file, or a folder's ``*.jsonl``), each a regular file."""
     p = Path(path)
-    if p.is_file():
-        return [p]
-    if not p.is_dir():
+    if not p.exists():
         raise DataError(f"data path not found: {p}")
+    if not p.is_dir():
+        return [_regular(p)]
     files = sorted(p.glob("*.jsonl"))
     if not files:
         raise DataError(f"no *.jsonl files in {p}")
-    return files
+    return [_regular(f) for f in files]
+
+
+def _lines(f: Path) -> Iterator[tuple[int, str | None]]:
+    """(line number, text) of each line of ``f``; the text is None for a line that is not UTF-8."""
+    with open(f, "rb") as fh:
+        for lineno, raw in enumerate(fh, 1):
+            try:
+                yield lineno, raw.decode("utf-8")
+            except UnicodeDecodeError:
+                yield lineno, None
 
 
 # Digests already computed in this process, by the files' (path, size, mtime, ctime, inode): build_trainer
@@ -111,7 +145,7 @@ _RACY_NS = 2_000_000_000
 _CHUNK = 1 << 20
 
 
-def _regular(path: Path) -> os.stat_result | None:
+def _stat_if_regular(path: Path) -> os.stat_result | None:
     try:
         st = os.stat(path)
     except OSError:
@@ -132,7 +166,7 @@ def data_digest(path: str | Path) -> str:
     found = [(f.name, f) for f in files]
     if images.is_dir():
         found += sorted((p.relative_to(base).as_posix(), p) for p in images.rglob("*"))
-    stats = [(name, f, st) for name, f in found if (st := _regular(f)) is not None]
+    stats = [(name, f, st) for name, f in found if (st := _stat_if_regular(f)) is not None]
     key = tuple((str(f), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino) for _, f, st in stats)
     if key in _DIGESTS:
         return _DIGESTS[key]
@@ -172,33 +206,36 @@ def load_rows(
     rows: list[Row] = []
     for f in data_files(path):
         report.files.append(str(f))
-        with open(f, encoding="utf-8") as fh:
-            for lineno, line in enumerate(fh, 1):
-                if not line.strip():
+        for lineno, line in _lines(f):
+            if line is not None and not line.strip():
+                continue
+            report.read += 1
+            source = f"{f.name}:{lineno}"
+            try:
+                if line is None:
+                    raise RowError("not UTF-8 text")
+                obj = json.loads(line)
+                typ = check_row(obj, f.parent)
+            except json.JSONDecodeError as e:
+                err: Exception = RowError(f"invalid JSON ({e.msg})")
+            except RecursionError:  # nested deeper than the parser goes: not a row
+                err = RowError("invalid JSON (nested too deeply)")
+            except RowError as e:
+                err = e
+            else:
+                if typ != want:
+                    report.ignored_other_type += 1
                     continue
-                report.read += 1
-                source = f"{f.name}:{lineno}"
-                try:
-                    obj = json.loads(line)
-                    typ = check_row(obj, f.parent)
-                except json.JSONDecodeError as e:
-                    err: Exception = RowError(f"invalid JSON ({e.msg})")
-                except RowError as e:
-                    err = e
+                row = Row(obj, source, f.parent)
+                if row.kind in kinds:
+                    rows.append(row)
+                    report.kept[row.kind] += 1
                 else:
-                    if typ != want:
-                        report.ignored_other_type += 1
-                        continue
-                    row = Row(obj, source, f.parent)
-                    if row.kind in kinds:
-                        rows.append(row)
-                        report.kept[row.kind] += 1
-                    else:
-                        report.ignored_other_type += 1
-                    continue
-                if strict:
-                    raise DataError(f"{f}:{lineno}: {err}") from None
-                report.skip(source, _reason(err))
+                    report.ignored_other_type += 1
+                continue
+            if strict:
+                raise DataError(f"{f}:{lineno}: {err}") from None
+            report.skip(source, _reason(err))
     if not rows:
         raise DataError(
             f"no usable {'preference' if want == 'pair' else 'SFT'} rows of kind {'/'.join(kinds)} "

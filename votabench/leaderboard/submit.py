@@ -91,6 +91,27 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
     return public, withheld
 
 
+def run_privileged(run_dir: Path, manifest: RunManifest) -> bool:
+    """Whether the run's policy was privileged (given the episode's expert plan and the true state): what
+    its manifest records, or what the policy's class declares (``privileged = True``) where it can be
+    loaded here; either saying so is enough. Refuses a run that neither can tell."""
+    from votabench.policies.base import is_privileged
+    from votabench.registry import policies
+
+    recorded = manifest.policy_privileged
+    try:
+        derived: bool | None = is_privileged(policies.get(manifest.policy))
+    except Exception:  # a module:Class that does not import here (any error of its own): not derivable
+        derived = None
+    if recorded is None and derived is None:
+        raise SubmissionError(
+            f"{run_dir}: cannot tell whether policy {manifest.policy!r} was privileged: manifest.json "
+            "does not record it (a run of an older votabench) and the policy does not load here; rerun "
+            "it with this votabench"
+        )
+    return bool(recorded) or bool(derived)
+
+
 def read_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
     """The manifest and the (deduplicated, last-wins) episode records of a run directory, read strictly
     through :func:`votabench.runs.rundir.read_run`: a damaged complete line is an error naming ``file:line``
@@ -118,8 +139,12 @@ def _split_result(
 
     episodes = load_episodes(split)
     by_id = {e.id: e for e in episodes}
-    have = {r.episode_id: r for r in records}
-    extra = sorted(set(have) - set(by_id))
+    # An episode that ended on an infrastructure error (network, a dead worker) has no result of the
+    # model's: it is not recorded for the row (`eval --resume` runs it again), never a crashed episode.
+    have = {r.episode_id: r for r in records if not r.retryable}
+    infra = {r.episode_id for r in records if r.retryable}
+    n_infra = len(infra)
+    extra = sorted({r.episode_id for r in records} - set(by_id))
     if extra:
         raise SubmissionError(f"{run_dir}: {len(extra)} records are not {split} episodes (e.g. {extra[0]})")
     selected = [by_id[i] for i in manifest.episode_ids if i in by_id]
@@ -138,7 +163,13 @@ def _split_result(
             "a leaderboard row is one seed, every episode run with it"
         )
     written = _read_summary(run_dir)
-    n_missing = sum(1 for e in selected if e.id not in have)
+    n_missing = sum(1 for e in selected if e.id not in have and e.id not in infra)
+    if n_infra and not allow_partial and written.get("interrupted") is not True:
+        raise SubmissionError(
+            f"{run_dir}: {n_infra} episodes ended on infrastructure errors, not by the model (the run is "
+            "not complete; `votabench eval` exited 3): run them again with `votabench eval --resume`, or "
+            "pass --allow-partial to submit the other episodes marked partial"
+        )
     if (written.get("interrupted") is True or n_missing) and not allow_partial:
         why = "interrupted" if written.get("interrupted") is True else f"{n_missing} selected not recorded"
         raise SubmissionError(
@@ -153,11 +184,15 @@ def _split_result(
             "--allow-partial to submit it marked partial"
         )
     if not have:
-        raise SubmissionError(f"{run_dir}: the run has no recorded episodes")
+        why = f" ({n_infra} ended on infrastructure errors)" if n_infra else ""
+        raise SubmissionError(f"{run_dir}: the run has no recorded episodes{why}")
     covered = [e for e in episodes if e.id in have]
     ordered = [have[e.id] for e in covered]
     summary = metrics.summarize(ordered)
-    _check_summary_file(run_dir, written, metrics.summarize(records))
+    complete = not n_infra and not n_missing and len(have) >= len(selected)
+    _check_summary_file(
+        run_dir, written, {**metrics.summarize(records), "n_infra_errors": n_infra, "complete": complete}
+    )
 
     def score(d: dict[str, Any]) -> Score:
         return Score(n=d["n"], n_success=d["n_success"], sr=d["sr"] or 0.0, pl=d["pl"] or 0.0)
@@ -169,7 +204,7 @@ def _split_result(
             steps=[s.step for s in r.steps],
             success=r.success,
             policy_errors=[s.index for s in r.steps if s.policy_error],
-            end=r.end_reason if r.end_reason in ("error", "timeout") else None,
+            end=r.end_reason if r.end_reason in ("error", "timeout", "parser_crash") else None,
         )
         for r in ordered
     ]
@@ -201,7 +236,7 @@ def _read_summary(run_dir: Path) -> dict[str, Any]:
 
 def _check_summary_file(run_dir: Path, written: dict[str, Any], summary: dict[str, Any]) -> None:
     # A summary.json that disagrees with the records means the run directory was edited or is stale.
-    for key in ("n_episodes", "n_success"):
+    for key in ("n_episodes", "n_success", "n_infra_errors", "complete"):
         if key in written and written[key] != summary[key]:
             raise SubmissionError(
                 f"{run_dir / 'summary.json'}: {key} = {written[key]}, but episodes.jsonl gives "
@@ -250,6 +285,13 @@ def build_submission(
         except ValidationError as e:
             raise _schema_error(e) from None
 
+    privileged = [d for d, m, _ in runs if run_privileged(d, m)]
+    if privileged and not baseline:
+        raise SubmissionError(
+            f"{privileged[0]}: policy {first.policy!r} is privileged (it was given the episode's expert "
+            "plan and the simulator's true state), so its run is not a model's result; submit it as a "
+            "reference point with --baseline"
+        )
     data: dict[str, str | int] = {
         k: v
         for k, v in first.data.items()
@@ -286,6 +328,7 @@ def build_submission(
                 rule_flags=flags,
                 seed=first.seed,
                 policy=first.policy,
+                privileged=bool(privileged),
                 policy_args=args,
                 withheld_options=withheld,
                 packages=dict(first.packages),
