@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from votabench.runs.records import scrub_secrets
-from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text
+from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text, secret_values
 
 
 @pytest.mark.parametrize(
@@ -62,6 +62,28 @@ def test_environment_credentials_are_masked_everywhere(monkeypatch) -> None:
     assert out["steps"][0]["error"] == "HTTP 401 at http://***@h/v1?key=***"
     clean = {"raw": "Action: find\nObject: apple", "n": [1, 2]}
     assert scrub(clean) is clean  # nothing to mask: the very same object
+
+
+def test_the_cached_secret_list_follows_the_environment_and_registrations(monkeypatch) -> None:
+    """secret_values() is cached (issue 23.1): a variable set, changed or removed after a first call, and
+    a secret registered after it, are seen by the next call all the same."""
+    monkeypatch.delenv("CACHE_TEST_API_KEY", raising=False)
+    first = secret_values()
+    assert "cache-value-1234" not in first
+    monkeypatch.setenv("CACHE_TEST_API_KEY", "cache-value-1234")
+    assert "cache-value-1234" in secret_values()
+    assert scrub_text("x cache-value-1234 y") == "x *** y"
+    monkeypatch.setenv("CACHE_TEST_API_KEY", "cache-value-5678")
+    now = secret_values()
+    assert "cache-value-5678" in now and "cache-value-1234" not in now
+    monkeypatch.delenv("CACHE_TEST_API_KEY")
+    assert "cache-value-5678" not in secret_values()
+    register_secret("registered/after-the-cache")
+    assert {"registered/after-the-cache", "registered%2Fafter-the-cache"} <= set(secret_values())
+    extra = secret_values(["an-extra-secret-9"])
+    assert "an-extra-secret-9" in extra and "an-extra-secret-9" not in secret_values()
+    secret_values().clear()  # a caller's copy: the cache is untouched
+    assert "registered/after-the-cache" in secret_values()
 
 
 def test_registered_secrets_are_masked_in_any_text() -> None:

@@ -46,7 +46,8 @@ _INFRA_NAMES = frozenset(
         "APITimeoutError",  # openai
         "InternalServerError",  # openai: HTTP 5xx
         "ServiceUnavailableError",
-        "ClientConnectionError",  # aiohttp
+        "ClientConnectionError",  # aiohttp (ServerDisconnectedError, ClientConnectorError, ...)
+        "ClientPayloadError",  # aiohttp: a body cut short or malformed
         "ServerTimeoutError",  # aiohttp
     }
 )

@@ -1,7 +1,7 @@
 """An async chat-completions client for OpenAI-compatible servers (vLLM, SGLang, OpenAI), used from sync code.
 
 The runner calls policies synchronously, once per step with all active lanes. This client owns an
-asyncio loop on a background thread with one pooled ``httpx.AsyncClient``; ``run(coros)`` submits a
+asyncio loop on a background thread with one pooled ``aiohttp.ClientSession``; ``run(coros)`` submits a
 step's requests there and waits, so all lanes are in flight together, at most ``concurrency`` at once.
 Each request is retried on 429, 5xx, timeouts and connection errors, with exponential backoff and
 jitter (``Retry-After`` is honoured, capped). Failures come back as :class:`ChatResult` with ``error``
@@ -15,7 +15,14 @@ answer: a server trickling a byte every 2 s cannot hold a request longer), and a
 not retried (the same request would get the same answer), so it is never stored nor sent back. The cap
 holds for compressed answers too: the client asks for ``gzip`` or ``deflate`` and inflates the body
 itself, chunk by chunk, never more than the cap (a 2 KB ``gzip, gzip`` body can inflate to gigabytes in
-one step of httpx's own decoder); stacked or other encodings are refused as a server fault.
+one step of a library's own decoder: the transport's is off); stacked or other encodings are refused as
+a server fault.
+
+Why aiohttp (issue 23.1): against an instant loopback server a bare loop of the former httpx client was
+5-10x slower than a bare aiohttp loop on the same bodies, and slower as concurrency rose (httpcore's
+per-request work, a failed ``import sniffio`` several times per request among it); the same client on
+aiohttp keeps every bound above (the deadline and the cap are the client's own code, redirects are
+never followed, the decoder is off). docs/models.md has the measurements.
 
 Not the model's answer, so infrastructure errors (retried, then recorded as ``infra``: the run is not
 complete): no answer, a 429 or 5xx, a redirect (never followed: a POST redirected by 302 would arrive as
@@ -48,11 +55,11 @@ import random
 import threading
 import time
 import zlib
-from collections.abc import Coroutine, Sequence
+from collections.abc import Coroutine, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Annotated, Any, TypeVar
 
-import httpx
+import aiohttp
 from pydantic import BaseModel, BeforeValidator, Field, ValidationInfo, field_validator
 
 from votabench.errors import VotabenchError
@@ -65,7 +72,7 @@ DEFAULT_BASE_URL = "https://api.openai.com/v1"
 DEFAULT_MAX_RESPONSE_BYTES = 1 << 20
 RETRY_STATUS = frozenset({408, 409, 429}) | frozenset(range(500, 600))
 REDIRECT_STATUS = frozenset(range(300, 400))  # never followed: an infra error, retried
-ACCEPT_ENCODING = "gzip, deflate"  # what _Inflate decodes (httpx would also offer br/zstd when installed)
+ACCEPT_ENCODING = "gzip, deflate"  # what _Inflate decodes (aiohttp would also offer br when installed)
 
 
 class OpenAIConfigError(VotabenchError, ValueError):
@@ -121,7 +128,7 @@ def _decoder(header: str) -> _Inflate | None:
 @dataclass
 class _Answer:
     status: int
-    headers: httpx.Headers
+    headers: Mapping[str, str]  # case-insensitive (aiohttp's CIMultiDictProxy)
     content: bytes
 
     def json(self) -> Any:
@@ -283,7 +290,8 @@ class ChatClient:
             register_secret(secret)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
-        self._client: httpx.AsyncClient | None = None
+        self._client: aiohttp.ClientSession | None = None
+        self._proxy: str | None = None
         self._sem: asyncio.Semaphore | None = None
         self._model_lock: asyncio.Lock | None = None
         self._listed: list[dict[str, Any]] | None = None  # /models as the preflight read it
@@ -315,14 +323,22 @@ class ChatClient:
             return self._loop
 
     async def _setup(self) -> None:
-        # Only encodings _read can inflate within the cap (no Accept-Encoding would get httpx's list).
+        # Only encodings _read can inflate within the cap (no Accept-Encoding would get aiohttp's list).
         headers = {"Content-Type": "application/json", "Accept-Encoding": ACCEPT_ENCODING}
         if self.__api_key:
             headers["Authorization"] = f"Bearer {self.__api_key}"
-        self._client = httpx.AsyncClient(
+        basic = _basic_auth(self.base_url)
+        if basic is not None:  # a URL's user-info is sent as Basic auth (and left out of the URL)
+            headers["Authorization"] = basic
+        self._proxy = _env_proxy(self.base_url)  # HTTP(S)_PROXY / NO_PROXY, read once (not per request)
+        self._client = aiohttp.ClientSession(
             headers=headers,
-            timeout=httpx.Timeout(self.timeout, connect=min(self.timeout, 10.0)),
-            limits=httpx.Limits(max_connections=self.concurrency, max_keepalive_connections=self.concurrency),
+            # The deadline per attempt is _request's; aiohttp bounds only the connect.
+            timeout=aiohttp.ClientTimeout(total=None, connect=min(self.timeout, 10.0)),
+            connector=aiohttp.TCPConnector(limit=self.concurrency),
+            auto_decompress=False,  # _read inflates, within the cap
+            cookie_jar=aiohttp.DummyCookieJar(),
+            trust_env=False,  # else a proxy look-up and a netrc read per request (the proxy is above)
         )
         self._sem = asyncio.Semaphore(self.concurrency)
         self._model_lock = asyncio.Lock()
@@ -344,7 +360,7 @@ class ChatClient:
         if loop is None:
             return
         if self._client is not None:
-            asyncio.run_coroutine_threadsafe(self._client.aclose(), loop).result(timeout=10)
+            asyncio.run_coroutine_threadsafe(self._client.close(), loop).result(timeout=10)
         loop.call_soon_threadsafe(loop.stop)
         if self._thread is not None:
             self._thread.join(timeout=10)
@@ -363,7 +379,7 @@ class ChatClient:
             r: _Answer | None = None
             try:
                 r = await self._request("GET", self.endpoint("models"), deadline=min(self.timeout, 10.0))
-            except (httpx.TransportError, asyncio.TimeoutError) as e:
+            except (aiohttp.ClientError, asyncio.TimeoutError) as e:
                 why = self._clean(f"{type(e).__name__}: {e or 'no answer'}")
                 raise OpenAIConfigError(
                     f"cannot reach {self.shown_url} ({why}); is the server "
@@ -405,7 +421,7 @@ class ChatClient:
                 data = r.json().get("data") or []
                 model = str(data[0]["id"])
         except (
-            httpx.HTTPError,
+            aiohttp.ClientError,
             asyncio.TimeoutError,
             ResponseTooLarge,
             BadEncoding,
@@ -454,9 +470,9 @@ class ChatClient:
                 self.max_in_flight = max(self.max_in_flight, self.in_flight)
                 try:
                     r = await self._request("POST", url, body)
-                except (httpx.TimeoutException, asyncio.TimeoutError) as e:
+                except asyncio.TimeoutError as e:  # aiohttp's ServerTimeoutError is one too
                     info["error"] = f"timeout after {self.timeout:g}s ({type(e).__name__})"
-                except httpx.TransportError as e:
+                except aiohttp.ClientError as e:
                     info["error"] = self._clean(f"connection error ({type(e).__name__}: {e})")
                 except ResponseTooLarge as e:
                     info["error"] = f"{e}: abandoned unread (max_response_bytes)"
@@ -519,19 +535,23 @@ class ChatClient:
     async def _read(self, method: str, url: str, body: dict[str, Any] | None) -> _Answer:
         assert self._client is not None
         cap = self.max_response_bytes
-        async with self._client.stream(method, url, json=body) as r:
+        data = None if body is None else json.dumps(body, separators=(",", ":")).encode()
+        async with self._client.request(
+            method, _without_userinfo(url), data=data, allow_redirects=False, proxy=self._proxy
+        ) as r:
             declared = r.headers.get("content-length", "")
             if declared.isdigit() and int(declared) > cap:
                 raise ResponseTooLarge(f"the answer has {int(declared)} bytes, more than {cap}")
             decoder = _decoder(r.headers.get("content-encoding", ""))
             buf, n_raw = bytearray(), 0
-            # Raw bytes, inflated here a bounded piece at a time: the cap holds after every piece.
-            async for chunk in r.aiter_raw():
+            # Raw bytes (auto_decompress is off), inflated here a bounded piece at a time: the cap holds
+            # after every piece.
+            async for chunk in r.content.iter_any():
                 n_raw += len(chunk)
                 buf += chunk if decoder is None else decoder.decode(chunk, cap - len(buf) + 1)
                 if len(buf) > cap or n_raw > cap:
                     raise ResponseTooLarge(f"the answer is longer than {cap} bytes")
-            return _Answer(r.status_code, r.headers, bytes(buf))
+            return _Answer(r.status, r.headers, bytes(buf))
 
     @staticmethod
     def _clean(text: str) -> str:
@@ -600,9 +620,47 @@ def _url_secrets(url: str) -> list[str]:
         found += [v for _, v in parse_qsl(parts.query, keep_blank_values=False)]  # decoded values
     except ValueError:
         return []
-    if user or password:  # httpx sends user-info as Basic auth: the header carries it base64-encoded
+    if user or password:  # user-info is sent as Basic auth: the header carries it base64-encoded
         found.append(base64.b64encode(f"{unquote(user)}:{unquote(password)}".encode()).decode())
     return [v for v in found if len(v) >= 8]
+
+
+def _basic_auth(url: str) -> str | None:
+    """The ``Authorization`` value of a URL's user-info (``Basic base64(user:password)``); None without."""
+    from urllib.parse import unquote, urlsplit
+
+    try:
+        parts = urlsplit(url)
+        user, password = parts.username, parts.password
+    except ValueError:
+        return None
+    if user is None and password is None:
+        return None
+    pair = f"{unquote(user or '')}:{unquote(password or '')}".encode()
+    return "Basic " + base64.b64encode(pair).decode()
+
+
+def _without_userinfo(url: str) -> str:
+    """``url`` without its user-info (sent as a header instead, by :func:`_basic_auth`)."""
+    scheme, sep, rest = url.partition("://")
+    host, slash, tail = rest.partition("/")
+    return f"{scheme}{sep}{host.rpartition('@')[2]}{slash}{tail}" if "@" in host else url
+
+
+def _env_proxy(url: str) -> str | None:
+    """The proxy the environment names for ``url`` (``HTTPS_PROXY``, ``NO_PROXY``, ...), as httpx read it."""
+    from urllib.parse import urlsplit
+    from urllib.request import getproxies, proxy_bypass
+
+    try:
+        parts = urlsplit(url)
+        host = parts.hostname
+    except ValueError:
+        return None
+    proxy = getproxies().get(parts.scheme.lower())
+    if proxy is None or (host is not None and proxy_bypass(host)):
+        return None
+    return proxy
 
 
 def _http_code(code: Any) -> int | None:

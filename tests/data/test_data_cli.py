@@ -103,7 +103,7 @@ def _imported_modules(statement: str) -> set[str]:
     return timed | set(r.stdout.split())
 
 
-HEAVY = ("torch", "transformers", "httpx", "ray")  # ray: only inside votabench.runner.ray_executor
+HEAVY = ("torch", "transformers", "aiohttp", "httpx", "ray")  # ray: only inside votabench.runner.ray_executor
 
 
 def test_import_votabench_imports_no_ml_framework():

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("httpx", reason="the [openai] extra is not installed")
+pytest.importorskip("aiohttp", reason="the [openai] extra is not installed")
 
 from typer.testing import CliRunner
 from votabench_openai.policy import OpenAIPolicy

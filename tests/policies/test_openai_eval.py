@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("httpx", reason="the [openai] extra is not installed")
+pytest.importorskip("aiohttp", reason="the [openai] extra is not installed")
 
 from typer.testing import CliRunner
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("httpx", reason="the [openai] extra is not installed")
+pytest.importorskip("aiohttp", reason="the [openai] extra is not installed")
 
 from typer.testing import CliRunner
 from votabench_openai.client import OpenAIConfigError
@@ -81,7 +81,7 @@ def test_stacked_gzip_is_refused_without_inflating_it(chat_server, reply_cls, bo
     assert out.step == "" and "stacked Content-Encoding 'gzip, gzip'" in out.error
     assert out.infra  # the server's fault: retried, then an infra error (the run is not complete)
     assert len(server.requests) == FAST["max_retries"] + 1
-    assert peak < 16 << 20, peak  # httpx's decoder took 256 MiB at once here
+    assert peak < 16 << 20, peak  # httpx's own decoder took 256 MiB at once here
 
 
 def test_a_gzip_bomb_stops_at_the_cap_and_memory_stays_near_it(chat_server, reply_cls, bomb) -> None:

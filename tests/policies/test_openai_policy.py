@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("httpx", reason="the [openai] extra is not installed")
+pytest.importorskip("aiohttp", reason="the [openai] extra is not installed")
 
 from PIL import Image
 from votabench_openai.judge import OpenAIJudge

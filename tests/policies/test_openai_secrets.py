@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("httpx", reason="the [openai] extra is not installed")
+pytest.importorskip("aiohttp", reason="the [openai] extra is not installed")
 
 from typer.testing import CliRunner
 
@@ -65,7 +65,7 @@ def test_a_server_echoing_the_key_leaves_no_trace_in_the_run(
     shown = f"http://***@{host}?key=***" if userinfo else f"http://{host}?key=***"
     assert shown in manifest and "MY_LLM_KEY" in manifest
     records = (out / "episodes.jsonl").read_text()
-    scheme = "Basic" if userinfo else "Bearer"  # httpx sends a URL's user-info as Basic auth
+    scheme = "Basic" if userinfo else "Bearer"  # a URL's user-info is sent as Basic auth
     assert f"I was called with Authorization: {scheme} ***" in records
     assert (
         f"you sent Authorization: {scheme} ***" in records and "My key is ***, the query key ***" in records

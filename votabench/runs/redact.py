@@ -48,8 +48,10 @@ _ITEM_BARE = re.compile(r"(?<=[?#&;])[^?#&;=]+(?=[?#&;]|\Z)")  # an item without
 
 def register_secret(value: str | None) -> None:
     """Treat ``value`` (an API key read from the environment) as a secret in everything written."""
-    if isinstance(value, str) and len(value.strip()) >= MIN_SECRET_CHARS:
+    global _cached
+    if isinstance(value, str) and len(value.strip()) >= MIN_SECRET_CHARS and value.strip() not in _REGISTERED:
         _REGISTERED.add(value.strip())
+        _cached = None
 
 
 def register_env_options(options: Mapping[str, Any]) -> None:
@@ -59,20 +61,52 @@ def register_env_options(options: Mapping[str, Any]) -> None:
             register_secret(os.environ.get(name))
 
 
-def secret_values(extra: Iterable[str | None] = ()) -> list[str]:
-    """Every value to mask, longest first (so a key containing another is masked whole)."""
-    found = set(_REGISTERED)
-    for name, value in os.environ.items():
-        if _SECRET_ENV.search(name) and len(value.strip()) >= MIN_SECRET_CHARS:
-            found.add(value.strip())
-    for extra_value in extra:
-        if isinstance(extra_value, str) and len(extra_value.strip()) >= MIN_SECRET_CHARS:
-            found.add(extra_value.strip())
+# secret_values() without extras, and the environment it was read from: walking os.environ (a regex per
+# variable, twice) cost 0.25 ms per answer scrubbed; comparing the environment's mapping with the copy
+# kept here is one C-level dict comparison. A changed variable or a new registered secret recomputes it.
+_cached: tuple[dict[Any, Any], frozenset[str], list[str]] | None = None
+
+
+def _environment_now() -> dict[Any, Any] | None:
+    """The process environment as CPython keeps it (``os.environ._data``); None where it has none."""
+    data = getattr(os.environ, "_data", None)
+    return data if isinstance(data, dict) else None
+
+
+def _with_quoted(found: Iterable[str]) -> list[str]:
     out: set[str] = set()
     for v in found:
         out.add(v)
         out.add(quote(v, safe=""))  # as it would appear inside a URL
     return sorted(out, key=len, reverse=True)
+
+
+def _base_secrets() -> tuple[frozenset[str], list[str]]:
+    """The registered and environment secrets: as found, and with their URL-quoted forms, sorted."""
+    global _cached
+    env = _environment_now()
+    cached = _cached
+    if cached is not None and env is not None and cached[0] == env:
+        return cached[1], cached[2]
+    found = set(_REGISTERED)
+    for name, value in os.environ.items():
+        if _SECRET_ENV.search(name) and len(value.strip()) >= MIN_SECRET_CHARS:
+            found.add(value.strip())
+    raw, values = frozenset(found), _with_quoted(found)
+    if env is not None:
+        _cached = (dict(env), raw, values)
+    return raw, values
+
+
+def secret_values(extra: Iterable[str | None] = ()) -> list[str]:
+    """Every value to mask, longest first (so a key containing another is masked whole): the registered
+    secrets, the environment's, and ``extra``. Cached until the environment or the registered set
+    changes (a fresh list each call: callers may keep or change it)."""
+    raw, values = _base_secrets()
+    more = {v.strip() for v in extra if isinstance(v, str) and len(v.strip()) >= MIN_SECRET_CHARS}
+    if more <= raw:
+        return list(values)
+    return _with_quoted(raw | more)
 
 
 def redact_url(url: str) -> str:
