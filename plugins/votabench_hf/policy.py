@@ -17,7 +17,7 @@ from typing import Any
 
 from votabench.errors import VotabenchError
 from votabench.policies.base import AgentInput, PolicyOutput
-from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
+from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, follow_up_cap, parse_response
 from votabench.policies.prompts import PromptBuilder
 from votabench.policies.recipe import Recipe, read_checkpoint_recipe
 from votabench.vocab import DEFAULT_PROMPT_MODE, parse_bool
@@ -41,7 +41,9 @@ class HFPolicy:
     (0 = greedy), top_p, batch_size (prompts per ``generate``; default: all lanes), parse_retries (2),
     send_image (true), seed (for sampling), trust_remote_code, attn_implementation, allow_download (false:
     a ``model`` that is not a local directory nor in the hub cache fails at once), stop_at_answer (true:
-    an answer ends once its ``Action:`` and ``Object:`` lines are complete).
+    an answer ends once its ``Action:`` and ``Object:`` lines are complete), follow_up_tokens (new
+    tokens per remap/regen answer; default: ``max_tokens``, the reference protocol; a small cap such as
+    32 is enough for the one-line answer a follow-up asks for, see docs/models.md).
     """
 
     name = "hf"
@@ -64,6 +66,7 @@ class HFPolicy:
         attn_implementation: str | None = None,
         allow_download: bool = False,
         stop_at_answer: bool = True,
+        follow_up_tokens: int | None = None,
     ) -> None:
         from votabench_hf.engine import LocalModel, ModelLoadError, resolve_model
 
@@ -83,6 +86,7 @@ class HFPolicy:
         self.send_image = _coerce("send_image", send_image, bool)
         self.seed = _coerce("seed", seed, int)
         self.stop_at_answer = _coerce("stop_at_answer", stop_at_answer, bool)
+        self.follow_up_tokens = follow_up_cap(follow_up_tokens, self.max_tokens)
         self.lm = LocalModel(
             str(source),
             device=device,
@@ -184,7 +188,9 @@ class HFPolicy:
         prompts = [self.lm.render(t, im) for t, im in zip(texts, images, strict=True)]
         return prompts, images, texts
 
-    def _generate(self, prompts: list[str], images: list[Any], temperature: float, k: int) -> Any:
+    def _generate(
+        self, prompts: list[str], images: list[Any], temperature: float, k: int, max_tokens: int | None = None
+    ) -> Any:
         from votabench_hf.engine import Generation
 
         size = self.batch_size or len(prompts)
@@ -194,7 +200,7 @@ class HFPolicy:
                 self.lm.generate_safely(
                     prompts[s : s + size],
                     images[s : s + size],
-                    max_new_tokens=self.max_tokens,
+                    max_new_tokens=self.max_tokens if max_tokens is None else max_tokens,
                     temperature=temperature,
                     k=k,
                     top_p=self.top_p,
@@ -218,10 +224,12 @@ class HFPolicy:
                 return
             prompts = [self.lm.render(f.pending or "", None, system=FOLLOW_UP_SYSTEM) for f in todo]
             try:
-                gen = self._generate(prompts, [None] * len(todo), self.temperature, 1)
+                cap = self.follow_up_tokens
+                gen = self._generate(prompts, [None] * len(todo), self.temperature, 1, cap)
             except Exception as e:  # a failing follow-up must not lose the lanes' first answers
                 for f in todo:
                     f.feed(None, error=f"follow-up generate failed: {type(e).__name__}: {e}")
                 continue
-            for f, texts in zip(todo, gen.texts, strict=True):
+            for f, texts, tokens in zip(todo, gen.texts, gen.new_tokens, strict=True):
                 f.feed(texts[0])
+                f.exchanges[-1].update(max_new_tokens=cap, new_tokens=tokens[0])

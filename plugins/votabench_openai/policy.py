@@ -16,7 +16,7 @@ import asyncio
 from collections.abc import Coroutine, Sequence
 from typing import Any
 
-from pydantic import field_validator
+from pydantic import Field, field_validator
 
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_response
@@ -39,6 +39,7 @@ class _PolicySettings(RequestSettings):
     seed: int | None = None
     extra_body: dict[str, Any] | None = None
     preflight: Bool = True
+    follow_up_tokens: int | None = Field(None, ge=1)
 
     @field_validator("image_format", mode="before")
     @classmethod
@@ -84,7 +85,8 @@ class OpenAIPolicy:
     remap/regen flow; 0 = none), api_key_env (``OPENAI_API_KEY``), system_prompt (none, as the reference
     does for open models), send_image (true), image_format (``PNG`` | ``JPEG``), seed, preflight (true:
     check once at start that the server answers, so a wrong URL is one clear error, not a run of failures),
-    extra_body (a JSON object merged into every request, e.g. vLLM's ``{"top_k": 20}``).
+    extra_body (a JSON object merged into every request, e.g. vLLM's ``{"top_k": 20}``), follow_up_tokens
+    (``max_tokens`` of remap/regen requests; default: ``max_tokens``, the reference protocol).
     """
 
     name = "openai"
@@ -110,6 +112,7 @@ class OpenAIPolicy:
         preflight: bool = True,
         max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
         extra_body: dict[str, Any] | None = None,
+        follow_up_tokens: int | None = None,
     ) -> None:
         self.client = ChatClient(
             base_url,
@@ -132,6 +135,7 @@ class OpenAIPolicy:
                 seed=seed,
                 extra_body=extra_body,
                 preflight=preflight,
+                follow_up_tokens=follow_up_tokens,
             )
         except BaseException:
             self.client.close()
@@ -140,6 +144,7 @@ class OpenAIPolicy:
         self.parse_retries, self.image_format, self.seed = o.parse_retries, o.image_format, o.seed
         self.system_prompt = system_prompt
         self.extra_body = dict(o.extra_body or {})
+        self.follow_up_tokens = self.max_tokens if o.follow_up_tokens is None else o.follow_up_tokens
         self.prompts = PromptBuilder(prompt_mode, template)
         if o.preflight:
             try:
@@ -196,12 +201,16 @@ class OpenAIPolicy:
         return msgs, prompt
 
     def _params(
-        self, temperature: float | None = None, n: int | None = None, offset: int = 0
+        self,
+        temperature: float | None = None,
+        n: int | None = None,
+        offset: int = 0,
+        max_tokens: int | None = None,
     ) -> dict[str, Any]:
         return {
             **self.extra_body,
             "temperature": self.temperature if temperature is None else temperature,
-            "max_tokens": self.max_tokens,
+            "max_tokens": self.max_tokens if max_tokens is None else max_tokens,
             "seed": None if self.seed is None else self.seed + offset,
             "n": n,
         }
@@ -226,13 +235,13 @@ class OpenAIPolicy:
                 {"role": "system", "content": FOLLOW_UP_SYSTEM},
                 {"role": "user", "content": flow.pending},
             ]
-            r = await self.client.chat(follow, **self._params())
+            r = await self.client.chat(follow, **self._params(max_tokens=self.follow_up_tokens))
             if r.error is not None and r.infra:  # the step needed this answer: the server failed it
                 meta["retries"] = [*flow.exchanges, {"kind": flow.parsed.retry, "http": r.meta()}]
                 error = f"follow-up request failed: {r.error}"
                 return PolicyOutput(step="", raw=raw, meta=meta, error=error, infra=True)
             flow.feed(r.content, error=None if r.error is None else f"request failed: {r.error}")
-            flow.exchanges[-1]["http"] = r.meta()
+            flow.exchanges[-1].update(http=r.meta(), max_tokens=self.follow_up_tokens)
         meta.update(flow.meta())
         p = flow.parsed
         return PolicyOutput(step=p.step, raw=raw if raw is not None else "", meta=meta, error=p.error)

@@ -85,6 +85,22 @@ def test_random_vlm_answers_are_recorded_failures(tiny_vlm_path: Path) -> None:
     assert outs[0].meta["prompt_tokens"] < outs[2].meta["prompt_tokens"]
 
 
+def test_follow_up_answers_get_their_own_token_cap(tiny_vlm_path: Path) -> None:
+    """follow_up_tokens (issue 23.3) caps the remap/regen answers, not the first ones; without it a
+    follow-up may be as long as a first answer (the reference protocol). The cap is in each exchange."""
+    kw = {"model": str(tiny_vlm_path), "prompt_mode": "zero-shot", "max_tokens": 12, "parse_retries": 2}
+    reference = HFPolicy(**kw).act(_inputs(2))
+    capped = HFPolicy(**kw, follow_up_tokens=2).act(_inputs(2))
+    for ref, cap in zip(reference, capped, strict=True):
+        assert ref.raw == cap.raw and ref.meta["new_tokens"] == cap.meta["new_tokens"]  # first answers alike
+        assert ref.meta["retries"] and cap.meta["retries"]
+        assert all(x["max_new_tokens"] == 12 for x in ref.meta["retries"])
+        assert all(x["max_new_tokens"] == 2 and 1 <= x["new_tokens"] <= 2 for x in cap.meta["retries"])
+    assert max(x["new_tokens"] for o in reference for x in o.meta["retries"]) > 2  # the cap did bite
+    with pytest.raises(ValueError, match="follow_up_tokens must be at least 1"):
+        HFPolicy(**kw, follow_up_tokens=0)
+
+
 def test_text_model_ignores_images_and_samples(tiny_text_path: Path) -> None:
     policy = HFPolicy(model=str(tiny_text_path), prompt_mode="sft", max_tokens=4, parse_retries=0, seed=1)
     outs = policy.act(_inputs(2))

@@ -139,6 +139,21 @@ def test_one_batch_mixing_every_kind_of_answer_and_failure(chat_server, reply_cl
     json.dumps([dataclasses.asdict(o) for o in outs])
 
 
+def test_follow_up_requests_carry_their_own_token_cap(chat_server, reply_cls) -> None:
+    """follow_up_tokens (issue 23.3) is the max_tokens of remap/regen requests only; unset, a follow-up
+    asks for as many tokens as a first request (the reference protocol). Each exchange records it."""
+    server = chat_server(lambda body, i: reply_cls("Action: grab\nObject: apple"))
+    for extra, cap in (({}, 64), ({"follow_up_tokens": "16"}, 16)):
+        policy = OpenAIPolicy(model="m", base_url=server.url, max_tokens=64, **FAST, **extra)
+        server.requests.clear()
+        try:
+            (out,) = policy.act([_input("x")])
+        finally:
+            policy.close()
+        assert [b["max_tokens"] for b in server.requests] == [64, cap, cap]
+        assert [x["max_tokens"] for x in out.meta["retries"]] == [cap, cap]
+
+
 def test_no_follow_ups_when_parse_retries_is_zero(chat_server, reply_cls) -> None:
     server = chat_server(lambda body, i: reply_cls("Action: grab\nObject: apple"))
     policy = OpenAIPolicy(model="m", base_url=server.url, parse_retries=0, **FAST)

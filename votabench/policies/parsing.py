@@ -25,6 +25,20 @@ from votabench.policies.prompts import regen_prompt, remap_prompt
 REFERENCE_RETRIES = 2
 
 
+def follow_up_cap(value: object, max_tokens: int) -> int:
+    """The new-token cap of remap/regen answers: ``value`` (``follow_up_tokens``), or ``max_tokens`` when
+    it is None (the reference protocol: a follow-up may be as long as a first answer)."""
+    if value is None or value == "":
+        return max_tokens
+    try:
+        cap = int(str(value))
+    except ValueError:
+        raise ValueError(f"follow_up_tokens must be a whole number of tokens, got {value!r}") from None
+    if cap < 1:
+        raise ValueError(f"follow_up_tokens must be at least 1, got {value!r}")
+    return cap
+
+
 @dataclass
 class RetryFlow:
     """The reference's follow-up loop for one answer, driven by the policy.
