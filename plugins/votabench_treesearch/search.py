@@ -202,6 +202,10 @@ class _Active:
     steps: Any  # the episode's search generator
     request: Any  # its pending SampleRequest
     t0: float
+    # The episode's own time: its search code's runs and its share of each round's sampling. Its wall
+    # time (since t0) also holds the other episodes' work done meanwhile: summed over a batch of width w,
+    # it counted the run about w times, all of the excess as "other".
+    own_s: float = 0.0
 
 
 def run_batched(
@@ -212,7 +216,8 @@ def run_batched(
     Each round, every active episode's pending request (all nodes of its current level) goes into one
     :func:`sample_batch` call; the episodes then go on to their next request or finish, and new ones
     start in their place. Outcomes come out as episodes finish (not in input order). The policy time of
-    a round is shared among the episodes in proportion to their inputs.
+    a round is shared among the episodes in proportion to their inputs, and an episode's ``total_s`` is
+    its own time (:attr:`_Active.own_s`), so the episodes' times add up to the run's, not w times it.
     """
     from votabench_treesearch.tree import search_steps
 
@@ -222,10 +227,14 @@ def run_batched(
     done: list[EpisodeOutcome] = []
 
     def advance(a: _Active, answer: Any) -> None:
+        t = time.perf_counter()
         try:
             a.request = next(a.steps) if answer is None else a.steps.send(answer)
+            a.own_s += time.perf_counter() - t
             return
         except StopIteration as stop:
+            a.own_s += time.perf_counter() - t
+            stop.value.stats.total_s = a.own_s
             try:
                 rows = build_rows(stop.value, cfg, parts.judge_name, parts.policy_name)
                 done.append(EpisodeOutcome(rows, _record(stop.value, rows)))
@@ -281,6 +290,7 @@ def run_batched(
         for a in round_:
             n = len(a.request.inputs)
             a.request.stats.policy_s += dt * n / max(1, len(inputs))
+            a.own_s += dt * n / max(1, len(inputs))
             answer, i = outs[i : i + n], i + n
             advance(a, answer)
 

@@ -51,6 +51,23 @@ def test_batched_search_gives_the_same_data_in_fewer_calls(tmp_path: Path, monke
     assert manifest["config"]["episode_batch"] == 8
 
 
+def test_batched_search_times_add_up_to_the_run_not_batch_times_it(tmp_path: Path) -> None:
+    """Issue 23.4: under episode_batch each episode's time is its own (its search code, its share of the
+    batched sampling), so the episodes' times add up to at most the run's wall time and "other" is what
+    the search code spent outside env, policy and judge, not the time spent waiting for other episodes."""
+    episodes = load_episodes("train")[:16]
+    col = TreeSearchCollector("noisy-expert", "oracle", config={"max_frontier": 3}, episode_batch=8)
+    s = col.collect(episodes, tmp_path / "bat")
+    ts = s["time_s"]
+    assert s["n_episodes"] == 16 and s["nodes"] > 16
+    assert 0 < ts["search"] <= s["wall_s"]
+    assert ts["env"] + ts["policy"] + ts["judge"] <= ts["search"] + 1e-9
+    records = [
+        json.loads(x) for x in (tmp_path / "bat" / "collect" / "episodes.jsonl").read_text().splitlines()
+    ]
+    assert sum(r["stats"]["total_s"] for r in records) == pytest.approx(ts["search"])
+
+
 def test_batched_search_resumes_and_records_a_failing_episode(tmp_path: Path, monkeypatch) -> None:
     episodes = load_episodes("train")[:6]
     policy = CountingExpert()
