@@ -54,6 +54,7 @@ import os
 import random
 import threading
 import time
+import weakref
 import zlib
 from collections.abc import Coroutine, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -180,23 +181,67 @@ class ChatResult:
         return out
 
 
+# PNG is lossless at every level: level 1 sends the very pixels the default level (6) sends, for about half
+# the CPU and about a third more bytes (docs/performance.md, "Image requests").
+PNG_COMPRESS_LEVEL = 1
+
+
 def image_data_url(image: Any, fmt: str = "PNG") -> str:
     """A PIL image as a ``data:`` URL (the format chat-completions servers accept for inline images)."""
     buf = io.BytesIO()
-    img = image.convert("RGB") if fmt.upper() == "JPEG" and image.mode != "RGB" else image
-    img.save(buf, format=fmt.upper())
+    if fmt.upper() == "JPEG":
+        (image.convert("RGB") if image.mode != "RGB" else image).save(buf, format="JPEG")
+    elif fmt.upper() == "PNG":
+        image.save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    else:
+        image.save(buf, format=fmt.upper())
     mime = "jpeg" if fmt.upper() == "JPEG" else fmt.lower()
     return f"data:image/{mime};base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def user_message(text: str, image: Any = None, image_format: str = "PNG") -> dict[str, Any]:
-    """One user turn: the image first, then the text (the reference's order); plain text without image."""
+class ImageURLs:
+    """Data URLs of the images a policy sends, each image object encoded once: a step's request, its HTTP
+    retries, a lane retried alone after a failed batch and the collector's samples of one node share the
+    encoding. Keyed by the object (checked through a weak reference, so a new image at a recycled address
+    is encoded anew), the ``size`` most recent kept. Called on the policy's calling thread, never on the
+    client's event loop (where it would hold up every lane's I/O)."""
+
+    def __init__(self, fmt: str = "PNG", size: int = 64) -> None:
+        self.fmt, self.size = fmt, size
+        self._urls: dict[int, tuple[weakref.ref[Any], str]] = {}
+        self.encoded = 0  # images encoded so far (the rest were served from the cache)
+        self.threads: set[str] = set()  # names of the threads that encoded (the loop's is never among them)
+
+    def __call__(self, image: Any) -> str:
+        key = id(image)
+        hit = self._urls.pop(key, None)
+        if hit is not None and hit[0]() is image:
+            self._urls[key] = hit  # most recent last
+            return hit[1]
+        url = image_data_url(image, self.fmt)
+        self.encoded += 1
+        self.threads.add(threading.current_thread().name)
+        try:
+            self._urls[key] = (weakref.ref(image), url)
+        except TypeError:  # not weakly referable: encoded each time
+            return url
+        while len(self._urls) > self.size:
+            del self._urls[next(iter(self._urls))]
+        return url
+
+
+def user_message(
+    text: str, image: Any = None, image_format: str = "PNG", urls: ImageURLs | None = None
+) -> dict[str, Any]:
+    """One user turn: the image first, then the text (the reference's order); plain text without image.
+    ``urls`` encodes the image (once per image object); by default it is encoded here."""
     if image is None:
         return {"role": "user", "content": text}
+    url = urls(image) if urls is not None else image_data_url(image, image_format)
     return {
         "role": "user",
         "content": [
-            {"type": "image_url", "image_url": {"url": image_data_url(image, image_format)}},
+            {"type": "image_url", "image_url": {"url": url}},
             {"type": "text", "text": text},
         ],
     }

@@ -27,6 +27,7 @@ from votabench_openai.client import (
     Bool,
     ChatClient,
     ChatResult,
+    ImageURLs,
     RequestSettings,
     check,
     user_message,
@@ -146,6 +147,7 @@ class OpenAIPolicy:
         self.extra_body = dict(o.extra_body or {})
         self.follow_up_tokens = self.max_tokens if o.follow_up_tokens is None else o.follow_up_tokens
         self.prompts = PromptBuilder(prompt_mode, template)
+        self.images = ImageURLs(self.image_format)
         if o.preflight:
             try:
                 self.client.preflight()
@@ -181,11 +183,13 @@ class OpenAIPolicy:
         return None  # stateless: every prompt carries the episode's history
 
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
-        return self.client.run([_guarded(self._act_one(inp)) for inp in inputs])
+        # Prompts and images are made here, on the caller's thread: on the client's loop each image's
+        # encoding would hold up every lane's I/O.
+        return self.client.run([_guarded(self._act_one(inp, self._prepared(inp))) for inp in inputs])
 
     def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
         """``k`` candidate steps at ``temperature`` (one request with ``n=k``; k requests if refused)."""
-        return self.client.run([self._sample(inp, int(k), float(temperature))])[0]
+        return self.client.run([self._sample(inp, self._messages(inp), int(k), float(temperature))])[0]
 
     def close(self) -> None:
         self.client.close()
@@ -197,8 +201,15 @@ class OpenAIPolicy:
         msgs: list[dict[str, Any]] = []
         if self.system_prompt:
             msgs.append({"role": "system", "content": self.system_prompt})
-        msgs.append(user_message(prompt, image, self.image_format))
+        msgs.append(user_message(prompt, image, self.image_format, self.images))
         return msgs, prompt
+
+    def _prepared(self, inp: AgentInput) -> tuple[list[dict[str, Any]], str] | Exception:
+        """:meth:`_messages`, or the error that makes this lane's recorded failure (in :func:`_guarded`)."""
+        try:
+            return self._messages(inp)
+        except Exception as e:
+            return e
 
     def _params(
         self,
@@ -221,8 +232,12 @@ class OpenAIPolicy:
             meta["image"] = True
         return meta
 
-    async def _act_one(self, inp: AgentInput) -> PolicyOutput:
-        msgs, prompt = self._messages(inp)
+    async def _act_one(
+        self, inp: AgentInput, prepared: tuple[list[dict[str, Any]], str] | Exception
+    ) -> PolicyOutput:
+        if isinstance(prepared, Exception):
+            raise prepared
+        msgs, prompt = prepared
         res = await self.client.chat(msgs, **self._params())
         meta = self._base_meta(inp, prompt, res)
         if res.error is not None:
@@ -246,8 +261,10 @@ class OpenAIPolicy:
         p = flow.parsed
         return PolicyOutput(step=p.step, raw=raw if raw is not None else "", meta=meta, error=p.error)
 
-    async def _sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
-        msgs, prompt = self._messages(inp)
+    async def _sample(
+        self, inp: AgentInput, prepared: tuple[list[dict[str, Any]], str], k: int, temperature: float
+    ) -> list[PolicyOutput]:
+        msgs, prompt = prepared
         res = await self.client.chat(msgs, **self._params(temperature, n=k if k > 1 else None))
         pairs: list[tuple[str | None, ChatResult]] = [] if res.error else [(c, res) for c in res.contents[:k]]
         if len(pairs) < k:

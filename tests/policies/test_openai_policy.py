@@ -210,6 +210,29 @@ def test_request_carries_image_prompt_and_options(chat_server, reply_cls, monkey
     assert "sk-test-secret" not in json.dumps(dataclasses.asdict(out)) + repr(policy) + repr(policy.client)
 
 
+def test_each_image_is_encoded_once_off_the_event_loop_and_losslessly(chat_server, reply_cls) -> None:
+    """Issue 23.2: one image object is encoded once however often it is sent (a lane retried alone, the
+    collector's samples of one node), on the calling thread, not the client's loop; PNG stays lossless."""
+    server = chat_server(lambda body, i: reply_cls("Action: find\nObject: apple"))
+    img = Image.new("RGB", (96, 64), (10, 120, 200))
+    img.paste((250, 250, 0), (10, 10, 40, 30))
+    other = img.copy()  # equal pixels, another object: encoded on its own
+    policy = OpenAIPolicy(model="m", base_url=server.url, **FAST)
+    try:
+        policy.act([_input("a", image=img), _input("b", lane=1, image=img)])
+        policy.act([_input("a", image=img)])
+        policy.sample(_input("a", image=img), 3, 0.7)
+        policy.act([_input("c", image=other)])
+    finally:
+        policy.close()
+    assert policy.images.encoded == 2
+    assert policy.images.threads and "votabench-openai" not in policy.images.threads
+    urls = [b["messages"][-1]["content"][0]["image_url"]["url"] for b in server.requests]
+    assert len(urls) >= 5 and len(set(urls)) == 1  # other's encoding is byte-identical too
+    sent = Image.open(io.BytesIO(base64.b64decode(urls[0].split(",", 1)[1])))
+    assert sent.format == "PNG" and sent.convert("RGB").tobytes() == img.tobytes()
+
+
 def test_max_in_flight_is_the_concurrency(chat_server, reply_cls) -> None:
     server = chat_server(lambda body, i: reply_cls("Action: find\nObject: apple", delay=0.15))
     policy = OpenAIPolicy(model="m", base_url=server.url, concurrency=4, **FAST)
