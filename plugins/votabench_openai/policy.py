@@ -16,7 +16,7 @@ import asyncio
 from collections.abc import Coroutine, Sequence
 from typing import Any
 
-from pydantic import field_validator
+from pydantic import Field, field_validator
 
 from votabench.policies.base import AgentInput, PolicyOutput
 from votabench.policies.cache import open_active
@@ -30,6 +30,7 @@ from votabench_openai.client import (
     Bool,
     ChatClient,
     ChatResult,
+    ImageURLs,
     RequestSettings,
     check,
     user_message,
@@ -42,6 +43,7 @@ class _PolicySettings(RequestSettings):
     seed: int | None = None
     extra_body: dict[str, Any] | None = None
     preflight: Bool = True
+    follow_up_tokens: int | None = Field(None, ge=1)
 
     @field_validator("image_format", mode="before")
     @classmethod
@@ -92,7 +94,8 @@ class OpenAIPolicy:
     remap/regen flow; 0 = none), api_key_env (``OPENAI_API_KEY``), system_prompt (none, as the reference
     does for open models), send_image (true), image_format (``PNG`` | ``JPEG``), seed, preflight (true:
     check once at start that the server answers, so a wrong URL is one clear error, not a run of failures),
-    extra_body (a JSON object merged into every request, e.g. vLLM's ``{"top_k": 20}``).
+    extra_body (a JSON object merged into every request, e.g. vLLM's ``{"top_k": 20}``), follow_up_tokens
+    (``max_tokens`` of remap/regen requests; default: ``max_tokens``, the reference protocol).
     """
 
     name = "openai"
@@ -118,6 +121,7 @@ class OpenAIPolicy:
         preflight: bool = True,
         max_response_bytes: int = DEFAULT_MAX_RESPONSE_BYTES,
         extra_body: dict[str, Any] | None = None,
+        follow_up_tokens: int | None = None,
     ) -> None:
         self.client = ChatClient(
             base_url,
@@ -140,6 +144,7 @@ class OpenAIPolicy:
                 seed=seed,
                 extra_body=extra_body,
                 preflight=preflight,
+                follow_up_tokens=follow_up_tokens,
             )
         except BaseException:
             self.client.close()
@@ -148,8 +153,10 @@ class OpenAIPolicy:
         self.parse_retries, self.image_format, self.seed = o.parse_retries, o.image_format, o.seed
         self.system_prompt = system_prompt
         self.extra_body = dict(o.extra_body or {})
+        self.follow_up_tokens = self.max_tokens if o.follow_up_tokens is None else o.follow_up_tokens
         self.prompts = PromptBuilder(prompt_mode, template)
         self.calls = CachedChat(self.client, open_active())  # the cache of model calls, when asked for
+        self.images = ImageURLs(self.image_format)
         if o.preflight:
             try:
                 self.client.preflight()
@@ -185,11 +192,13 @@ class OpenAIPolicy:
         return None  # stateless: every prompt carries the episode's history
 
     def act(self, inputs: Sequence[AgentInput]) -> list[PolicyOutput]:
-        return self.client.run([_guarded(self._act_one(inp)) for inp in inputs])
+        # Prompts and images are made here, on the caller's thread: on the client's loop each image's
+        # encoding would hold up every lane's I/O.
+        return self.client.run([_guarded(self._act_one(inp, self._prepared(inp))) for inp in inputs])
 
     def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
         """``k`` candidate steps at ``temperature`` (one request with ``n=k``; k requests if refused)."""
-        return self.client.run([self._sample(inp, int(k), float(temperature))])[0]
+        return self.client.run([self._sample(inp, self._messages(inp), int(k), float(temperature))])[0]
 
     def close(self) -> None:
         self.client.close()
@@ -202,16 +211,27 @@ class OpenAIPolicy:
         msgs: list[dict[str, Any]] = []
         if self.system_prompt:
             msgs.append({"role": "system", "content": self.system_prompt})
-        msgs.append(user_message(prompt, image, self.image_format))
+        msgs.append(user_message(prompt, image, self.image_format, self.images))
         return msgs, prompt
 
+    def _prepared(self, inp: AgentInput) -> tuple[list[dict[str, Any]], str] | Exception:
+        """:meth:`_messages`, or the error that makes this lane's recorded failure (in :func:`_guarded`)."""
+        try:
+            return self._messages(inp)
+        except Exception as e:
+            return e
+
     def _params(
-        self, temperature: float | None = None, n: int | None = None, offset: int = 0
+        self,
+        temperature: float | None = None,
+        n: int | None = None,
+        offset: int = 0,
+        max_tokens: int | None = None,
     ) -> dict[str, Any]:
         return {
             **self.extra_body,
             "temperature": self.temperature if temperature is None else temperature,
-            "max_tokens": self.max_tokens,
+            "max_tokens": self.max_tokens if max_tokens is None else max_tokens,
             "seed": None if self.seed is None else self.seed + offset,
             "n": n,
         }
@@ -223,8 +243,12 @@ class OpenAIPolicy:
             meta["image"] = True
         return meta
 
-    async def _act_one(self, inp: AgentInput) -> PolicyOutput:
-        msgs, prompt = self._messages(inp)
+    async def _act_one(
+        self, inp: AgentInput, prepared: tuple[list[dict[str, Any]], str] | Exception
+    ) -> PolicyOutput:
+        if isinstance(prepared, Exception):
+            raise prepared
+        msgs, prompt = prepared
         res = await self.calls.chat(msgs, **self._params())
         meta = self._base_meta(inp, prompt, res)
         if res.error is not None:
@@ -237,20 +261,22 @@ class OpenAIPolicy:
                 {"role": "system", "content": FOLLOW_UP_SYSTEM},
                 {"role": "user", "content": flow.pending},
             ]
-            r = await self.calls.chat(follow, **self._params())
+            r = await self.calls.chat(follow, **self._params(max_tokens=self.follow_up_tokens))
             meta["calls"].append(_call(r))
             if r.error is not None and r.infra:  # the step needed this answer: the server failed it
                 meta["retries"] = [*flow.exchanges, {"kind": flow.parsed.retry, "http": r.meta()}]
                 error = f"follow-up request failed: {r.error}"
                 return PolicyOutput(step="", raw=raw, meta=meta, error=error, infra=True)
             flow.feed(r.content, error=None if r.error is None else f"request failed: {r.error}")
-            flow.exchanges[-1]["http"] = r.meta()
+            flow.exchanges[-1].update(http=r.meta(), max_tokens=self.follow_up_tokens)
         meta.update(flow.meta())
         p = flow.parsed
         return PolicyOutput(step=p.step, raw=raw if raw is not None else "", meta=meta, error=p.error)
 
-    async def _sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
-        msgs, prompt = self._messages(inp)
+    async def _sample(
+        self, inp: AgentInput, prepared: tuple[list[dict[str, Any]], str], k: int, temperature: float
+    ) -> list[PolicyOutput]:
+        msgs, prompt = prepared
         res = await self.calls.chat(msgs, **self._params(temperature, n=k if k > 1 else None))
         pairs: list[tuple[str | None, ChatResult]] = [] if res.error else [(c, res) for c in res.contents[:k]]
         if len(pairs) < k:

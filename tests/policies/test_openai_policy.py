@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("httpx", reason="the [openai] extra is not installed")
+pytest.importorskip("aiohttp", reason="the [openai] extra is not installed")
 
 from PIL import Image
 from votabench_openai.judge import OpenAIJudge
@@ -139,6 +139,21 @@ def test_one_batch_mixing_every_kind_of_answer_and_failure(chat_server, reply_cl
     json.dumps([dataclasses.asdict(o) for o in outs])
 
 
+def test_follow_up_requests_carry_their_own_token_cap(chat_server, reply_cls) -> None:
+    """follow_up_tokens (issue 23.3) is the max_tokens of remap/regen requests only; unset, a follow-up
+    asks for as many tokens as a first request (the reference protocol). Each exchange records it."""
+    server = chat_server(lambda body, i: reply_cls("Action: grab\nObject: apple"))
+    for extra, cap in (({}, 64), ({"follow_up_tokens": "16"}, 16)):
+        policy = OpenAIPolicy(model="m", base_url=server.url, max_tokens=64, **FAST, **extra)
+        server.requests.clear()
+        try:
+            (out,) = policy.act([_input("x")])
+        finally:
+            policy.close()
+        assert [b["max_tokens"] for b in server.requests] == [64, cap, cap]
+        assert [x["max_tokens"] for x in out.meta["retries"]] == [cap, cap]
+
+
 def test_no_follow_ups_when_parse_retries_is_zero(chat_server, reply_cls) -> None:
     server = chat_server(lambda body, i: reply_cls("Action: grab\nObject: apple"))
     policy = OpenAIPolicy(model="m", base_url=server.url, parse_retries=0, **FAST)
@@ -193,6 +208,29 @@ def test_request_carries_image_prompt_and_options(chat_server, reply_cls, monkey
     # The key reaches the server, and nothing else.
     assert server.headers[0]["Authorization"] == "Bearer sk-test-secret-123"
     assert "sk-test-secret" not in json.dumps(dataclasses.asdict(out)) + repr(policy) + repr(policy.client)
+
+
+def test_each_image_is_encoded_once_off_the_event_loop_and_losslessly(chat_server, reply_cls) -> None:
+    """Issue 23.2: one image object is encoded once however often it is sent (a lane retried alone, the
+    collector's samples of one node), on the calling thread, not the client's loop; PNG stays lossless."""
+    server = chat_server(lambda body, i: reply_cls("Action: find\nObject: apple"))
+    img = Image.new("RGB", (96, 64), (10, 120, 200))
+    img.paste((250, 250, 0), (10, 10, 40, 30))
+    other = img.copy()  # equal pixels, another object: encoded on its own
+    policy = OpenAIPolicy(model="m", base_url=server.url, **FAST)
+    try:
+        policy.act([_input("a", image=img), _input("b", lane=1, image=img)])
+        policy.act([_input("a", image=img)])
+        policy.sample(_input("a", image=img), 3, 0.7)
+        policy.act([_input("c", image=other)])
+    finally:
+        policy.close()
+    assert policy.images.encoded == 2
+    assert policy.images.threads and "votabench-openai" not in policy.images.threads
+    urls = [b["messages"][-1]["content"][0]["image_url"]["url"] for b in server.requests]
+    assert len(urls) >= 5 and len(set(urls)) == 1  # other's encoding is byte-identical too
+    sent = Image.open(io.BytesIO(base64.b64decode(urls[0].split(",", 1)[1])))
+    assert sent.format == "PNG" and sent.convert("RGB").tobytes() == img.tobytes()
 
 
 def test_max_in_flight_is_the_concurrency(chat_server, reply_cls) -> None:

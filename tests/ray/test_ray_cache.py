@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 ray = pytest.importorskip("ray", reason="the [ray] extra is not installed")
-pytest.importorskip("httpx", reason="the [openai] extra is not installed")
+pytest.importorskip("aiohttp", reason="the [openai] extra is not installed")
 
 from typer.testing import CliRunner  # noqa: E402
 
