@@ -15,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 from votabench_d2po.api import train
 from votabench_d2po.config import ConfigError, preset
-from votabench_d2po.data import data_digest
+from votabench_d2po.data import DataError, data_digest
 
 from votabench.cli.main import app
 
@@ -82,10 +82,11 @@ def test_a_run_file_without_a_data_digest_still_resumes(tiny_text, text_data, tm
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs fifos")
 def test_the_digest_never_opens_a_fifo(tmp_path, text_data):
     data = _copy(text_data, tmp_path / "data")
-    os.mkfifo(data / "zz.jsonl")  # opening it for reading would block
-    os.mkfifo(data / "images")
-    digest = data_digest(data)  # returns: non-regular files are not read (the row reader reports them)
-    assert len(digest) == 64
+    os.mkfifo(data / "images")  # not a folder of images: left out, never opened
+    assert len(data_digest(data)) == 64
+    os.mkfifo(data / "zz.jsonl")  # opening it for reading would block: refused as the row reader does
+    with pytest.raises(DataError, match="not a regular file"):
+        data_digest(data)
 
 
 def test_the_digest_streams_large_data_in_bounded_memory(tmp_path, text_data):
