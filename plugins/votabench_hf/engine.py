@@ -6,10 +6,18 @@ into :class:`ModelLoadError` with a hint: a path that is not a checkpoint, a hub
 local cache (downloads are opt-in: :func:`resolve_model`), a model that does not fit in memory.
 Generation left-pads the batch, so every lane's answer starts right after its own prompt; planner
 answers can stop at the end of their format (``stop_at_answer``). transformers' progress bars stay off.
+
+Prompts go through the checkpoint's own chat template when it has one (the tiny models' ChatML, SmolLM2's,
+Qwen's, ...), and are then tokenized without the tokenizer's own special tokens, as the trainer's encoder
+does (a template that writes its BOS would otherwise get two). A system message is sent where the
+template renders one; a template that drops it or refuses the role renders the conversation without it
+(what a model behind a chat server sees), which :attr:`LocalModel.system_supported` tells.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import time
 from collections.abc import Sequence
@@ -75,18 +83,27 @@ def downloads_allowed(allow_download: bool = False) -> bool:
 
 
 def resolve_model(model: str, allow_download: bool = False, opt_in: str = "--allow-download") -> Path:
-    """The local checkpoint directory for ``model``: a path, or a hub id already in the local cache.
+    """The local checkpoint directory for ``model``: a path, a GGUF file (or a folder holding one), or a
+    hub id already in the local cache. The one resolver of the ``hf`` policy, the judge and the trainer.
 
+    A GGUF file is converted once to a cached plain checkpoint (:mod:`votabench_hf.gguf_checkpoint`).
     Anything else fails at once, without touching the network, unless downloads are allowed
     (:func:`downloads_allowed`); then the hub id is downloaded. ``opt_in`` names the option to suggest.
     """
+    from votabench_hf.gguf_checkpoint import converted_checkpoint, find_gguf
+
     path = Path(model).expanduser()
+    gguf = find_gguf(path)
+    if gguf is not None:
+        return converted_checkpoint(gguf)
     if path.is_dir():
         if not (path / "config.json").is_file():
-            raise ModelLoadError(f"{path} is a directory but not a checkpoint (it has no config.json)")
+            raise ModelLoadError(
+                f"{path} is a directory but not a checkpoint (it has no config.json, nor a .gguf file)"
+            )
         return path
     if path.exists():
-        raise ModelLoadError(f"{path} is a file; --model must be a checkpoint directory")
+        raise ModelLoadError(f"{path} is a file; --model must be a checkpoint directory or a .gguf file")
     if model.startswith((".", "/", "~", os.sep)) or model.count("/") > 1:  # a path, not an "org/name" hub id
         raise ModelLoadError(f"model path {model!r} does not exist")
     cached = cached_snapshot(model)
@@ -104,6 +121,50 @@ def resolve_model(model: str, allow_download: bool = False, opt_in: str = "--all
     except Exception as e:  # unknown id, no network, gated repo: one line, not the hub's traceback
         first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
         raise ModelLoadError(f"cannot download {model!r} from the hub: {first}") from None
+
+
+def chat_template_text(checkpoint: Path) -> str | None:
+    """The chat template a checkpoint's files hold, as transformers picks it: ``chat_template.jinja``, then
+    ``chat_template.json``, then ``tokenizer_config.json`` (a list of named templates: its ``default``)."""
+    jinja = checkpoint / "chat_template.jinja"
+    if jinja.is_file():
+        return jinja.read_text()
+    for name in ("chat_template.json", "tokenizer_config.json"):
+        try:
+            found = json.loads((checkpoint / name).read_text()).get("chat_template")
+        except (OSError, ValueError, AttributeError):
+            continue
+        template = _default_template(found)
+        if template:
+            return template
+    return None
+
+
+def _default_template(template: Any) -> str | None:
+    if isinstance(template, dict):
+        template = template.get("default")
+    elif isinstance(template, list):
+        named = {t.get("name"): t.get("template") for t in template if isinstance(t, dict)}
+        template = named.get("default")
+    return template if isinstance(template, str) and template else None
+
+
+def template_sha256(template: str | None) -> str | None:
+    return hashlib.sha256(template.encode()).hexdigest() if template else None
+
+
+def provenance(model: str, allow_download: bool = False) -> dict[str, Any]:
+    """What a run's manifest records about ``model``: the checkpoint folder it resolved to, the chat
+    template's sha256 and, for a model converted from a GGUF file, that file's name and sha256."""
+    from votabench_hf.gguf_checkpoint import file_sha256, find_gguf
+
+    src = resolve_model(model, allow_download)
+    out: dict[str, Any] = {"checkpoint": str(src)}
+    out["chat_template_sha256"] = template_sha256(chat_template_text(src))
+    gguf = find_gguf(Path(model).expanduser())
+    if gguf is not None:
+        out.update(gguf_file=gguf.name, gguf_sha256=file_sha256(gguf))
+    return out
 
 
 def cached_snapshot(model: str) -> Path | None:
@@ -180,7 +241,12 @@ class LocalModel:
         self.tokenizer.padding_side = "left"  # decoder-only batches: answers start where prompts end
         if self.tokenizer.pad_token is None:
             self.tokenizer.pad_token = self.tokenizer.eos_token
-        self.has_chat_template = bool(getattr(self.tokenizer, "chat_template", None))
+        template = _default_template(getattr(self.processor, "chat_template", None)) or _default_template(
+            getattr(self.tokenizer, "chat_template", None)
+        )
+        self.has_chat_template = template is not None
+        self.chat_template_sha256 = template_sha256(template)
+        self.system_supported = self._renders_system()
         self.name = str(model)
         self._torch = torch
 
@@ -190,17 +256,31 @@ class LocalModel:
 
     # ------------------------------------------------------------------------------------ prompts
     def render(self, text: str, image: Any = None, system: str | None = None) -> str:
-        """One user turn (image first, then text, as the reference) through the chat template."""
+        """One user turn (image first, then text, as the reference) through the chat template, after a
+        system message when one is given and the template renders it (:attr:`system_supported`)."""
         if not self.has_chat_template:
             return (system + "\n\n" if system else "") + text
         content: Any = text
         if image is not None and self.vision:
             content = [{"type": "image"}, {"type": "text", "text": text}]
-        msgs = ([{"role": "system", "content": system}] if system else []) + [
+        msgs = ([{"role": "system", "content": system}] if system and self.system_supported else []) + [
             {"role": "user", "content": content}
         ]
         prompt: str = self.processor.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True)
         return prompt
+
+    def _renders_system(self) -> bool:
+        """Whether the chat template puts a system message's text into the prompt (some drop it, some
+        raise on the role)."""
+        if not self.has_chat_template:
+            return True  # plain text: the system text is written before the prompt
+        probe = "votabench system probe"
+        msgs = [{"role": "system", "content": probe}, {"role": "user", "content": "hello"}]
+        try:
+            rendered = self.processor.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True)
+        except Exception:  # jinja's TemplateError from raise_exception("System role not supported"), ...
+            return False
+        return probe in str(rendered)
 
     # ------------------------------------------------------------------------------------ generation
     def generate(
@@ -222,10 +302,14 @@ class LocalModel:
         torch = self._torch
         t0 = time.perf_counter()
         imgs = [im for im in (images or []) if im is not None] if self.vision else []
+        # A rendered chat template holds every special token the model expects; plain text gets the
+        # tokenizer's own (its BOS, say).
+        specials = not self.has_chat_template
         if self.vision:
-            enc = self.processor(text=list(prompts), images=imgs or None, padding=True, return_tensors="pt")
+            enc = self.processor(text=list(prompts), images=imgs or None, padding=True, return_tensors="pt",
+                                 add_special_tokens=specials)  # fmt: skip
         else:
-            enc = self.tokenizer(list(prompts), padding=True, return_tensors="pt")
+            enc = self.tokenizer(list(prompts), padding=True, return_tensors="pt", add_special_tokens=specials)
         enc = {k_: (v.to(self.device) if hasattr(v, "to") else v) for k_, v in dict(enc).items()}
         if "pixel_values" in enc:
             enc["pixel_values"] = enc["pixel_values"].to(self.dtype)

@@ -11,6 +11,7 @@ extra ``generate`` per retry round for the lanes that need it, recorded in ``met
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -41,7 +42,9 @@ class HFPolicy:
     (0 = greedy), top_p, batch_size (prompts per ``generate``; default: all lanes), parse_retries (2),
     send_image (true), seed (for sampling), trust_remote_code, attn_implementation, allow_download (false:
     a ``model`` that is not a local directory nor in the hub cache fails at once), stop_at_answer (true:
-    an answer ends once its ``Action:`` and ``Object:`` lines are complete).
+    an answer ends once its ``Action:`` and ``Object:`` lines are complete), system_prompt (none, as the
+    reference sends open models: a system message before each planner prompt, where the chat template
+    renders one). ``model`` may also be a GGUF file or a folder holding one (converted once, cached).
     """
 
     name = "hf"
@@ -64,6 +67,7 @@ class HFPolicy:
         attn_implementation: str | None = None,
         allow_download: bool = False,
         stop_at_answer: bool = True,
+        system_prompt: str | None = None,
     ) -> None:
         from votabench_hf.engine import LocalModel, ModelLoadError, resolve_model
 
@@ -83,6 +87,7 @@ class HFPolicy:
         self.send_image = _coerce("send_image", send_image, bool)
         self.seed = _coerce("seed", seed, int)
         self.stop_at_answer = _coerce("stop_at_answer", stop_at_answer, bool)
+        self.system_prompt = None if system_prompt is None else str(system_prompt)
         self.lm = LocalModel(
             str(source),
             device=device,
@@ -107,6 +112,16 @@ class HFPolicy:
             path = cached_snapshot(str(model)) or path
         return read_checkpoint_recipe(path) if path.is_dir() else None
 
+    @staticmethod
+    def provenance(options: dict[str, Any]) -> dict[str, Any]:
+        """What the run's manifest records about the model: its checkpoint folder, its chat template's
+        sha256 and, for a GGUF file, that file's sha256 (converting it on first use)."""
+        from votabench_hf.engine import provenance
+
+        model = options.get("model")
+        allow = _coerce("allow_download", options.get("allow_download", False), bool)
+        return provenance(str(model), allow) if model else {}
+
     def __repr__(self) -> str:
         return f"HFPolicy({self.lm!r}, prompt_mode={self.prompts.mode!r})"
 
@@ -129,7 +144,7 @@ class HFPolicy:
             RetryFlow(raw, inp.observation.object_words, self.parse_retries)
             for raw, inp in zip(raws, inputs, strict=True)
         ]
-        self._follow_ups(flows)
+        follow_up_s = self._follow_ups(flows)
         outs = []
         for i, flow in enumerate(flows):
             meta = {
@@ -139,7 +154,12 @@ class HFPolicy:
                 "batch": min(len(inputs), self.batch_size or len(inputs)),  # prompts per generate call
                 "generate_s": round(gen.seconds, 4),
                 "prompt_chars": len(texts[i]),
+                # the exact text tokenized, and the chat template that made it (the manifest has it too)
+                "prompt_sha256": hashlib.sha256(prompts[i].encode()).hexdigest(),
+                "chat_template_sha256": self.lm.chat_template_sha256,
                 **({"image": True} if images[i] is not None else {}),
+                **({"follow_up_s": round(follow_up_s[i], 4)} if flow.exchanges else {}),
+                **({"system_dropped": True} if self._drops_system(flow) else {}),
                 **flow.meta(),
             }
             p = flow.parsed
@@ -181,7 +201,7 @@ class HFPolicy:
         images = [
             inp.observation.image if (self.send_image and self.lm.vision) else None for inp in inputs
         ]  # fmt: skip
-        prompts = [self.lm.render(t, im) for t, im in zip(texts, images, strict=True)]
+        prompts = [self.lm.render(t, im, self.system_prompt) for t, im in zip(texts, images, strict=True)]
         return prompts, images, texts
 
     def _generate(self, prompts: list[str], images: list[Any], temperature: float, k: int) -> Any:
@@ -210,18 +230,25 @@ class HFPolicy:
             sum(g.seconds for g in parts),
         )
 
-    def _follow_ups(self, flows: list[RetryFlow]) -> None:
-        """Batched remap/regen rounds: each round asks all lanes that still need it, in one generate."""
+    def _drops_system(self, flow: RetryFlow) -> bool:
+        """Whether a system message meant for this answer (the option, or the follow-ups') went unrendered."""
+        return not self.lm.system_supported and bool(self.system_prompt or flow.exchanges)
+
+    def _follow_ups(self, flows: list[RetryFlow]) -> list[float]:
+        """Batched remap/regen rounds: each round asks all lanes that still need it, in one generate.
+        Returns per lane the seconds of the rounds it took part in (what its follow-ups cost)."""
+        seconds = [0.0] * len(flows)
         while True:
-            todo = [f for f in flows if f.pending is not None]
+            todo = [i for i, f in enumerate(flows) if f.pending is not None]
             if not todo:
-                return
-            prompts = [self.lm.render(f.pending or "", None, system=FOLLOW_UP_SYSTEM) for f in todo]
+                return seconds
+            prompts = [self.lm.render(flows[i].pending or "", None, system=FOLLOW_UP_SYSTEM) for i in todo]
             try:
                 gen = self._generate(prompts, [None] * len(todo), self.temperature, 1)
             except Exception as e:  # a failing follow-up must not lose the lanes' first answers
-                for f in todo:
-                    f.feed(None, error=f"follow-up generate failed: {type(e).__name__}: {e}")
+                for i in todo:
+                    flows[i].feed(None, error=f"follow-up generate failed: {type(e).__name__}: {e}")
                 continue
-            for f, texts in zip(todo, gen.texts, strict=True):
-                f.feed(texts[0])
+            for i, texts in zip(todo, gen.texts, strict=True):
+                flows[i].feed(texts[0])
+                seconds[i] += gen.seconds

@@ -16,6 +16,8 @@ from typing import Any
 from votabench.data.models import Episode
 from votabench.loop.workers import soft_interrupts
 from votabench.policies.base import Policy
+from votabench.policies.provenance import KEY as PROVENANCE
+from votabench.policies.provenance import policy_provenance
 from votabench.policies.recorded import run_settings
 from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
 from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
@@ -167,7 +169,7 @@ class Runner:
     # ---------------------------------------------------------------------------------- run folder
     def _manifest(self, episodes: list[Episode]) -> RunManifest:
         policy_args, recipe = run_settings(self.cfg.policy, self.cfg.policy_args, self.cfg.observation)
-        return RunManifest(
+        manifest = RunManifest(
             config=replace(self.cfg, policy_args=scrub_secrets(policy_args)),
             recipe=recipe,
             episode_ids=[e.id for e in episodes],
@@ -176,6 +178,8 @@ class Runner:
             packages=package_versions(),
             git_commit=git_commit(),
         )
+        found = policy_provenance(self.cfg.policy, policy_args)  # the model's file and chat template hashes
+        return manifest.model_copy(update={PROVENANCE: found}) if found else manifest
 
     def _prepare_dir(self, episodes: list[Episode]) -> set[str]:
         if self.run_dir is None:
@@ -200,6 +204,12 @@ class Runner:
             old, new, rd.path, error=RunError, also=RunManifest.COMPARED,
             hint="resume with the recorded options, or choose another --out",
         )  # fmt: skip
+        was, now = (_hashes((m.model_extra or {}).get(PROVENANCE)) for m in (old, new))
+        if was and now and was != now:  # older runs recorded none: nothing to compare
+            raise RunError(
+                f"cannot resume {rd.path}: the model (its weights' file or chat template) differs from the "
+                "recorded run; resume with the recorded model, or choose another --out"
+            )
         recorded = read_resumable(rd)
         if any(r.error_kind == "infra" for r in recorded):
             self._n_retried = rd.set_aside_retryable()  # their episodes run again
@@ -312,6 +322,13 @@ class Runner:
         manifest = rd.read_manifest()
         if manifest is not None:
             rd.write_manifest(manifest.model_copy(update={"executor": self.executor_stats}))
+
+
+def _hashes(provenance: Any) -> dict[str, Any]:
+    """The hashes of a recorded model provenance: what a resume compares (its folders may move)."""
+    if not isinstance(provenance, dict):
+        return {}
+    return {k: v for k, v in provenance.items() if k.endswith("sha256")}
 
 
 def run(cfg: RunConfig, out_dir: Path | None = None, **kwargs: Any) -> RunResult:
