@@ -309,7 +309,9 @@ class LocalModel:
             enc = self.processor(text=list(prompts), images=imgs or None, padding=True, return_tensors="pt",
                                  add_special_tokens=specials)  # fmt: skip
         else:
-            enc = self.tokenizer(list(prompts), padding=True, return_tensors="pt", add_special_tokens=specials)
+            enc = self.tokenizer(
+                list(prompts), padding=True, return_tensors="pt", add_special_tokens=specials
+            )
         enc = {k_: (v.to(self.device) if hasattr(v, "to") else v) for k_, v in dict(enc).items()}
         if "pixel_values" in enc:
             enc["pixel_values"] = enc["pixel_values"].to(self.dtype)

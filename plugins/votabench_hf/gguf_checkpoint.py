@@ -180,7 +180,8 @@ def _convert(gguf: Path, out: Path, sha: str) -> None:
         try:
             plain.load_state_dict(loaded.state_dict(), strict=True)
         except RuntimeError as e:
-            raise ModelLoadError(f"{name}: the dequantised weights do not fit {type(plain).__name__}: {e}") from None
+            what = type(plain).__name__
+            raise ModelLoadError(f"{name}: the dequantised weights do not fit {what}: {e}") from None
         plain.generation_config = loaded.generation_config
         plain.save_pretrained(out)
         tokenizer.save_pretrained(out)

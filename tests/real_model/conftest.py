@@ -38,4 +38,3 @@ def tiny_gguf(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any, Any]
     pytest.importorskip("gguf", reason="the gguf package is not installed: pip install 'votabench[gguf]'")
     folder = tmp_path_factory.mktemp("tiny-gguf")
     return write_tiny_gguf(folder / "tiny-llama.F32.gguf")
-

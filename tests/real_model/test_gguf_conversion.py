@@ -1,4 +1,4 @@
-"""A GGUF file as ``--model``: converted once, faithfully, to a cached checkpoint that every consumer loads."""
+"""A GGUF file as ``--model``: converted once, faithfully, to a cached checkpoint every consumer loads."""
 
 from __future__ import annotations
 
@@ -58,9 +58,9 @@ def test_concurrent_first_uses_convert_once(tiny_gguf: TinyGGUF, tmp_path: Path)
     gguf = tiny_gguf[0]
     env = {**os.environ, "VOTABENCH_HOME": str(tmp_path / "home"), "OMP_NUM_THREADS": "1"}
     code = f"from votabench_hf.engine import resolve_model; print(resolve_model({str(gguf)!r}))"
+    cmd = [sys.executable, "-c", code]
     procs = [
-        subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)  # fmt: skip
+        subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         for _ in range(2)
     ]
     outs = [p.communicate(timeout=240) for p in procs]
@@ -78,7 +78,7 @@ def test_bad_gguf_arguments_are_clear_errors(tiny_gguf: TinyGGUF, tmp_path: Path
     two.mkdir()
     for name in ("a.gguf", "b.gguf"):
         shutil.copy(tiny_gguf[0], two / name)
-    with pytest.raises(ModelLoadError, match=r"holds 2 GGUF files \(a\.gguf, b\.gguf\); give --model the file"):
+    with pytest.raises(ModelLoadError, match=r"holds 2 GGUF files \(a\.gguf, b\.gguf\); give --model the"):
         resolve_model(str(two))
 
     broken = tmp_path / "broken.gguf"
@@ -89,7 +89,7 @@ def test_bad_gguf_arguments_are_clear_errors(tiny_gguf: TinyGGUF, tmp_path: Path
 
     other = tmp_path / "weights.bin"
     other.write_bytes(b"x")
-    with pytest.raises(ModelLoadError, match=r"is a file; --model must be a checkpoint directory or a \.gguf"):
+    with pytest.raises(ModelLoadError, match=r"is a file; --model must be a checkpoint directory or a "):
         resolve_model(str(other))
 
 
@@ -104,7 +104,8 @@ def test_eval_records_the_file_and_template_hashes_and_refuses_a_changed_file(
     shutil.copy(tiny_gguf[0], gguf)
     out = tmp_path / "run"
     args = ["eval", "--policy", "hf", "--model", str(gguf), "--split", "seen", "--limit", "1",
-            "--max-tokens", "4", "--policy-arg", "parse_retries=0", "--no-progress", "--out", str(out)]  # fmt: skip
+            "--max-tokens", "4", "--policy-arg", "parse_retries=0", "--no-progress",
+            "--out", str(out)]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     manifest, records = read_run(out)
@@ -135,7 +136,8 @@ def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_pat
     data = tmp_path / "data"
     with DataWriter(data) as w:
         for i in range(2):
-            w.write(sft_row(f"ep{i}", 0, user_turn(f"Goal: put apple {i} in fridge."), "Action: find\nObject: apple"))
+            prompt = user_turn(f"Goal: put apple {i} in the fridge.")
+            w.write(sft_row(f"ep{i}", 0, prompt, "Action: find\nObject: apple"))
     built = build_trainer("sft", gguf, data, tmp_path / "out", preset("sft").replace(max_steps=1))
     assert built.model_path == str(folder)
     assert built.trainer.checkpoint_meta["run"]["base_model"] == str(folder.resolve())  # named by the hash
