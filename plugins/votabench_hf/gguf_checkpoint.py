@@ -176,7 +176,7 @@ def _convert(gguf: Path, out: Path, sha: str) -> None:
             first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
             raise ModelLoadError(f"cannot load {name} with transformers' GGUF reader: {first}") from None
         # A model loaded from GGUF refuses save_pretrained; a plain one of its class takes its weights.
-        plain = AutoModelForCausalLM.from_config(config, dtype=torch.float32)
+        plain = AutoModelForCausalLM.from_config(config, dtype=torch.float32)  # type: ignore[no-untyped-call]
         try:
             plain.load_state_dict(loaded.state_dict(), strict=True)
         except RuntimeError as e:

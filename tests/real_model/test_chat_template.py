@@ -52,8 +52,8 @@ def test_the_prompt_the_model_sees_is_the_one_the_records_say(tiny_text: Path, t
     assert step["chat_template_sha256"] == sha256(template) and "system_dropped" not in step
 
     tokenizer = AutoTokenizer.from_pretrained(tiny_text)
-    text = first_prompt(records[0]["episode_id"], manifest["policy_args"]["prompt_mode"])
-    messages = [{"role": "system", "content": manifest["policy_args"]["system_prompt"]},
+    text = first_prompt(records[0]["episode_id"], manifest["config"]["policy_args"]["prompt_mode"])
+    messages = [{"role": "system", "content": manifest["config"]["policy_args"]["system_prompt"]},
                 {"role": "user", "content": text}]  # fmt: skip
     seen = tokenizer.apply_chat_template(
         messages, chat_template=template, tokenize=False, add_generation_prompt=True

@@ -113,14 +113,14 @@ def test_eval_records_the_file_and_template_hashes_and_refuses_a_changed_file(
     assert prov["gguf_sha256"] == _file_sha(gguf) and prov["gguf_file"] == "model.gguf"
     assert prov["chat_template_sha256"] == sha256(CHAT_TEMPLATE)
     assert Path(prov["checkpoint"]) == cache_root() / _file_sha(gguf)
-    assert manifest["policy_args"]["model"] == str(gguf)  # what the user gave, as given
+    assert manifest["config"]["policy_args"]["model"] == str(gguf)  # what the user gave, as given
     meta = records[0]["steps"][0]["policy_meta"]
     assert meta["chat_template_sha256"] == prov["chat_template_sha256"]
 
     write_tiny_gguf(gguf, seed=1)  # other weights under the same name
     result = CliRunner().invoke(app, [*args, "--resume"])
     assert result.exit_code != 0
-    assert "the model (its weights' file or chat template) differ" in str(result.exception)
+    assert "the model (its weights' file or chat template) differs" in str(result.exception)
 
 
 def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_path: Path) -> None:
@@ -140,4 +140,4 @@ def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_pat
             w.write(sft_row(f"ep{i}", 0, prompt, "Action: find\nObject: apple"))
     built = build_trainer("sft", gguf, data, tmp_path / "out", preset("sft").replace(max_steps=1))
     assert built.model_path == str(folder)
-    assert built.trainer.checkpoint_meta["run"]["base_model"] == str(folder.resolve())  # named by the hash
+    assert built.trainer.checkpoint_meta["run"]["config"]["base_model"] == str(folder.resolve())  # its hash

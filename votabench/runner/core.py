@@ -178,7 +178,7 @@ class Runner:
             packages=package_versions(),
             git_commit=git_commit(),
         )
-        found = policy_provenance(self.cfg.policy, policy_args)  # the model's file and chat template hashes
+        found = policy_provenance(self.cfg.policy, policy_args)  # model file, chat template hashes
         return manifest.model_copy(update={PROVENANCE: found}) if found else manifest
 
     def _prepare_dir(self, episodes: list[Episode]) -> set[str]:
