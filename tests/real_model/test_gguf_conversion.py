@@ -124,10 +124,10 @@ def test_eval_records_the_file_and_template_hashes_and_refuses_a_changed_file(
 
 
 def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_path: Path) -> None:
-    from votabench_d2po.api import build_trainer
-    from votabench_d2po.config import preset
     from votabench_d2po.format import DataWriter, sft_row, user_turn
     from votabench_hf.judge import HFJudge
+
+    from votabench.cli.main import app
 
     gguf = tiny_gguf[0]
     folder = cache_root() / _file_sha(gguf)
@@ -135,9 +135,14 @@ def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_pat
 
     data = tmp_path / "data"
     with DataWriter(data) as w:
-        for i in range(2):
+        for i in range(4):
             prompt = user_turn(f"Goal: put apple {i} in the fridge.")
             w.write(sft_row(f"ep{i}", 0, prompt, "Action: find\nObject: apple"))
-    built = build_trainer("sft", gguf, data, tmp_path / "out", preset("sft").replace(max_steps=1))
-    assert built.model_path == str(folder)
-    assert built.trainer.checkpoint_meta["run"]["config"]["base_model"] == str(folder.resolve())  # its hash
+    out = tmp_path / "sft"
+    args = ["train", "sft", "--model", str(gguf), "--data", str(data), "--out", str(out), "--max-steps", "1",
+            "--batch-size", "2", "--micro-batch-size", "2", "--no-progress"]  # fmt: skip
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    run = json.loads((out / "votabench_train.json").read_text())
+    assert run["config"]["base_model"] == str(folder.resolve())  # the converted folder, named by the hash
+    assert (out / "model.safetensors").is_file() and (out / "chat_template.jinja").is_file()

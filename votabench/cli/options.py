@@ -82,18 +82,23 @@ def _looks_like_path(value: str) -> bool:
 
 
 def model_dir(value: str, option: str = "--model") -> str:
-    """A model given as a path must be a checkpoint folder (with config.json); a hub id passes through."""
+    """A model given as a path must be a checkpoint folder (with config.json), a GGUF file or a folder
+    holding one (the hf plugin converts it); a hub id passes through."""
     if not _looks_like_path(value):
         return value
     path = Path(value).expanduser()
     if not path.exists():
         raise typer.BadParameter(f"{value} does not exist; give a checkpoint folder", param_hint=option)
     if not path.is_dir():
-        raise typer.BadParameter(f"{value} is a file; give a checkpoint folder", param_hint=option)
-    if not (path / "config.json").is_file():
+        if path.suffix.lower() == ".gguf":
+            return value
         raise typer.BadParameter(
-            f"{value} is not a model checkpoint (it has no config.json); give a folder written by "
-            "save_pretrained, `votabench train` or `votabench tiny-model`",
+            f"{value} is a file; give a checkpoint folder or a .gguf file", param_hint=option
+        )
+    if not (path / "config.json").is_file() and not any(p.suffix.lower() == ".gguf" for p in path.iterdir()):
+        raise typer.BadParameter(
+            f"{value} is not a model checkpoint (it has no config.json, nor a .gguf file); give a folder "
+            "written by save_pretrained, `votabench train` or `votabench tiny-model`, or a GGUF file",
             param_hint=option,
         )
     return value
