@@ -93,9 +93,9 @@ def first_prompt(episode_id: str, prompt_mode: str, split: str = "seen") -> str:
     (text world, seed 0, the reference rules), before any chat template."""
     from votabench.backends.symbolic import SymbolicBackend
     from votabench.data import load_episodes
+    from votabench.loop.session import EpisodeSession
     from votabench.policies.base import AgentInput
     from votabench.policies.prompts import PromptBuilder
-    from votabench.session import EpisodeSession
 
     episode = {e.id: e for e in load_episodes(split)}[episode_id]
     session = EpisodeSession(SymbolicBackend(observation="text"), episode, seed=0)

@@ -124,10 +124,10 @@ def test_eval_records_the_file_and_template_hashes_and_refuses_a_changed_file(
 
 
 def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_path: Path) -> None:
-    from votabench_d2po.format import DataWriter, sft_row, user_turn
     from votabench_hf.judge import HFJudge
 
     from votabench.cli.main import app
+    from votabench.runs.training_data import DataWriter, sft_row, user_turn
 
     gguf = tiny_gguf[0]
     folder = cache_root() / _file_sha(gguf)

@@ -32,10 +32,11 @@ def test_smollm2_from_the_wheel_runs_an_episode_through_the_hf_policy(smollm2: P
     from transformers import AutoTokenizer
     from votabench_d2po.data import Row
     from votabench_d2po.encoding import Encoder
-    from votabench_d2po.format import sft_row, user_turn
     from votabench_hf.engine import resolve_model
     from votabench_hf.gguf_checkpoint import file_sha256
     from votabench_hf.processing import load_processor
+
+    from votabench.runs.training_data import sft_row, user_turn
 
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "votabench", "eval", "--policy", "hf", "--model", str(smollm2),
