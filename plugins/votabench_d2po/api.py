@@ -205,7 +205,7 @@ def train(
     run is refused unless ``overwrite``. SIGINT/SIGTERM (in the main thread) end the current step, save a
     checkpoint and return with ``interrupted=True``; a second signal stops at once.
     """
-    from votabench_hf.engine import resolve_model
+    from votabench_hf.engine import provenance, resolve_model
 
     from votabench_d2po import rundir
 
@@ -236,6 +236,8 @@ def train(
         if stopper.requested:
             raise rundir.Interrupted("interrupted before the first training step; nothing was saved")
         record = {**run, "status": "running", "recipe": trainer.checkpoint_meta["recipe"]}
+        # the base model's folder, chat-template hash and, for a GGUF file, its name and hash (as eval's)
+        record["model_provenance"] = provenance(str(model), allow_download)
         if main:
             rundir.write_run_file(out, record)
         trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)

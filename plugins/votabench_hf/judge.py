@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from votabench.errors import VotabenchError
 from votabench.policies.base import JudgeRequest
@@ -25,8 +26,9 @@ def _bool(name: str, value: object) -> bool:
 
 
 class HFJudge:
-    """Options: model (checkpoint directory), device, dtype, max_tokens (256), template, send_image,
-    trust_remote_code, allow_download (false: a model that is not a local directory fails at once)."""
+    """Options: model (checkpoint directory, or a GGUF file or a folder holding one: converted once,
+    cached), device, dtype, max_tokens (256), template, send_image, trust_remote_code, allow_download
+    (false: a model that is not a local directory fails at once)."""
 
     name = "hf"
 
@@ -58,6 +60,16 @@ class HFJudge:
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None
         self.send_image = send_image
         self.last_raw: list[str] = []
+
+    @staticmethod
+    def provenance(options: dict[str, Any]) -> dict[str, Any]:
+        """What a collection's manifest records about the judge's model (as the ``hf`` policy's)."""
+        from votabench_hf.engine import provenance
+
+        model = options.get("model")
+        if not model:
+            return {}
+        return provenance(str(model), _bool("allow_download", options.get("allow_download", False)))
 
     def score(self, requests: Sequence[JudgeRequest]) -> list[float | None]:
         if not requests:

@@ -28,6 +28,9 @@ from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.loop.workers import die_with_parent, soft_interrupts
 from votabench.policies.base import is_privileged, views
+from votabench.policies.provenance import JUDGE_KEY as JUDGE_PROVENANCE
+from votabench.policies.provenance import KEY as PROVENANCE
+from votabench.policies.provenance import judge_provenance, policy_provenance
 from votabench.runs.records import git_commit, package_versions
 from votabench.vocab import DEFAULT_OBSERVATION
 from votabench.world.rules import Rules
@@ -367,9 +370,15 @@ class TreeSearchCollector:
             episode_batch=self.episode_batch, executor=self.executor,
         )  # fmt: skip
         recipe = rows_recipe(self.config.observation)  # read by the trainer
-        return CollectManifest(
+        # model file and chat-template hashes of a policy or judge that runs a model (the hf plugin's)
+        models = {
+            PROVENANCE: policy_provenance(s.policy, s.policy_args),
+            JUDGE_PROVENANCE: judge_provenance(s.judge, s.judge_args),
+        }
+        manifest = CollectManifest(
             config=config, recipe=recipe, packages=package_versions(), git_commit=git_commit()
         )
+        return manifest.model_copy(update={k: v for k, v in models.items() if v})
 
     def collect(
         self,

@@ -125,13 +125,23 @@ def test_eval_records_the_file_and_template_hashes_and_refuses_a_changed_file(
 
 def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_path: Path) -> None:
     from votabench_hf.judge import HFJudge
+    from votabench_treesearch.search import TreeSearchCollector
 
     from votabench.cli.main import app
     from votabench.runs.training_data import DataWriter, sft_row, user_turn
 
     gguf = tiny_gguf[0]
-    folder = cache_root() / _file_sha(gguf)
+    sha = _file_sha(gguf)
+    folder = cache_root() / sha
     assert HFJudge(model=str(gguf)).lm.source == folder
+    # A collection's manifest records its policy's and judge's models (what collect/manifest.json holds).
+    collector = TreeSearchCollector(
+        "hf", "hf", policy_args={"model": str(gguf)}, judge_args={"model": str(gguf.parent)}
+    )
+    extra = collector.manifest("train").model_extra or {}
+    for key in ("model_provenance", "judge_model_provenance"):
+        assert extra[key]["gguf_sha256"] == sha and Path(extra[key]["checkpoint"]) == folder
+    assert "judge_model_provenance" not in (TreeSearchCollector().manifest("train").model_extra or {})
 
     data = tmp_path / "data"
     with DataWriter(data) as w:
@@ -145,4 +155,7 @@ def test_the_judge_and_the_trainer_take_a_gguf_file(tiny_gguf: TinyGGUF, tmp_pat
     assert res.exit_code == 0, res.output
     run = json.loads((out / "votabench_train.json").read_text())
     assert run["config"]["base_model"] == str(folder.resolve())  # the converted folder, named by the hash
+    prov = run["model_provenance"]
+    assert prov["gguf_sha256"] == sha and prov["gguf_file"] == gguf.name
+    assert Path(prov["checkpoint"]) == folder
     assert (out / "model.safetensors").is_file() and (out / "chat_template.jinja").is_file()
