@@ -1,8 +1,9 @@
 """SmolLM2-135M-Instruct, a real pretrained model, from its wheel through ``votabench eval --policy hf``.
 
-Kept cheap for the suite (70 s on 2 lightly loaded cores, most of it the one-time conversion into the
-test's private cache): one episode, zero-shot, 16 new tokens, no re-ask follow-ups. The costs at the
-reference's settings are in docs/models.md.
+Kept cheap (70-106 s on the 2-core machine, the one-time conversion into the test's private cache
+included): one episode, zero-shot, 16 new tokens, no re-ask follow-ups. Even so it would take the suite
+past its time budget, so it is marked ``real_model``: ``make test`` deselects it and ``.ci/run`` runs it
+in its own step (``make test-real-model``). The costs at the reference's settings are in docs/models.md.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ def _gguf_chat_template(path: Path) -> str:
     return str(field.contents())
 
 
+@pytest.mark.real_model
 @pytest.mark.timeout(900)  # the one-time conversion alone took 140 s on 2 loaded cores
 def test_smollm2_from_the_wheel_runs_an_episode_through_the_hf_policy(smollm2: Path, tmp_path: Path) -> None:
     from transformers import AutoTokenizer
