@@ -72,7 +72,8 @@ def test_the_readme_chain_evaluates_a_checkpoint_with_the_prompt_it_learned(
         assert json.loads((where / "votabench.json").read_text())["recipe"] == collected
         assert read_checkpoint_recipe(where) == recipe
     manifest = json.loads((run / "manifest.json").read_text())
-    assert manifest["policy_args"]["prompt_mode"] == "sft" and manifest["observation"] == observation
+    config = manifest["config"]  # manifest schema 3: the eval's settings are in its config
+    assert config["policy_args"]["prompt_mode"] == "sft" and config["observation"] == observation
     assert Recipe.model_validate(manifest["recipe"]) == recipe
     steps = [s for ep in _jsonl(run / "episodes.jsonl") for s in ep["steps"]]
     assert {s["policy_meta"]["prompt_template_sha256"] for s in steps} == {recipe.template_sha256}
