@@ -214,7 +214,7 @@ def train(
     checkpoint and return with ``interrupted=True``; a second signal stops at once. One that arrives while
     the model and the data load (before the first step) raises ``rundir.Interrupted`` at once.
     """
-    from votabench_hf.engine import resolve_model
+    from votabench_hf.engine import provenance, resolve_model
 
     from votabench_d2po import rundir
 
@@ -249,6 +249,8 @@ def train(
             raise rundir.Interrupted(why) from None
         trainer, report, ref_cache = built.trainer, built.report, built.ref_cache
         record = {**run, "status": "running", "recipe": trainer.checkpoint_meta["recipe"]}
+        # the base model's folder, chat-template hash and, for a GGUF file, its name and hash (as eval's)
+        record["model_provenance"] = provenance(str(model), allow_download)
         if main:
             rundir.write_run_file(out, record)
         trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)

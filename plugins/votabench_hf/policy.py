@@ -11,6 +11,7 @@ extra ``generate`` per retry round for the lanes that need it, recorded in ``met
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,9 @@ class HFPolicy:
     a ``model`` that is not a local directory nor in the hub cache fails at once), stop_at_answer (true:
     an answer ends once its ``Action:`` and ``Object:`` lines are complete), follow_up_tokens (new
     tokens per remap/regen answer; default: ``max_tokens``, the reference protocol; a small cap such as
-    32 is enough for the one-line answer a follow-up asks for, see docs/models.md).
+    32 is enough for the one-line answer a follow-up asks for, see docs/models.md), system_prompt (none,
+    as the reference sends open models: a system message before each planner prompt, where the chat
+    template renders one). ``model`` may also be a GGUF file or a folder holding one (converted once, cached).
     """
 
     name = "hf"
@@ -69,6 +72,7 @@ class HFPolicy:
         allow_download: bool = False,
         stop_at_answer: bool = True,
         follow_up_tokens: int | None = None,
+        system_prompt: str | None = None,
     ) -> None:
         from votabench_hf.engine import LocalModel, ModelLoadError, resolve_model
 
@@ -89,6 +93,7 @@ class HFPolicy:
         self.seed = _coerce("seed", seed, int)
         self.stop_at_answer = _coerce("stop_at_answer", stop_at_answer, bool)
         self.follow_up_tokens = follow_up_cap(follow_up_tokens, self.max_tokens)
+        self.system_prompt = None if system_prompt is None else str(system_prompt)
         self.lm = LocalModel(
             str(source),
             device=device,
@@ -116,6 +121,16 @@ class HFPolicy:
             path = cached_snapshot(str(model)) or path
         return read_checkpoint_recipe(path) if path.is_dir() else None
 
+    @staticmethod
+    def provenance(options: dict[str, Any]) -> dict[str, Any]:
+        """What the run's manifest records about the model: its checkpoint folder, its chat template's
+        sha256 and, for a GGUF file, that file's sha256 (converting it on first use)."""
+        from votabench_hf.engine import provenance
+
+        model = options.get("model")
+        allow = _coerce("allow_download", options.get("allow_download", False), bool)
+        return provenance(str(model), allow) if model else {}
+
     def __repr__(self) -> str:
         return f"HFPolicy({self.lm!r}, prompt_mode={self.prompts.mode!r})"
 
@@ -139,7 +154,7 @@ class HFPolicy:
             for raw, inp in zip(raws, inputs, strict=True)
         ]
         calls = [[_call(gen, i)] for i in range(len(inputs))]
-        self._follow_ups(flows, calls)
+        follow_up_s = self._follow_ups(flows, calls)
         outs = []
         for i, flow in enumerate(flows):
             meta = {
@@ -149,7 +164,12 @@ class HFPolicy:
                 "batch": min(len(inputs), self.batch_size or len(inputs)),  # prompts per generate call
                 "generate_s": round(gen.seconds, 4),
                 "prompt_chars": len(texts[i]),
+                # the exact text tokenized, and the chat template that made it (the manifest has it too)
+                "prompt_sha256": hashlib.sha256(prompts[i].encode()).hexdigest(),
+                "chat_template_sha256": self.lm.chat_template_sha256,
                 **({"image": True} if images[i] is not None else {}),
+                **({"follow_up_s": round(follow_up_s[i], 4)} if flow.exchanges else {}),
+                **({"system_dropped": True} if self._drops_system(flow) else {}),
                 **flow.meta(),
                 "calls": calls[i],
             }
@@ -194,7 +214,7 @@ class HFPolicy:
         images = [
             inp.observation.image if (self.send_image and self.lm.vision) else None for inp in inputs
         ]  # fmt: skip
-        prompts = [self.lm.render(t, im) for t, im in zip(texts, images, strict=True)]
+        prompts = [self.lm.render(t, im, self.system_prompt) for t, im in zip(texts, images, strict=True)]
         return prompts, images, texts
 
     def _generate(
@@ -226,26 +246,32 @@ class HFPolicy:
             None if parts[0].cached is None else [c for g in parts for c in g.cached or []],
         )
 
-    def _follow_ups(self, flows: list[RetryFlow], calls: list[list[dict[str, Any]]]) -> None:
+    def _drops_system(self, flow: RetryFlow) -> bool:
+        """Whether a system message meant for this answer (the option, or the follow-ups') went unrendered."""
+        return not self.lm.system_supported and bool(self.system_prompt or flow.exchanges)
+
+    def _follow_ups(self, flows: list[RetryFlow], calls: list[list[dict[str, Any]]]) -> list[float]:
         """Batched remap/regen rounds: each round asks all lanes that still need it, in one generate
-        (each call's cost appended to its lane's ``calls``)."""
+        (each call's cost appended to its lane's ``calls``). Returns per lane the seconds of the rounds
+        it took part in (what its follow-ups cost)."""
+        seconds = [0.0] * len(flows)
         while True:
-            at = [i for i, f in enumerate(flows) if f.pending is not None]
-            todo = [flows[i] for i in at]
+            todo = [i for i, f in enumerate(flows) if f.pending is not None]
             if not todo:
-                return
-            prompts = [self.lm.render(f.pending or "", None, system=FOLLOW_UP_SYSTEM) for f in todo]
+                return seconds
+            prompts = [self.lm.render(flows[i].pending or "", None, system=FOLLOW_UP_SYSTEM) for i in todo]
             try:
                 cap = self.follow_up_tokens
                 gen = self._generate(prompts, [None] * len(todo), self.temperature, 1, cap)
             except Exception as e:  # a failing follow-up must not lose the lanes' first answers
-                for f in todo:
-                    f.feed(None, error=f"follow-up generate failed: {type(e).__name__}: {e}")
+                for i in todo:
+                    flows[i].feed(None, error=f"follow-up generate failed: {type(e).__name__}: {e}")
                 continue
-            for j, (f, texts) in enumerate(zip(todo, gen.texts, strict=True)):
-                f.feed(texts[0])
-                f.exchanges[-1].update(max_new_tokens=cap, new_tokens=gen.new_tokens[j][0])
-                calls[at[j]].append(_call(gen, j))
+            for j, (i, texts) in enumerate(zip(todo, gen.texts, strict=True)):
+                flows[i].feed(texts[0])
+                flows[i].exchanges[-1].update(max_new_tokens=cap, new_tokens=gen.new_tokens[j][0])
+                calls[i].append(_call(gen, j))
+                seconds[i] += gen.seconds
 
 
 def _call(gen: Any, i: int) -> dict[str, Any]:

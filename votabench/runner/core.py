@@ -18,6 +18,8 @@ from votabench.data.models import Episode
 from votabench.errors import VotabenchError
 from votabench.loop.workers import soft_interrupts
 from votabench.policies.base import Policy, is_privileged
+from votabench.policies.provenance import KEY as PROVENANCE
+from votabench.policies.provenance import policy_provenance
 from votabench.policies.recorded import resolved_config, run_settings
 from votabench.runner.config import RunConfig, RunError, make_policy, policy_factory, select_episodes
 from votabench.runner.executors import Executor, Job, LocalExecutor, ProcessExecutor
@@ -185,7 +187,7 @@ class Runner:
     # ---------------------------------------------------------------------------------- run folder
     def _manifest(self, episodes: list[Episode]) -> RunManifest:
         policy_args, recipe = run_settings(self.cfg.policy, self.cfg.policy_args, self.cfg.observation)
-        return RunManifest(
+        manifest = RunManifest(
             config=replace(self.cfg, policy_args=scrub_secrets(policy_args)),
             recipe=recipe,
             episode_ids=[e.id for e in episodes],
@@ -196,6 +198,8 @@ class Runner:
             packages=package_versions(),
             git_commit=git_commit(),
         )
+        found = policy_provenance(self.cfg.policy, policy_args)  # model file, chat template hashes
+        return manifest.model_copy(update={PROVENANCE: found}) if found else manifest
 
     def _resolve(self) -> None:
         """Ask the policy what it resolves beyond its options (:func:`resolved_config`), once: a new run
@@ -262,6 +266,12 @@ class Runner:
         )  # fmt: skip
         self._old_manifest = old
         self._check_resolved(old)
+        was, now = (_hashes((m.model_extra or {}).get(PROVENANCE)) for m in (old, new))
+        if was and now and was != now:  # older runs recorded none: nothing to compare
+            raise RunError(
+                f"cannot resume {rd.path}: the model (its weights' file or chat template) differs from the "
+                "recorded run; resume with the recorded model, or choose another --out"
+            )
         recorded = read_resumable(rd)
         if any(r.error_kind == "infra" for r in recorded):
             self._n_retried = rd.set_aside_retryable()  # their episodes run again
@@ -390,6 +400,13 @@ class Runner:
         if manifest is not None:
             counts = cache_counts(self.records) or {"hits": 0, "misses": 0, "cached_outputs": 0}
             rd.write_manifest(manifest.model_copy(update={"cache": {"dir": where, **counts}}))
+
+
+def _hashes(provenance: Any) -> dict[str, Any]:
+    """The hashes of a recorded model provenance: what a resume compares (its folders may move)."""
+    if not isinstance(provenance, dict):
+        return {}
+    return {k: v for k, v in provenance.items() if k.endswith("sha256")}
 
 
 def run(cfg: RunConfig, out_dir: Path | None = None, **kwargs: Any) -> RunResult:
