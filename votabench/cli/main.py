@@ -56,8 +56,9 @@ _register_all()
 def main(argv: list[str] | None = None) -> None:
     """The console entry point: run a command; a user error ends it with one line on stderr."""
     from votabench.cli.failures import run_app
+    from votabench.loop.workers import exit_process
 
-    raise SystemExit(run_app(app, argv))
+    exit_process(run_app(app, argv))  # not an abort while an abandoned policy call still runs
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Worker processes that never outlive their parent, and SIGTERM handled like Ctrl-C.
+"""Worker processes that never outlive their parent, SIGTERM handled like Ctrl-C, and an exit that a
+policy call left running cannot turn into an abort.
 
 A worker left behind by a killed ``eval --workers N`` or ``collect --workers N`` keeps its policy (a GPU's
 memory with ``--policy hf``), its simulator and the multiprocessing resource tracker alive. Two guards,
@@ -9,6 +10,13 @@ both set up first thing in the worker:
   must be started from a thread that outlives them (the runner's and the collector's are).
 * A watchdog thread for every platform: it polls the parent pid and exits the process when it changes
   (the worker was re-parented because its parent died).
+
+A policy call abandoned by the runner's watchdog (a step timeout, a second Ctrl-C) keeps running in its
+daemon thread. If that thread is inside native code when the interpreter finalizes (torch's kernels,
+a model's ``generate``), CPython (before 3.14) ends it with ``pthread_exit``, whose forced unwinding
+through C++ ``noexcept`` frames aborts the whole process (``terminate called without an active
+exception``, exit 134). :func:`note_abandoned` records such threads and :func:`exit_process` ends the
+process with the intended status without finalizing while one of them still runs.
 """
 
 from __future__ import annotations
@@ -24,6 +32,38 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 PR_SET_PDEATHSIG = 1
+
+_abandoned: list[threading.Thread] = []  # policy calls left running (see the module's docstring)
+_abandoned_lock = threading.Lock()
+
+
+def note_abandoned(thread: threading.Thread) -> None:
+    """Record a thread whose call was given up on while it still runs."""
+    with _abandoned_lock:
+        _abandoned[:] = [t for t in _abandoned if t.is_alive()]
+        _abandoned.append(thread)
+
+
+def abandoned_running() -> list[threading.Thread]:
+    """The abandoned threads that are still running."""
+    with _abandoned_lock:
+        _abandoned[:] = [t for t in _abandoned if t.is_alive()]
+        return list(_abandoned)
+
+
+def exit_process(code: int) -> None:
+    """End the process with ``code``: as usual (``SystemExit``), or, while an abandoned call still runs,
+    after flushing the standard streams and logs but without finalizing the interpreter (``os._exit``),
+    which is what would abort it. Files of the run are closed by then (the runner closes them)."""
+    if abandoned_running():
+        import logging
+
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)
+    raise SystemExit(code)
 
 
 def _set_parent_death_signal(sig: int) -> bool:

@@ -278,7 +278,9 @@ class Runner:
         def stop() -> None:
             self._stop = True
 
-        with soft_interrupts(stop, lambda: self._stop):
+        # The policy call in progress finishes first (a model's generate, an HTTP request): say so.
+        note = "stopping after the current step (again: stop at once)"
+        with soft_interrupts(stop, lambda: self._stop, message=note):
             yield
 
     # ------------------------------------------------------------------------------------- the loop

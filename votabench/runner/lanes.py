@@ -19,6 +19,7 @@ from typing import Any
 from votabench.data.models import Episode
 from votabench.errors import VotabenchError, is_infra_error
 from votabench.loop.session import EpisodeSession
+from votabench.loop.workers import note_abandoned
 from votabench.policies.base import (
     AgentInput,
     EpisodeView,
@@ -38,7 +39,15 @@ class PolicyTimeout(Exception):
 
 
 class _Caller:
-    """Runs policy calls in a daemon worker thread so that a hanging call can be abandoned."""
+    """Runs policy calls in a daemon worker thread so that a hanging call can be abandoned.
+
+    A stop request (the first Ctrl-C or SIGTERM) lets the call in progress finish: the run stops after
+    the current step, and no thread is left inside the policy when the process exits. A thread left
+    inside native code (a model's ``generate``) while the interpreter finalizes aborts the process
+    (``terminate called without an active exception``, exit 134). Only a timeout or a second signal
+    abandons a call; its thread is noted (:func:`votabench.loop.workers.note_abandoned`) so that the
+    command can end without finalizing while it runs.
+    """
 
     def __init__(self) -> None:
         self._jobs: queue.Queue[Any] | None = None
@@ -63,7 +72,7 @@ class _Caller:
         self._thread = threading.Thread(target=work, name="votabench-policy", daemon=True)
         self._thread.start()
 
-    def call(self, fn: Callable[[], Any], timeout: float | None, should_stop: Callable[[], bool]) -> Any:
+    def call(self, fn: Callable[[], Any], timeout: float | None) -> Any:
         if timeout is None:  # no watchdog asked for: call inline (no thread hand-off per runner step)
             return fn()
         if self._jobs is None:
@@ -72,26 +81,32 @@ class _Caller:
         box: dict[str, Any] = {}
         done = threading.Event()
         self._jobs.put((fn, box, done))
-        deadline = None if timeout is None else time.monotonic() + timeout
-        # Wait in slices so that Ctrl-C is noticed while a slow policy call is in progress.
-        while not done.wait(0.05 if deadline is None else max(0.0, min(0.05, deadline - time.monotonic()))):
-            if should_stop():
-                self._abandon()
-                raise KeyboardInterrupt
-            if deadline is not None and time.monotonic() >= deadline:
-                self._abandon()
-                raise PolicyTimeout(f"policy call did not return within {timeout:g} s")
+        deadline = time.monotonic() + timeout
+        try:
+            # Wait in slices so that a second Ctrl-C (raised by the handler) is taken at once.
+            while not done.wait(max(0.0, min(0.1, deadline - time.monotonic()))):
+                if time.monotonic() >= deadline:
+                    raise PolicyTimeout(f"policy call did not return within {timeout:g} s")
+        except BaseException:  # the timeout, or a second Ctrl-C: the call is left running
+            self._abandon()
+            raise
         if "error" in box:
             raise box["error"]
         return box.get("value")
 
     def _abandon(self) -> None:
         # The stuck thread is a daemon and keeps running; later calls get a fresh one.
+        if self._jobs is not None:
+            self._jobs.put(None)  # it ends once its call returns
+        if self._thread is not None:
+            note_abandoned(self._thread)
         self._jobs, self._thread = None, None
 
     def close(self) -> None:
         if self._jobs is not None:
             self._jobs.put(None)
+        if self._thread is not None:
+            self._thread.join(timeout=5)  # idle (no call in flight): it ends at once
         self._jobs, self._thread = None, None
 
 
@@ -145,11 +160,11 @@ def run_lanes(
             if not active:
                 break
             if started:
-                _policy_reset(policy, started, caller, cfg, lanes, emit, should_stop)
+                _policy_reset(policy, started, caller, cfg, lanes, emit)
                 active = [ln for ln in lanes if ln is not None]
-                if not active:
+                if not active or should_stop():
                     continue
-            outputs, call_s = _policy_act(policy, active, caller, cfg, should_stop)
+            outputs, call_s = _policy_act(policy, active, caller, cfg)
             for ln, out in zip(active, outputs, strict=True):
                 ln.policy_s += call_s
                 if isinstance(out, BaseException):
@@ -242,14 +257,13 @@ def _policy_reset(
     cfg: RunConfig,
     lanes: list[_Lane | None],
     emit: Callable[[EpisodeRecord], None],
-    should_stop: Callable[[], bool],
 ) -> None:
     reset = getattr(policy, "reset", None)
     if not callable(reset):
         return
     eps = views([ln.session.episode for ln in started])
     try:
-        caller.call(lambda: reset(eps), cfg.step_timeout, should_stop)
+        caller.call(lambda: reset(eps), cfg.step_timeout)
     except KeyboardInterrupt:
         raise
     except BaseException as e:
@@ -261,13 +275,13 @@ def _policy_reset(
 
 
 def _policy_act(
-    policy: Policy, active: list[_Lane], caller: _Caller, cfg: RunConfig, should_stop: Callable[[], bool]
+    policy: Policy, active: list[_Lane], caller: _Caller, cfg: RunConfig
 ) -> tuple[list[PolicyOutput | BaseException], float]:
     """One batched call; on an exception, the batch is retried lane by lane to isolate the culprit."""
     inputs = _inputs(active, is_privileged(policy))
     t0 = time.perf_counter()
     try:
-        result = caller.call(lambda: policy.act(inputs), cfg.step_timeout, should_stop)
+        result = caller.call(lambda: policy.act(inputs), cfg.step_timeout)
         outs: list[PolicyOutput | BaseException] = list(coerce_outputs(result, len(inputs)))
         return outs, time.perf_counter() - t0
     except KeyboardInterrupt:
@@ -280,7 +294,7 @@ def _policy_act(
     outs = []
     for inp in inputs:
         try:
-            r = caller.call(functools.partial(policy.act, [inp]), cfg.step_timeout, should_stop)
+            r = caller.call(functools.partial(policy.act, [inp]), cfg.step_timeout)
             outs.append(coerce_outputs(r, 1)[0])
         except KeyboardInterrupt:
             raise
