@@ -68,13 +68,17 @@ def test_a_signal_mid_run_exits_130_with_the_records_kept(
     assert summary["n_episodes"] == len(_records(out)) >= 2
 
 
-def test_calls_abandoned_on_timeout_do_not_abort_the_exit(tiny_text_path: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", ["0", "2"], ids=["in-process", "worker-processes"])
+def test_calls_abandoned_on_timeout_do_not_abort_the_exit(
+    tiny_text_path: Path, tmp_path: Path, workers: str
+) -> None:
     # Every call outlives a 1 ms step timeout: each is abandoned while the model generates, and the
-    # command ends while those threads are still inside torch.
+    # command (or each worker process) ends while those threads are still inside torch.
     out = tmp_path / "run"
-    proc = _eval(tiny_text_path, out, "--limit", "3", "--lanes", "1", "--step-timeout", "0.001")
+    args = ["--limit", "6", "--lanes", "1", "--step-timeout", "0.001", "--workers", workers]
+    proc = _eval(tiny_text_path, out, *args)
     _, err = proc.communicate(timeout=180)
     assert ABORT not in err and proc.returncode == 0, err
     recs = _records(out)
-    assert len(recs) == 3 and all(r["end_reason"] == "timeout" for r in recs)
+    assert len(recs) == 6 and all(r["end_reason"] == "timeout" for r in recs)
     assert json.loads((out / "summary.json").read_text())["complete"]

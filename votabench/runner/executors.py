@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 from votabench.data.models import Episode
 from votabench.loop.session import EpisodeSession
-from votabench.loop.workers import die_with_parent
+from votabench.loop.workers import abandoned_running, die_with_parent
 from votabench.policies.base import Policy
 from votabench.runner.config import RunConfig, RunError, _one_line, make_policy, policy_factory
 from votabench.runner.lanes import run_lanes
@@ -200,3 +200,7 @@ def _worker_main(
         results.put((worker, f"!{_one_line(e)}"))
     finally:
         results.put((worker, None))
+        if abandoned_running():  # a call still inside the policy: finalizing would abort (exit_process)
+            results.close()
+            results.join_thread()  # what was put reaches the parent first
+            os._exit(0)
