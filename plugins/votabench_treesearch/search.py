@@ -394,6 +394,10 @@ class TreeSearchCollector:
         # In-process parts are built first too: a rejected option value leaves no folder and no progress bar.
         in_process = self.workers == 1 and self.executor == "local"
         parts = build_parts(self.spec, self.config) if in_process else None
+        if self.executor == "ray":  # a Ray cluster that does not answer fails in seconds, leaving no folder
+            from votabench.runner.ray_executor import check_ray_address
+
+            check_ray_address(self.ray.get("address"))
         store = CollectStore(out, self.manifest(split), resume=resume)
         t0 = time.perf_counter()
         interrupted = False

@@ -226,6 +226,12 @@ def test_bad_ray_options_fail_in_one_line_before_a_folder_exists(tmp_path):
     assert not out.exists()
 
 
+def test_the_address_check_lets_a_live_cluster_through(ray_cluster):
+    from votabench.runner.ray_executor import check_ray_address
+
+    check_ray_address(ray_cluster)  # the GCS answers the gRPC probe (a wrong one: test_ray_address.py)
+
+
 def test_import_votabench_runner_does_not_import_ray():
     code = "import sys, votabench, votabench.runner, votabench.cli.main; print('ray' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -110,6 +110,10 @@ class Runner:
                 from votabench.registry import backends
 
                 backends.get(self.cfg.backend)  # an unknown name fails before the run folder exists
+                if self.cfg.executor == "ray":  # so does a Ray cluster that does not answer (in seconds)
+                    from votabench.runner.ray_executor import check_ray_address
+
+                    check_ray_address(self.cfg.ray_address)
             if todo and policy is None:  # so does a policy that cannot start
                 if self._remote:  # built by each worker; a bad name or option fails here, not N times
                     policy_factory(self.cfg.policy, self.cfg.policy_args)

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
+import socket
 import threading
 import uuid
 from collections import deque
@@ -45,19 +47,82 @@ def import_ray() -> Any:
     try:
         import ray
     except ImportError:
-        raise RunError("--executor ray needs Ray: pip install 'votabench[ray]'") from None
+        raise RunError("the ray executor needs Ray: pip install 'votabench[ray]'") from None
     return ray
+
+
+PROBE_TIMEOUT_S = 5.0  # how long a cluster's address may take to answer before the run gives up on it
+# An HTTP/2 client preface and an empty SETTINGS frame: a gRPC server (Ray's GCS, the Ray Client server)
+# answers with its own SETTINGS frame (frame type 4, the fourth byte of the frame header).
+_H2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+_H2_SETTINGS = 4
+
+
+def resolve_ray_address(address: str | None) -> str | None:
+    """The address ``ray.init(address)`` would join (``RAY_ADDRESS`` wins, ``auto`` finds the cluster
+    this machine last started), or None where it would start a local Ray."""
+    ray = import_ray()
+    try:
+        services = ray._private.services
+        resolved: str | None = services.get_ray_address_from_environment(address, None)
+    except ConnectionError as e:  # "auto" and no cluster found
+        raise RunError(f"no running Ray cluster to join at {address!r}: {_one_line(e)}") from None
+    except (AttributeError, TypeError):  # another Ray's internals: only the obvious resolution
+        env = os.environ.get("RAY_ADDRESS", "").strip()
+        resolved = env or (None if address == "auto" else address)
+    return resolved
+
+
+def check_ray_address(address: str | None, timeout: float = PROBE_TIMEOUT_S) -> None:
+    """Fail within ``timeout`` seconds, with one line, when ``address`` names no Ray cluster that answers.
+
+    Ray itself keeps retrying an address that does not answer for many minutes, printing only its
+    connection warnings; this checks first that something there speaks gRPC (as Ray's GCS and its Ray
+    Client server do). None (a local Ray) is not checked.
+    """
+    resolved = resolve_ray_address(address)
+    if resolved is None:
+        return
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(resolved if "://" in resolved else f"//{resolved}")
+        host, port = parts.hostname, parts.port
+    except ValueError:  # a port that is not a number
+        host, port = None, None
+    where = f"the Ray cluster at {resolved!r}"
+    if not host or port is None:
+        raise RunError(f"cannot reach {where}: give HOST:PORT, ray://HOST:PORT or auto")
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as conn:
+            conn.settimeout(timeout)
+            conn.sendall(_H2_HELLO)
+            header = b""
+            while len(header) < 4 and (more := conn.recv(9 - len(header))):
+                header += more
+    except socket.gaierror:
+        raise RunError(f"cannot reach {where}: unknown host {host!r}") from None
+    except TimeoutError:
+        raise RunError(f"cannot reach {where}: no answer within {timeout:g} s") from None
+    except OSError as e:
+        why = (e.strerror or type(e).__name__).lower()
+        raise RunError(f"cannot reach {where}: {why} (is a Ray head running there?)") from None
+    if len(header) < 4 or header[3] != _H2_SETTINGS:
+        raise RunError(f"cannot reach {where}: the server there is not Ray (it does not speak gRPC)")
 
 
 @contextlib.contextmanager
 def ray_session(address: str | None) -> Iterator[Any]:
     """Ray, connected: an existing session is used as it is; else join ``address`` (None: start a local
-    Ray) and shut down again at the end."""
+    Ray) and shut down again at the end. An address that does not answer fails in seconds
+    (:func:`check_ray_address`)."""
     ray = import_ray()
     if ray.is_initialized():
         yield ray
         return
     import logging
+
+    check_ray_address(address)
 
     try:
         ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
