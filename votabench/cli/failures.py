@@ -80,9 +80,19 @@ def describe(e: BaseException) -> tuple[str, int] | None:
     if is_user_os_error(e):
         msg = os_message(e)
         if e.errno in (errno.EACCES, errno.EPERM, errno.EROFS) and _in_data_home(e.filename):
-            msg += " (votabench keeps its data there: set VOTABENCH_HOME to a writable folder)"
+            if _unreadable_file(e.filename):  # another user's data under a strict umask
+                msg += (
+                    " (a file of votabench's data that this user cannot read: its owner can make it"
+                    " readable, or set VOTABENCH_HOME to a folder of your own)"
+                )
+            else:
+                msg += " (votabench keeps its data there: set VOTABENCH_HOME to a writable folder)"
         return msg, 1
     return None
+
+
+def _unreadable_file(path: Any) -> bool:
+    return os.path.isfile(str(path)) and not os.access(str(path), os.R_OK)
 
 
 def _in_data_home(path: Any) -> bool:

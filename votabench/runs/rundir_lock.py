@@ -52,7 +52,7 @@ def dir_lock(directory: str | Path, what: str) -> Iterator[Path]:
     # A folder that cannot be made or written (read-only, full, a file in the way) raises its OSError,
     # which the CLI words as one line naming the path.
     directory.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)  # & ~umask
     try:
         if fcntl is not None:
             try:
