@@ -83,11 +83,12 @@ def test_eval_and_collect_select_episodes_the_same_way() -> None:
         return {
             p.name: (_names(p), p.help, p.multiple)
             for p in COMMANDS[path].params
-            if p.name in ("types", "episodes")
+            if p.name in ("types", "episodes", "limit")
         }
 
     assert selection(("eval",)) == selection(("collect",))
     assert selection(("eval",))["episodes"][0] == ["--episodes"]
+    assert "N >= 1" in selection(("collect",))["limit"][1]
     assert "comma-separated" in selection(("eval",))["types"][1]
 
 

@@ -25,7 +25,7 @@ class CollectOptions:
     """The options of ``collect`` that are not the collection's settings (:class:`CollectConfig`)."""
 
     out: Path = option(Path("collect-out"), "Output directory (data files, images, collect/ log).")
-    limit: int | None = option(None, "Only the first N episodes of the split.", cli=Cli(min=1))
+    limit: int | None = same_as(RunConfig, "limit")
     types: list[str] | None = same_as(RunConfig, "types")
     episodes: list[str] | None = same_as(RunConfig, "episodes")
     episode_alias: list[str] | None = option(

@@ -24,7 +24,12 @@ def register(app: typer.Typer) -> None:
             0, "--train", help="also run the expert on this many train episodes (-1: all)"
         ),
         json_out: Path | None = typer.Option(None, "--json", help="write the full report to this JSON file"),
-        limit: int = typer.Option(0, "--limit", help="only the first N episodes of each split (0: all)"),
+        limit: int | None = typer.Option(
+            None,
+            "--limit",
+            min=1,
+            help="only the first N episodes of each split (N >= 1; leave it out for all)",
+        ),
     ) -> None:
         """Replay the upstream expert plans and run the project's expert; print rates and every failure."""
         from rich.console import Console

@@ -25,13 +25,16 @@ if TYPE_CHECKING:
 SPLITS: dict[str, tuple[str, ...]] = {"seen": ("seen",), "unseen": ("unseen",), "valid": ("seen", "unseen")}
 
 
-def select_episodes(split: str, limit: int = 0) -> list[Episode]:
-    """The episodes of ``split`` (a key of :data:`SPLITS`), the first ``limit`` of each split (0: all)."""
+def select_episodes(split: str, limit: int | None = None) -> list[Episode]:
+    """The episodes of ``split`` (a key of :data:`SPLITS`), the first ``limit`` of each split (None: all;
+    ``limit`` is at least 1, as everywhere in votabench)."""
     from votabench.data import load_episodes
 
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}: choose {', '.join(SPLITS)}")
-    return [e for s in SPLITS[split] for e in (load_episodes(s)[:limit] if limit > 0 else load_episodes(s))]
+    if limit is not None and (isinstance(limit, bool) or limit < 1):
+        raise ValueError(f"limit must be an integer >= 1 (None: every episode), not {limit!r}")
+    return [e for s in SPLITS[split] for e in load_episodes(s)[:limit]]
 
 
 def sample_train(n: int) -> list[Episode]:

@@ -88,8 +88,12 @@ class RunConfig:
         'Task types to keep, comma-separated or repeated: heat,cool, "Heat & Place" or an ALFRED task type.',
         compared=False,
     )
+    # N >= 1 everywhere (eval, collect, fidelity); None (the flag left out): every selected episode.
     limit: int | None = option(
-        None, "Run only the first N selected episodes.", cli=Cli(min=0), compared=False
+        None,
+        "Run only the first N selected episodes (N >= 1; leave it out for all).",
+        cli=Cli(min=1),
+        compared=False,
     )
     episodes: list[str] | None = option(
         None, "Episode ids, comma-separated or repeated; @FILE reads one id per line.", compared=False
@@ -143,8 +147,10 @@ class RunConfig:
         bad = _non_finite(self.policy_args)
         if bad:  # NaN would fail every request (or silently sample garbage); refuse it before the run
             raise RunError(f"policy option {bad[0]}={bad[1]!r} is not a finite number")
-        if self.limit is not None and self.limit < 0:
-            raise RunError("limit must be >= 0")
+        if self.limit is not None and (isinstance(self.limit, bool) or self.limit < 1):
+            raise RunError(
+                f"limit must be an integer >= 1 (None: every selected episode), not {self.limit!r}"
+            )
         if self.observation not in OBSERVATION_MODES:
             raise RunError(f"observation must be one of {', '.join(OBSERVATION_MODES)}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, Integral) or self.seed < 0:
