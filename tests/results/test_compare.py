@@ -119,8 +119,22 @@ def test_only_the_shared_episodes_are_compared_and_the_rest_is_named(runs):
 
 
 def test_force_compares_anyway_and_says_so(runs):
-    res = votabench("compare", runs["expert"], runs["seed1"], "--force")
-    assert "warning: compared with --force although the runs' layout seeds differ" in res.stdout
+    res = votabench("compare", runs["expert"], runs["seed1"], "--force", check=False)
+    assert res.returncode == 0, res.stderr
+    assert "warning: compared with --force although the runs' layout seeds differ" in res.stderr
+    assert "warning" not in res.stdout
+
+
+@pytest.mark.parametrize("fmt", [[], ["--json"]], ids=["markdown", "json"])
+def test_the_episodes_left_out_warning_goes_to_stderr_and_stdout_keeps_the_tables(runs, fmt):
+    res = votabench("compare", runs["expert"], runs["expert-hc"], *fmt, check=False)
+    assert res.returncode == 0, res.stderr
+    warned = [ln for ln in res.stderr.splitlines() if ln.startswith("warning: ")]
+    assert len(warned) == 2 and all(ln.endswith("are left out") for ln in warned)
+    if fmt:
+        assert len(json.loads(res.stdout)["warnings"]) == 2  # the JSON is whole and still lists them
+    else:
+        assert "warning" not in res.stdout and res.stdout.startswith("Compared on the ")
 
 
 def test_the_bootstrap_is_seeded(runs):

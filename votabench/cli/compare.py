@@ -64,9 +64,11 @@ def compare_cmd(
     result["warnings"] = warnings + result["warnings"]
     if plot is not None:
         cmp.plot(result, plot)
+    for w in result["warnings"]:  # stderr: stdout holds only the tables (or the JSON, which lists them too)
+        typer.echo(f"warning: {w}", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
     else:
-        typer.echo(cmp.markdown(result), nl=False)
+        typer.echo(cmp.markdown(result, warnings=False), nl=False)
     if plot is not None:
         typer.echo(f"wrote {plot}", err=True)

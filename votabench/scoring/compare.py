@@ -403,8 +403,9 @@ def _cell(stats: Mapping[str, Any], several: bool) -> str:
     return f"{stats['mean']:.2f}{std} {_fmt_interval(tuple(stats['interval']))}"
 
 
-def markdown(result: Mapping[str, Any]) -> str:
-    """The comparison as markdown: SR and PL of each run, then one table per difference to the first."""
+def markdown(result: Mapping[str, Any], *, warnings: bool = True) -> str:
+    """The comparison as markdown: SR and PL of each run, then one table per difference to the first;
+    then its warnings, unless ``warnings`` is False (the command prints them on stderr)."""
     groups = [g["name"] for g in result["groups"]]
     several = result["method"].startswith("hierarchical")
     s = result["settings"]
@@ -440,7 +441,7 @@ def markdown(result: Mapping[str, Any]) -> str:
                 cells += [format_p(d["mcnemar_p"]), "{} / {}".format(*d["discordant"])]
             cells += [_num(d["pl"], True), _fmt_interval(d["pl_interval"] and tuple(d["pl_interval"]), True)]
             lines.append("| " + " | ".join(cells) + " |")
-    if result["warnings"]:
+    if warnings and result["warnings"]:
         lines += ["", *[f"warning: {w}" for w in result["warnings"]]]
     return "\n".join(lines) + "\n"
 
