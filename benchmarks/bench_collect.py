@@ -61,12 +61,12 @@ def main() -> None:
     if "VOTABENCH_HOME" not in os.environ:
         print("note: using the default VOTABENCH_HOME data cache", file=sys.stderr)
 
-    rows = [run("text, 1 process", a.limit, 1, "text")]
+    rows = [run("text, 1 process", a.limit, 0, "text")]
     if a.workers > 1:
         rows.append(run(f"text, {a.workers} processes", a.limit, a.workers, "text"))
     if not a.no_image:
-        rows.append(run("image, 1 process", a.limit, 1, "image"))
-        rows.append(run("image, render all candidates, 1 process", a.limit, 1, "image", "all"))
+        rows.append(run("image, 1 process", a.limit, 0, "image"))
+        rows.append(run("image, render all candidates, 1 process", a.limit, 0, "image", "all"))
 
     base = rows[0]["nodes_per_s_wall"]
     print(

@@ -78,17 +78,19 @@ def test_submit_documents_base_model_and_notes() -> None:
     assert "fine-tuned method started from" in text and "Free text kept in the submission" in text
 
 
-def test_eval_and_collect_select_episodes_the_same_way() -> None:
+def test_eval_and_collect_select_episodes_and_workers_the_same_way() -> None:
     def selection(path: tuple[str, ...]) -> dict[str, tuple[list[str], str, bool]]:
         return {
             p.name: (_names(p), p.help, p.multiple)
             for p in COMMANDS[path].params
-            if p.name in ("types", "episodes", "limit")
+            if p.name in ("types", "episodes", "limit", "workers")
         }
 
     assert selection(("eval",)) == selection(("collect",))
     assert selection(("eval",))["episodes"][0] == ["--episodes"]
     assert "N >= 1" in selection(("collect",))["limit"][1]
+    workers = {c: next(p for p in COMMANDS[(c,)].params if p.name == "workers") for c in ("eval", "collect")}
+    assert workers["eval"].default == workers["collect"].default == 0
     assert "comma-separated" in selection(("eval",))["types"][1]
 
 

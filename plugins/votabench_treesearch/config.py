@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from votabench.errors import VotabenchError
-from votabench.runs.runspec import ExecutorOptions
+from votabench.runs.runspec import ExecutorOptions, RunConfig
 from votabench.spec import Cli, option, same_as
 from votabench.vocab import DEFAULT_OBSERVATION, MAX_OUTPUTS, OBSERVATION_MODES, ObservationMode
 
@@ -131,7 +131,8 @@ class CollectConfig(SearchConfig):
     backend_args: dict[str, Any] = option(
         factory=dict, help="Options of the backend's constructor.", cli=None
     )
-    workers: int = option(1, "Worker processes (episodes in parallel).", cli=Cli(min=1), compared=False)
+    # As eval's --workers (0: this process; N: N worker processes), in the same words.
+    workers: int = same_as(RunConfig, "workers")
     episode_batch: int = option(
         1,
         "Episodes searched at once in one process, their sampling batched (local models).",

@@ -331,20 +331,20 @@ class TreeSearchCollector:
         judge_args: dict[str, Any] | None = None,
         backend_args: dict[str, Any] | None = None,
         config: SearchConfig | dict[str, Any] | None = None,
-        workers: int = 1,
+        workers: int = 0,
         episode_batch: int = 1,
         executor: str = "local",
         ray: dict[str, Any] | None = None,
     ) -> None:
-        if workers < 1:
-            raise ValueError(f"workers={workers!r} must be >= 1")
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+            raise ValueError(f"workers={workers!r} must be an integer >= 0 (0: this process)")
         if episode_batch < 1:
             raise ValueError(f"episode_batch={episode_batch!r} must be >= 1")
-        if episode_batch > 1 and workers > 1:
+        if episode_batch > 1 and workers > 0:
             from votabench_treesearch.config import SearchConfigError
 
             raise SearchConfigError(
-                "--episode-batch > 1 batches episodes in one process: use it with --workers 1"
+                f"episode_batch={episode_batch} batches episodes in this process: use it with workers=0"
             )
         self.episode_batch = episode_batch
         if executor not in ("local", "ray"):
@@ -392,7 +392,7 @@ class TreeSearchCollector:
         registry.policies.check_options(self.spec.policy, self.spec.policy_args)
         registry.judges.check_options(self.spec.judge, self.spec.judge_args)
         # In-process parts are built first too: a rejected option value leaves no folder and no progress bar.
-        in_process = self.workers == 1 and self.executor == "local"
+        in_process = self.workers == 0 and self.executor == "local"
         parts = build_parts(self.spec, self.config) if in_process else None
         if self.executor == "ray":  # a Ray cluster that does not answer fails in seconds, leaving no folder
             from votabench.runner.ray_executor import check_ray_address
@@ -436,9 +436,9 @@ class TreeSearchCollector:
     def _interrupts(self) -> Iterator[None]:
         """With worker processes, Ctrl-C and SIGTERM only ask the loop to stop (a second one stops at once):
         a KeyboardInterrupt raised at an arbitrary point could leave a future's lock held, and the pool's
-        shutdown would then wait forever. One process (workers=1) keeps Python's immediate interrupt."""
+        shutdown would then wait forever. Alone in this process (workers=0) a Ctrl-C interrupts at once."""
         self._stop_asked = False
-        if self.workers == 1 and self.executor == "local":
+        if self.workers == 0 and self.executor == "local":
             yield
             return
 

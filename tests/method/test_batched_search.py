@@ -71,7 +71,7 @@ def test_batched_search_resumes_and_records_a_failing_episode(tmp_path: Path, mo
 
 
 def test_episode_batch_with_workers_is_refused() -> None:
-    with pytest.raises(ValueError, match="--workers 1"):
+    with pytest.raises(ValueError, match="use it with workers=0"):
         TreeSearchCollector("noisy-expert", "oracle", workers=2, episode_batch=4)
 
 

@@ -123,7 +123,7 @@ def test_killing_collect_with_workers_leaves_no_process_behind(tmp_path: Path, s
         assert summary["interrupted"] and 0 < summary["n_episodes"] < 400
 
 
-@pytest.mark.parametrize("workers", ["1", "2"])
+@pytest.mark.parametrize("workers", ["0", "1", "2"])
 def test_a_backend_that_cannot_start_fails_once_at_start_up(tmp_path: Path, workers: str) -> None:
     e = env()
     e.pop("VOTABENCH_ALFRED_DATA", None)

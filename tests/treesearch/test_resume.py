@@ -81,11 +81,15 @@ def test_rerun_without_resume_refuses_and_changed_options_refuse(collection: Pat
     assert r.returncode != 0 and "cannot resume" in r.stderr and "tau (was 3.75, now 3.0)" in r.stderr
 
 
-def test_two_workers_write_the_same_rows(collection: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_worker_processes_write_the_same_rows(collection: Path, tmp_path: Path, workers: int) -> None:
+    # The reference collection ran in this process (--workers left out: 0, as in eval); --workers 1 is
+    # one worker process, as in eval.
+    assert json.loads((collection / "collect" / "summary.json").read_text())["workers"] == 0
     out = tmp_path / "out"
-    run_collect(out, "--workers", "2")
+    run_collect(out, "--workers", str(workers))
     assert_same_data(collection, out)
-    assert json.loads((out / "collect" / "summary.json").read_text())["workers"] == 2
+    assert json.loads((out / "collect" / "summary.json").read_text())["workers"] == workers
 
 
 def test_image_observations_are_saved_as_files(tmp_path: Path) -> None:

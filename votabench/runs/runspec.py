@@ -102,7 +102,10 @@ class RunConfig:
         16, "Episodes in flight (one batched policy call per step).", cli=Cli(min=1), compared=False
     )
     workers: int = option(
-        0, "Worker processes (for heavy backends); 0 = this process.", cli=Cli(min=0), compared=False
+        0,
+        "Worker processes, each with its own policy and backend (for heavy ones); 0 = this process.",
+        cli=Cli(min=0),
+        compared=False,
     )
     seed: int = option(0, "Layout seed (also given to policies that take one).", cli=Cli(show_default=True))
     backend: str = option("symbolic", "symbolic | ai2thor")
