@@ -234,3 +234,22 @@ def test_pick_failures_worst_typical_then_other_types():
     assert got[1] == ("typical (dependency)", "b")  # median of a, b, d by length, then id
     assert got[2] == ("worst", "c")  # another task type before more Heat & Place
     assert pick_failures(eps, recs, 0) == [] and pick_failures([], recs, 3) == []
+
+
+def test_a_comparison_of_two_runs_of_one_policy_names_them_by_run_as_compare_does(tmp_path):
+    from votabench.runner import RunConfig, Runner
+    from votabench.scoring.compare import name_runs
+
+    runs = [tmp_path / "expert-seed0", tmp_path / "expert-seed1"]
+    for seed, d in enumerate(runs):
+        Runner(RunConfig(policy="expert", split="seen", limit=3, seed=seed), d, progress=False).run()
+    assert name_runs(runs) == ["expert-seed0", "expert-seed1"]
+    out = tmp_path / "cmp"
+    args = ["report", *map(str, runs), "--out", str(out), "--trajectories", "0", "--no-plots"]
+    res = CliRunner().invoke(app, args, terminal_width=200)
+    assert res.exit_code == 0, res.output
+    md = (out / "comparison.md").read_text()
+    assert "| expert-seed0 |" in md and "| expert-seed1 |" in md and "| expert |" not in md
+    assert "| | expert-seed0 | expert-seed1 |" in md  # the error table's columns
+    table = res.stdout.split("wrote")[0]
+    assert "expert-seed0" in table and "expert-seed1" in table  # the table printed on stdout too

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,11 +15,12 @@ from votabench.report.run import load_run, partial_note
 from votabench.report.trajectories import trajectory_strip
 from votabench.scoring import analysis as an
 from votabench.scoring import metrics
+from votabench.scoring.compare import name_runs
 
 
 @dataclass
 class ReportResult:
-    name: str  # the run's policy (the table's row name)
+    name: str  # the run's policy; in a comparison its run name (as `compare` names it)
     out_dir: Path
     markdown: Path
     plots: list[Path]
@@ -116,23 +117,20 @@ def build_report(
 
 
 # -------------------------------------------------------------------------------------- comparison
-def _row_names(results: Sequence[ReportResult], run_dirs: Sequence[Path]) -> list[str]:
-    """Policy names as row names; the run directory's name where two runs share a policy."""
-    names = [r.name for r in results]
-    return [n if names.count(n) == 1 else Path(d).name for n, d in zip(names, run_dirs, strict=True)]
-
-
 def build_comparison(
     run_dirs: Sequence[Path], out_dir: Path, *, n_trajectories: int = 4, plots: bool = True
 ) -> tuple[Path, list[ReportResult]]:
     """One report per run (``out_dir/<run name>/``) and ``out_dir/comparison.md``: the SR/PL table with
-    one row per run and the error table with one column per run, as the paper compares methods."""
+    one row per run and the error table with one column per run, as the paper compares methods. Each run
+    is named as ``compare`` names it (:func:`votabench.scoring.compare.name_runs`: its policy, else its
+    directory's name where two runs share a policy), in the tables and in the results returned."""
     out_dir = Path(out_dir)
     results = [
         build_report(d, out_dir / safe_name(Path(d).name), n_trajectories=n_trajectories, plots=plots)
         for d in run_dirs
     ]
-    names = _row_names(results, run_dirs)
+    names = name_runs(run_dirs)
+    results = [replace(r, name=n) for r, n in zip(results, names, strict=True)]
     splits = sorted({str(load_run(d).setting("split", "?")) for d in run_dirs})
     lines = [f"# votabench comparison: {len(results)} runs", ""]
     if len(splits) > 1:
