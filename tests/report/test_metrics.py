@@ -164,8 +164,20 @@ def test_reference_compatible_sr_leaves_out_what_the_reference_drops():
     assert s["sr_reference_compatible"] == pytest.approx(60.0)  # 3 of the 5 the reference keeps
     heat = s["by_type"]["Heat & Place"]
     assert heat["n_dropped_by_reference"] == 2 and heat["sr_reference_compatible"] == pytest.approx(50.0)
-    assert "3 that the reference evaluator would drop (reference-compatible SR 60.00 over the other 5)" in (
-        counts_line(s)
+    line = counts_line(s)
+    assert (
+        "3 episodes the reference evaluator would leave out of its results; SR over the other 5: 60.00"
+        in line
+    )
+    assert "reference-compatible" not in line and "over the other 0" not in line
+    one = summarize([*RECORDS[:2], rec("f", PICK, False, [""], 2, dropped_by_reference=True)])
+    assert "1 episode the reference evaluator would leave out of its results; SR over the other 2:" in (
+        counts_line(one)
+    )
+    every = summarize([rec(x, PICK, False, [""], 2, dropped_by_reference=True) for x in "fg"])
+    assert every["sr_reference_compatible"] is None
+    assert counts_line(every).endswith(
+        "all 2 episodes would be left out of the reference evaluator's results (no SR to compare)"
     )
     plain = summarize(RECORDS)  # nothing dropped: the two SRs agree and the counts line says nothing more
     assert plain["sr_reference_compatible"] == plain["sr"] and "reference" not in counts_line(plain)

@@ -311,10 +311,14 @@ def counts_line(summary: Mapping[str, Any]) -> str:
     if summary.get("n_dropped_by_reference"):
         n_drop = summary["n_dropped_by_reference"]
         kept = summary.get("n_episodes", 0) - n_drop
-        parts.append(
-            f"{n_drop} that the reference evaluator would drop "
-            f"(reference-compatible SR {_fmt(summary.get('sr_reference_compatible'))} over the other {kept})"
-        )
+        if kept > 0:
+            parts.append(
+                f"{plural(n_drop, 'episode')} the reference evaluator would leave out of its results; "
+                f"SR over the other {kept}: {_fmt(summary.get('sr_reference_compatible'))}"
+            )
+        else:
+            every = "the one episode" if n_drop == 1 else f"all {n_drop} episodes"
+            parts.append(f"{every} would be left out of the reference evaluator's results (no SR to compare)")
     if summary.get("n_duplicate_records"):
         parts.append(f"{plural(summary['n_duplicate_records'], 'duplicate record')} ignored")
     return ", ".join(parts)
