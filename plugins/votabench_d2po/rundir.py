@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from votabench.io import atomic_write_text
 from votabench.runs.records import Manifest, check_resume, git_commit, package_versions
 from votabench.runs.rundir import RunDirError, manifest_from, read_manifest_file
+from votabench.wording import opt
 from votabench_d2po.options import ConfigError, TrainRun
 
 if TYPE_CHECKING:
@@ -170,13 +171,15 @@ def prepare(
         if has_run and not overwrite:
             if info is not None and info.status in (None, "finished"):
                 raise ConfigError(
-                    f"{out} holds a finished {info.config.method} run; pass --overwrite to "
-                    "replace it, or choose another --out"
+                    f"{out} holds a finished {info.config.method} run; pass "
+                    f"{opt('--overwrite', 'overwrite=True')} to replace it, or choose another "
+                    f"{opt('--out', 'output folder')}"
                 )
             if last_complete(out) is None:
                 raise ConfigError(
-                    f"{out} holds an unfinished training run with no complete checkpoint; pass --overwrite "
-                    "to start over, or choose another --out"
+                    f"{out} holds an unfinished training run with no complete checkpoint; pass "
+                    f"{opt('--overwrite', 'overwrite=True')} to start over, or choose another "
+                    f"{opt('--out', 'output folder')}"
                 )
             raise ConfigError(
                 f"{out} holds an unfinished training run; continue it with --resume last, or pass "

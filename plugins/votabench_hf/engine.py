@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from votabench.errors import VotabenchError
+from votabench.wording import opt
 
 DTYPES = ("auto", "float32", "bfloat16", "float16")
 
@@ -69,24 +70,30 @@ def resolve_dtype(dtype: str, device: str) -> Any:
     return getattr(torch, dtype)
 
 
+def _dtype_hint() -> str:
+    return opt("--policy-arg dtype=bfloat16", "dtype='bfloat16'")
+
+
 def downloads_allowed(allow_download: bool = False) -> bool:
     """Hub downloads are opt-in: ``allow_download``, or ``HF_HUB_OFFLINE`` explicitly set to ``0``."""
     return bool(allow_download) or os.environ.get("HF_HUB_OFFLINE", "").strip() == "0"
 
 
-def resolve_model(model: str, allow_download: bool = False, opt_in: str = "--allow-download") -> Path:
+def resolve_model(model: str, allow_download: bool = False, opt_in: str | None = None) -> Path:
     """The local checkpoint directory for ``model``: a path, or a hub id already in the local cache.
 
     Anything else fails at once, without touching the network, unless downloads are allowed
-    (:func:`downloads_allowed`); then the hub id is downloaded. ``opt_in`` names the option to suggest.
+    (:func:`downloads_allowed`); then the hub id is downloaded. ``opt_in`` names the option to suggest
+    (default: ``--allow-download`` in a command, ``allow_download=True`` to the Python API).
     """
+    opt_in = opt_in or opt("--allow-download", "allow_download=True")
     path = Path(model).expanduser()
     if path.is_dir():
         if not (path / "config.json").is_file():
             raise ModelLoadError(f"{path} is a directory but not a checkpoint (it has no config.json)")
         return path
     if path.exists():
-        raise ModelLoadError(f"{path} is a file; --model must be a checkpoint directory")
+        raise ModelLoadError(f"{path} is a file; {opt('--model', 'model')} must be a checkpoint directory")
     if model.startswith((".", "/", "~", os.sep)) or model.count("/") > 1:  # a path, not an "org/name" hub id
         raise ModelLoadError(f"model path {model!r} does not exist")
     cached = cached_snapshot(model)
@@ -94,7 +101,8 @@ def resolve_model(model: str, allow_download: bool = False, opt_in: str = "--all
         return cached
     if not downloads_allowed(allow_download):
         raise ModelLoadError(
-            f"--model {model!r} is not a checkpoint directory nor a model in the local hub cache; give a "
+            f"{opt('--model', 'model')} {model!r} is not a checkpoint directory nor a model in the local hub "
+            "cache; give a "
             f"checkpoint path, or pass {opt_in} (or set HF_HUB_OFFLINE=0) to download it from the hub"
         )
     from huggingface_hub import snapshot_download
@@ -129,12 +137,14 @@ class LocalModel:
         trust_remote_code: bool = False,
         attn_implementation: str | None = None,
         allow_download: bool = False,
-        opt_in: str = "--policy-arg allow_download=true",
+        opt_in: str | None = None,
     ) -> None:
         from votabench_hf.quiet import quiet_transformers
 
         if not model:
-            raise ModelLoadError("the hf policy needs --model PATH (a checkpoint directory)")
+            raise ModelLoadError(
+                f"the hf policy needs {opt('--model PATH', 'model=PATH')} (a checkpoint directory)"
+            )
         src = resolve_model(str(model), allow_download, opt_in)
         with quiet_transformers():
             self._load(str(model), src, device, dtype, trust_remote_code, attn_implementation)
@@ -168,8 +178,9 @@ class LocalModel:
             if _is_oom(e):
                 raise ModelLoadError(
                     f"{model!r} does not fit on {self.device} in {str(self.dtype).removeprefix('torch.')}: "
-                    f"{str(e).splitlines()[0][:200]}. Try --policy-arg dtype=bfloat16, another device, or a "
-                    "smaller model; for large models serve them with vLLM and use --policy openai"
+                    f"{str(e).splitlines()[0][:200]}. Try {_dtype_hint()}, "
+                    "another device, or a smaller model; for large models serve them with vLLM and use "
+                    f"{opt('--policy openai', 'the openai policy')}"
                 ) from None
             if isinstance(e, (OSError, ValueError, KeyError)):
                 raise ModelLoadError(f"cannot load {model!r} as {cls.__name__}: {e}") from None

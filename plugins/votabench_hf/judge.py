@@ -52,7 +52,6 @@ class HFJudge:
             dtype=dtype,
             trust_remote_code=_bool("trust_remote_code", trust_remote_code),
             allow_download=_bool("allow_download", allow_download),
-            opt_in="--judge-arg allow_download=true",
         )
         self.max_tokens = int(max_tokens)
         self.template = load_template(template, JUDGE_PLACEHOLDERS) if template is not None else None

@@ -21,9 +21,9 @@ from votabench.policies.parsing import REFERENCE_RETRIES, RetryFlow, parse_respo
 from votabench.policies.prompts import PromptBuilder
 from votabench.policies.recipe import Recipe, read_checkpoint_recipe
 from votabench.vocab import DEFAULT_PROMPT_MODE, parse_bool
+from votabench.wording import opt
 
 FOLLOW_UP_SYSTEM = "You are a helpful assistant."  # the reference's system message for follow-ups
-OPT_IN = "--policy-arg allow_download=true"
 
 
 def _coerce(name: str, value: Any, kind: type) -> Any:
@@ -68,9 +68,11 @@ class HFPolicy:
         from votabench_hf.engine import LocalModel, ModelLoadError, resolve_model
 
         if model is None:
-            raise ModelLoadError("the hf policy needs --model PATH (a checkpoint directory)")
+            raise ModelLoadError(
+                f"the hf policy needs {opt('--model PATH', 'model=PATH')} (a checkpoint directory)"
+            )
         allow = _coerce("allow_download", allow_download, bool)
-        source = resolve_model(str(model), allow, OPT_IN)
+        source = resolve_model(str(model), allow)
         if prompt_mode is None:
             recipe = read_checkpoint_recipe(source)
             prompt_mode = (recipe.prompt_mode if recipe is not None else None) or DEFAULT_PROMPT_MODE

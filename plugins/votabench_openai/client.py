@@ -49,6 +49,7 @@ from votabench.errors import VotabenchError
 from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text
 from votabench.validate import M, validated
 from votabench.vocab import parse_bool
+from votabench.wording import opt
 
 T = TypeVar("T")
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
@@ -291,7 +292,7 @@ class ChatClient:
                 why = self._clean(f"{type(e).__name__}: {e or 'no answer'}")
                 raise OpenAIConfigError(
                     f"cannot reach {self.shown_url} ({why}); is the server "
-                    "running and is --base-url right (it usually ends in /v1)?"
+                    f"running and is {opt('--base-url', 'base_url')} right (it usually ends in /v1)?"
                 ) from None
             except ResponseTooLarge:
                 pass  # it answers: enough for a preflight
@@ -331,7 +332,7 @@ class ChatClient:
         ) as e:
             why = self._clean(f"{type(e).__name__}: {e}")
             raise OpenAIConfigError(
-                f"no --model given and {self.shown_url}/models did not name one ({why})"
+                f"no {opt('--model', 'model')} given and {self.shown_url}/models did not name one ({why})"
             ) from None
         self.model = model
         return model

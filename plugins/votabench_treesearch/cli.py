@@ -39,6 +39,11 @@ class CollectOptions:
     policy_arg: list[str] | None = option(None, "Extra policy option key=value; repeatable.")
     judge_arg: list[str] | None = option(None, "Extra judge option key=value; repeatable.")
     llamafactory: bool = option(True, "Also write LLaMA-Factory dataset files.")
+    allow_download: bool = option(
+        False,
+        "Download a --model / --judge-model that is not a local directory from the Hugging Face hub (hf).",
+        cli=Cli(flags=("--allow-download",)),
+    )
 
 
 _SEARCH = tuple(f.name for f in fields(SearchConfig))
@@ -107,6 +112,15 @@ def collect_cmd(**values: Any) -> None:
         judge_args["model"] = o.judge_model
     if o.judge_base_url is not None:
         judge_args["base_url"] = o.judge_base_url
+    if o.allow_download:  # to the policy and the judge that load models (eval's and train's spelling)
+        from votabench import registry
+
+        for reg, name, args in (
+            (registry.policies, spec["policy"], policy_args),
+            (registry.judges, spec["judge"], judge_args),
+        ):
+            if reg.accepts(name, "allow_download"):
+                args["allow_download"] = True
 
     eps = load_episodes(
         split, types=selected_types(o.types), ids=episode_ids([*(o.episodes or []), *(o.episode_alias or [])])

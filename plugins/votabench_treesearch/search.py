@@ -30,6 +30,7 @@ from votabench.loop.workers import die_with_parent, soft_interrupts
 from votabench.policies.base import is_privileged, views
 from votabench.runs.records import git_commit, package_versions
 from votabench.vocab import DEFAULT_OBSERVATION
+from votabench.wording import opt
 from votabench.world.rules import Rules
 from votabench_treesearch.config import CollectConfig, Observation, SearchConfig
 from votabench_treesearch.extract import EpisodeRows, build_rows, rows_recipe
@@ -344,7 +345,8 @@ class TreeSearchCollector:
             from votabench_treesearch.config import SearchConfigError
 
             raise SearchConfigError(
-                f"episode_batch={episode_batch} batches episodes in this process: use it with workers=0"
+                f"{opt(f'--episode-batch {episode_batch}', f'episode_batch={episode_batch}')} batches "
+                f"episodes in this process: use it with {opt('--workers 0', 'workers=0')}"
             )
         self.episode_batch = episode_batch
         if executor not in ("local", "ray"):
@@ -518,7 +520,7 @@ class TreeSearchCollector:
                 where = f" while searching {ep.id}" if ep is not None else ""
                 return CollectError(
                     f"a worker process died{where} ({e}); "
-                    "the finished episodes are saved: rerun with --resume"
+                    f"the finished episodes are saved: rerun with {opt('--resume', 'resume=True')}"
                 )
 
             def fill() -> None:

@@ -33,6 +33,7 @@ from votabench.runs.redact import scrub
 from votabench.runs.rundir import RunDirError, read_manifest_file, read_summary_file
 from votabench.runs.rundir_lock import dir_lock
 from votabench.runs.training_data import PAIR_FILES, SFT_FILE, DataWriter
+from votabench.wording import opt
 from votabench_treesearch.config import CollectConfig
 from votabench_treesearch.extract import EpisodeRows, episode_key
 
@@ -109,7 +110,8 @@ class CollectStore:
         existing = self.log_path.exists() or any((self.dir / f).exists() for f in DATA_FILES)
         if existing and not resume:
             raise CollectError(
-                f"{self.dir} already holds collected data; pass --resume to continue it, or use a new --out"
+                f"{self.dir} already holds collected data; pass {opt('--resume', 'resume=True')} to continue "
+                f"it, or use a new {opt('--out', 'output folder')}"
             )
         self.meta.mkdir(parents=True, exist_ok=True)
         self.records: list[dict[str, Any]] = []
@@ -133,7 +135,7 @@ class CollectStore:
         except RunDirError:
             return None
         if old is not None:
-            hint = "use the same options, or a new --out"
+            hint = f"use the same options, or a new {opt('--out', 'output folder')}"
             check_resume(old, manifest, self.dir, error=CollectError, hint=hint)
         return old
 

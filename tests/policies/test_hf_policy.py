@@ -108,7 +108,7 @@ def test_clear_errors_for_bad_paths_and_options(tmp_path: Path, tiny_text_path: 
         HFPolicy(model=str(tmp_path / "empty"))
     with pytest.raises(ModelLoadError, match="nor a model in the local hub cache"):
         HFPolicy(model="some-org/not-downloaded-model")
-    with pytest.raises(ModelLoadError, match="needs --model"):
+    with pytest.raises(ModelLoadError, match="needs model=PATH"):
         HFPolicy()
     with pytest.raises(ModelLoadError, match="dtype must be one of"):
         HFPolicy(model=str(tiny_text_path), dtype="float8")
@@ -155,7 +155,7 @@ except ModelLoadError as e:
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "ERROR" in out.stdout, out.stdout + out.stderr[-2000:]
-    assert "does not fit on cpu in float32" in out.stdout and "dtype=bfloat16" in out.stdout
+    assert "does not fit on cpu in float32" in out.stdout and "dtype='bfloat16'" in out.stdout
 
 
 @pytest.mark.parametrize("kind", ["text", "vlm"])
@@ -259,7 +259,7 @@ def test_a_model_name_that_is_no_directory_fails_at_once_without_the_network(
     assert res.returncode == 2 and hits == [], res.stderr
     assert "Traceback" not in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert "'nosuchmodel' is not a checkpoint directory" in res.stderr
-    assert "allow_download=true" in res.stderr and elapsed < 60  # the hub retried for ~30 s before
+    assert "--allow-download" in res.stderr and elapsed < 60  # the hub retried for ~30 s before
     # Opting in asks the hub (here: a 404), and that failure is one line too.
     res = subprocess.run([*cmd, "--policy-arg", "allow_download=true"], capture_output=True, text=True,
                          timeout=120, env=_no_hub_env(endpoint))  # fmt: skip

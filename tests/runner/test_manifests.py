@@ -124,7 +124,7 @@ def test_a_collection_resumes_under_the_same_check(tmp_path: Path) -> None:
         CollectStore(tmp_path, _collect_manifest(tau=3.0, k=4), resume=True)
     assert str(e.value) == (
         f"cannot resume {tmp_path}: k (was 5, now 4), tau (was 3.75, now 3.0) differ from the recorded run; "
-        "use the same options, or a new --out"
+        "use the same options, or a new output folder"  # the API's words: no --out to pass here
     )
     free = CollectManifest(config=CollectConfig.of(SearchConfig(), split="train", workers=4, executor="ray"))
     CollectStore(tmp_path, free, resume=True).close()  # where it runs is no setting of the data

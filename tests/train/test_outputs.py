@@ -212,7 +212,7 @@ def test_out_at_a_finished_run_is_refused_unless_overwrite(tiny_text, text_data,
     cfg = preset("sft").replace(max_steps=2, save_steps=1, save_total_limit=None, **FAST)
     train("sft", tiny_text, text_data, out, cfg)
     assert {p.name for p in out.glob("checkpoint-*")} == {"checkpoint-1", "checkpoint-2"}
-    with pytest.raises(ConfigError, match="holds a finished sft run; pass --overwrite"):
+    with pytest.raises(ConfigError, match="holds a finished sft run; pass overwrite=True"):
         train("sft", tiny_text, text_data, out, cfg)
     assert {p.name for p in out.glob("checkpoint-*")} == {"checkpoint-1", "checkpoint-2"}  # untouched
     train("sft", tiny_text, text_data, out, cfg.replace(max_steps=3, save_steps=3), overwrite=True)

@@ -13,7 +13,7 @@ from votabench.cli.failures import is_user_os_error, os_message
 from votabench.cli.selection import episode_ids, selected_types
 from votabench.cli.spec import command
 from votabench.runs.runspec import RunConfig
-from votabench.spec import option, values_of
+from votabench.spec import Cli, option, values_of
 
 
 @dataclass
@@ -26,6 +26,12 @@ class PolicyOptions:
     temperature: float | None = option(None, "Policy option: sampling temperature.")
     max_tokens: int | None = option(None, "Policy option: max new tokens.")
     prompt_mode: str | None = option(None, "Policy option: zero-shot | icl | sft.")
+    # Forwarded (allow_download=True) only when given.
+    allow_download: bool = option(
+        False,
+        "Policy option: download a --model that is not a local directory from the Hugging Face hub (hf).",
+        cli=Cli(flags=("--allow-download",)),
+    )
 
 
 @dataclass
@@ -82,7 +88,7 @@ def eval_cmd(**values: Any) -> None:
     ensure_built()  # fetches or builds the data, or raises with the commands to run
 
     given = values_of(PolicyOptions, values)
-    policy_args = {k: v for k, v in given.items() if v is not None}
+    policy_args = {k: v for k, v in given.items() if v is not None and v is not False}
     policy_args |= parse_policy_args(opts.policy_arg)
     # A trained checkpoint's prompt and observation modes, where the user set none (recorded in the manifest).
     policy_args, run["observation"], notes = apply_recorded_defaults(policy, policy_args, run["observation"])

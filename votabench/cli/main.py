@@ -31,6 +31,14 @@ CORE_COMMANDS = (
 )
 
 
+@app.callback()
+def _name_options_by_flag(ctx: typer.Context) -> None:
+    # Errors raised while a command runs name options as flags (--resume); the API's name parameters.
+    from votabench.wording import use_cli_words
+
+    ctx.call_on_close(use_cli_words())
+
+
 def _register_all() -> None:
     for mod in CORE_COMMANDS:
         importlib.import_module(mod).register(app)

@@ -38,6 +38,7 @@ from votabench.data.sources import (
 from votabench.errors import DataIntegrityError
 from votabench.io import atomic_write_text
 from votabench.vocab import MAX_OUTPUTS
+from votabench.wording import opt
 from votabench.world.facts import natural_word
 
 # 2: build.json carries per-type stats and typed anomaly details; 3: icl-examples.json (the ICL prompt's
@@ -76,8 +77,9 @@ def verify_sources(source: Path, files: Iterable[SourceFile] | None = None) -> N
     source = Path(source)
     if not source.is_dir():
         raise DataIntegrityError(
-            f"upstream copy {source} is not a folder. Point --source (or VOTABENCH_SOURCE) at a folder "
-            "with the pinned files under their repository paths, or run `votabench data download`."
+            f"upstream copy {source} is not a folder. Point {opt('--source', 'source')} (or "
+            "VOTABENCH_SOURCE) at a folder with the pinned files under their repository paths, or run "
+            "`votabench data download`."
         )
     missing: list[str] = []
     wrong: list[str] = []
@@ -97,7 +99,8 @@ def verify_sources(source: Path, files: Iterable[SourceFile] | None = None) -> N
         raise DataIntegrityError(
             f"upstream copy at {source} is not usable: "
             + "; ".join(parts)
-            + ". Run `votabench data download` or point --source at a complete, unmodified copy."
+            + f". Run `votabench data download` or point {opt('--source', 'source')} at a complete, "
+            "unmodified copy."
         )
 
 

@@ -34,6 +34,7 @@ from votabench.leaderboard.submission import (
 from votabench.runs import rundir
 from votabench.runs.records import EpisodeRecord, RunManifest, episodes_digest, scrub_secrets
 from votabench.runs.redact import scrub_text
+from votabench.wording import opt
 
 # Manifest fields that must agree between the runs of one submission.
 _SHARED = ("policy", "policy_args", "backend", "rules", "observation", "seed")
@@ -143,14 +144,14 @@ def _split_result(
         why = "interrupted" if written.get("interrupted") is True else f"{n_missing} selected not recorded"
         raise SubmissionError(
             f"{run_dir}: a partial run ({why}; {len(have)} of the {len(episodes)} {split} episodes "
-            "recorded): finish it with `votabench eval --resume`, or pass --allow-partial to submit it "
-            "marked partial"
+            "recorded): finish it with `votabench eval --resume`, or pass "
+            f"{opt('--allow-partial', 'allow_partial=True')} to submit it marked partial"
         )
     if len(have) < len(episodes) and not allow_partial:
         raise SubmissionError(
             f"{run_dir}: the run covers {len(have)} of the {len(episodes)} {split} episodes; a leaderboard "
             "row needs the whole split (run `votabench eval` without --limit/--types/--episodes), or pass "
-            "--allow-partial to submit it marked partial"
+            f"{opt('--allow-partial', 'allow_partial=True')} to submit it marked partial"
         )
     if not have:
         raise SubmissionError(f"{run_dir}: the run has no recorded episodes")
@@ -205,8 +206,8 @@ def _check_summary_file(run_dir: Path, written: dict[str, Any], summary: dict[st
         if key in written and written[key] != summary[key]:
             raise SubmissionError(
                 f"{run_dir / 'summary.json'}: {key} = {written[key]}, but episodes.jsonl gives "
-                f"{summary[key]}; the run directory is inconsistent (rerun with --resume to rewrite "
-                "summary.json)"
+                f"{summary[key]}; the run directory is inconsistent (rerun `votabench eval --resume` to "
+                "rewrite summary.json)"
             )
 
 
@@ -316,7 +317,7 @@ def write_submission(sub: Submission, path: Path, *, force: bool = False) -> int
     if size > MAX_SUBMISSION_BYTES:
         raise SubmissionError(f"{path}: {size:,} bytes is over the {MAX_SUBMISSION_BYTES:,}-byte limit")
     if path.exists() and not force:
-        raise SubmissionError(f"{path} exists; pass --force to replace it")
+        raise SubmissionError(f"{path} exists; pass {opt('--force', 'force=True')} to replace it")
     tmp = path.with_suffix(path.suffix + ".tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -33,6 +33,7 @@ from votabench.runs.records import (
     scrub_secrets,
 )
 from votabench.runs.rundir_lock import LOCK_NAME, check_unlocked, dir_lock
+from votabench.wording import opt
 
 
 def make_executor(cfg: RunConfig, policy: Policy | None) -> Executor:
@@ -194,7 +195,8 @@ class Runner:
         old = rd.read_manifest()
         if not self.resume:
             raise RunError(
-                f"{rd.path} already holds a run; pass --resume to continue it, or choose another --out"
+                f"{rd.path} already holds a run; pass {opt('--resume', 'resume=True')} to continue it, or "
+                f"choose another {opt('--out', 'run directory')}"
             )
         if old is None:
             raise RunError(
@@ -202,7 +204,7 @@ class Runner:
             )
         check_resume(
             old, new, rd.path, error=RunError, also=RunManifest.COMPARED,
-            hint="resume with the recorded options, or choose another --out",
+            hint=f"resume with the recorded options, or choose another {opt('--out', 'run directory')}",
         )  # fmt: skip
         recorded = read_resumable(rd)
         if any(r.error_kind == "infra" for r in recorded):

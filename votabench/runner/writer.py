@@ -17,6 +17,7 @@ from typing import Any
 from votabench.io import atomic_write_bytes, atomic_write_text
 from votabench.runner.config import RunError
 from votabench.runs.records import EpisodeRecord, RunManifest, RunSummary, encode_record
+from votabench.wording import opt
 
 MANIFEST = "manifest.json"
 EPISODES = "episodes.jsonl"
@@ -158,13 +159,13 @@ def _check_new_run_dir(rd: RunDir) -> None:
     existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
     if existing.exists() and not existing.is_dir():
         what = "is a file" if existing == path else f"is below {existing}, which is a file"
-        raise RunError(f"{path} {what}, not a run directory; choose another --out")
+        raise RunError(f"{path} {what}, not a run directory; choose another {opt('--out', 'one')}")
     if existing == path and rd.read_manifest() is None:
         others = sorted(p.name for p in path.iterdir() if not p.name.startswith("."))
         if others:
             raise RunError(
                 f"{path} is not empty ({len(others)} entries, e.g. {others[0]!r}) and holds no "
-                "votabench run; choose a new or empty --out"
+                f"votabench run; choose a new or empty {opt('--out', 'run directory')}"
             )
 
 

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from votabench.errors import VotabenchError
+from votabench.wording import opt
 
 try:
     import fcntl
@@ -59,7 +60,8 @@ def dir_lock(directory: str | Path, what: str) -> Iterator[Path]:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 raise DirectoryLockedError(
-                    f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another --out"
+                    f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another "
+                    f"{opt('--out', 'folder')}"
                 ) from None
         data = f"{os.getpid()} {what}\n".encode()
         os.lseek(fd, 0, os.SEEK_SET)
@@ -85,7 +87,8 @@ def check_unlocked(directory: str | Path) -> None:
         fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
         raise DirectoryLockedError(
-            f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another --out"
+            f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another "
+            f"{opt('--out', 'folder')}"
         ) from None
     finally:
         os.close(fd)

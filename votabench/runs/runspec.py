@@ -17,6 +17,7 @@ from typing import Any
 from votabench.errors import VotabenchError
 from votabench.spec import Cli, option, same_as
 from votabench.vocab import DEFAULT_OBSERVATION, OBSERVATION_MODES
+from votabench.wording import opt
 
 
 class RunError(VotabenchError):
@@ -169,7 +170,7 @@ class RunConfig:
         try:
             Rules.resolve(self.rules)
         except ValueError as e:
-            raise RunError(f"--rules {self.rules!r}: {e}") from None
+            raise RunError(f"{opt('--rules', 'rules')} {self.rules!r}: {e}") from None
 
 
 def _non_finite(args: Any, prefix: str = "") -> tuple[str, float] | None:

@@ -38,6 +38,7 @@ from votabench.data.models import LABEL_ORDER
 from votabench.errors import VotabenchError
 from votabench.runs.records import EpisodeRecord, RunManifest
 from votabench.scoring import metrics
+from votabench.wording import opt
 
 if TYPE_CHECKING:
     import numpy as np
@@ -225,7 +226,7 @@ def parse_group(spec: str) -> tuple[str, list[Path]]:
     name, sep, dirs = spec.partition("=")
     paths = [Path(p) for p in dirs.split(",") if p.strip()]
     if not sep or not name.strip() or not paths:
-        raise CompareError(f"--group expects NAME=DIR,DIR,... (got {spec!r})")
+        raise CompareError(f"{opt('--group', 'a group')} expects NAME=DIR,DIR,... (got {spec!r})")
     return name.strip(), paths
 
 
@@ -262,8 +263,8 @@ def check_comparable(groups: Sequence[Group], force: bool = False) -> list[str]:
                 continue
             msg = f"the runs' {word}s differ (" + "; ".join(f"{d}: {getattr(m, f)}" for d, m in runs) + ")"
         if not force:
-            raise CompareError(msg + "; pass --force to compare them anyway")
-        warnings.append("compared with --force although " + msg)
+            raise CompareError(msg + f"; pass {opt('--force', 'force=True')} to compare them anyway")
+        warnings.append(f"compared with {opt('--force', 'force=True')} although " + msg)
     return warnings
 
 
@@ -306,9 +307,9 @@ def compare(
     import numpy as np
 
     if len(groups) < 2:
-        raise CompareError("compare needs at least two runs (or two --group)")
+        raise CompareError(f"compare needs at least two runs (or two {opt('--group', 'groups')})")
     if resamples < 1:
-        raise CompareError("--resamples must be at least 1")
+        raise CompareError(f"{opt('--resamples', 'resamples')} must be at least 1")
     all_runs = [recs for g in groups for recs in g.records]
     shared = [eid for eid in all_runs[0] if all(eid in r for r in all_runs[1:])]
     if not shared:
@@ -452,7 +453,8 @@ def plot(result: Mapping[str, Any], path: Path) -> Path:
         import matplotlib
     except ImportError:
         raise CompareError(
-            "--plot needs matplotlib: install the plots extra (pip install 'votabench[plots]')"
+            f"{opt('--plot', 'plot')} needs matplotlib: install the plots extra "
+            "(pip install 'votabench[plots]')"
         ) from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
