@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from votabench.loop.workers import soft_interrupts
 from votabench.policies.recipe import Recipe
+from votabench.wording import opt
 from votabench_d2po.config import ConfigError, DPOConfig, LoraOptions, SFTConfig, TrainConfig, preset
 from votabench_d2po.data import DataError, DataReport, load_rows
 
@@ -285,7 +286,9 @@ def _precomputed(
     )
 
     if not Path(model_path).is_dir():
-        raise ConfigError("reference='precomputed' needs --model to be a local checkpoint directory")
+        raise ConfigError(
+            f"reference='precomputed' needs {opt('--model', 'model')} to be a local checkpoint directory"
+        )
     m_hash, d_hash = model_hash(model_path), examples_hash(examples)
     path = cache_path(cfg.ref_cache_dir or out / "ref_logps", m_hash, d_hash)
     table = load_cache(path, m_hash, d_hash, len(examples))

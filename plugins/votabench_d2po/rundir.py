@@ -157,9 +157,12 @@ def prepare(
     ``metrics.jsonl`` back and removes incomplete checkpoints left by a kill.
     """
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} is a file; give a directory for the run")
+        raise ConfigError(f"{opt('--out', 'out')} {out} is a file; give a directory for the run")
     if resume and overwrite:
-        raise ConfigError("--resume continues the run in --out and --overwrite replaces it; give one of them")
+        raise ConfigError(
+            f"{opt('--resume', 'resume')} continues the run in {opt('--out', 'out')} and "
+            f"{opt('--overwrite', 'overwrite')} replaces it; give one of them"
+        )
     try:
         info = read_run_file(out)
         lost = False
@@ -182,8 +185,9 @@ def prepare(
                     f"{opt('--out', 'output folder')}"
                 )
             raise ConfigError(
-                f"{out} holds an unfinished training run; continue it with --resume last, or pass "
-                "--overwrite to start over"
+                f"{out} holds an unfinished training run; continue it with "
+                f"{opt('--resume last', 'resume=True')}, or pass {opt('--overwrite', 'overwrite=True')} to "
+                "start over"
             )
         if has_run and write:
             _clear(out)
@@ -192,13 +196,18 @@ def prepare(
     if resume is True:
         checkpoint = last_complete(out)
         if checkpoint is None:
-            raise ConfigError(f"--resume: no complete checkpoint-* folder in {out}; start without --resume")
+            raise ConfigError(
+                f"{opt('--resume', 'resume')}: no complete checkpoint-* folder in {out}; start without "
+                f"{opt('--resume', 'resume')}"
+            )
     else:
         checkpoint = Path(resume)
         if not checkpoint.is_dir():
-            raise ConfigError(f"--resume {resume}: no such checkpoint directory")
+            raise ConfigError(f"{opt('--resume', 'resume')} {resume}: no such checkpoint directory")
         if not is_complete(checkpoint):
-            raise ConfigError(f"--resume {resume}: not a complete checkpoint (it has no {TRAINER_STATE})")
+            raise ConfigError(
+                f"{opt('--resume', 'resume')} {resume}: not a complete checkpoint (it has no {TRAINER_STATE})"
+            )
     recorded = _recorded(info.model_dump(mode="json")) if info is not None else None
     if recorded is None:  # the run file is gone: the checkpoint's own record, if it has one
         from votabench_d2po.meta import read_checkpoint_meta
@@ -207,7 +216,8 @@ def prepare(
     if recorded is not None:
         check_resume(
             recorded, manifest_from(run, TrainManifest), out, error=ConfigError, free=FREE_OPTIONS,
-            hint="resume with the recorded options, or pass --overwrite to start over",
+            hint=f"resume with the recorded options, or pass {opt('--overwrite', 'overwrite=True')} to start "
+            "over",
         )  # fmt: skip
     if write:
         step = checkpoint_step(checkpoint)

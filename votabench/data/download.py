@@ -29,6 +29,7 @@ from pathlib import Path
 from votabench.data.paths import upstream_dir
 from votabench.data.sources import UPSTREAM_COMMIT, UPSTREAM_REPO, SourceFile, sha256_file, source_files
 from votabench.errors import DataIntegrityError, VotabenchError
+from votabench.wording import opt
 
 DEFAULT_BASE_URL = f"https://raw.githubusercontent.com/{UPSTREAM_REPO}/{UPSTREAM_COMMIT}"
 BASE_URL_ENV = "VOTABENCH_BASE_URL"
@@ -239,7 +240,7 @@ def fetch_file(
         raise DataIntegrityError(
             f"{f.path}: sha256 mismatch after download from {url}: expected {f.sha256}, got {digest}; "
             "the file was deleted (nothing corrupt is kept). The server or a proxy sends other bytes than "
-            "the pinned commit; check --base-url / $VOTABENCH_BASE_URL."
+            f"the pinned commit; check {opt('--base-url', 'base_url')} / $VOTABENCH_BASE_URL."
         )
 
 
