@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from votabench.io import atomic_write_text
 from votabench.runs.records import Manifest, check_resume, git_commit, package_versions
 from votabench.runs.rundir import RunDirError, manifest_from, read_manifest_file
+from votabench.wording import opt
 from votabench_d2po.data import data_digest
 from votabench_d2po.options import ConfigError, DPOOptions, TrainOptions, TrainRun, option_names
 
@@ -169,9 +170,12 @@ def prepare(
     ``metrics.jsonl`` back and removes incomplete checkpoints left by a kill.
     """
     if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} is a file; give a directory for the run")
+        raise ConfigError(f"{opt('--out', 'out')} {out} is a file; give a directory for the run")
     if resume and overwrite:
-        raise ConfigError("--resume continues the run in --out and --overwrite replaces it; give one of them")
+        raise ConfigError(
+            f"{opt('--resume', 'resume')} continues the run in {opt('--out', 'out')} and "
+            f"{opt('--overwrite', 'overwrite')} replaces it; give one of them"
+        )
     try:
         info = read_run_file(out)
         lost = False
@@ -183,17 +187,20 @@ def prepare(
         if has_run and not overwrite:
             if info is not None and info.status in (None, "finished"):
                 raise ConfigError(
-                    f"{out} holds a finished {info.config.method} run; pass --overwrite to "
-                    "replace it, or choose another --out"
+                    f"{out} holds a finished {info.config.method} run; pass "
+                    f"{opt('--overwrite', 'overwrite=True')} to replace it, or choose another "
+                    f"{opt('--out', 'output folder')}"
                 )
             if last_complete(out) is None:
                 raise ConfigError(
-                    f"{out} holds an unfinished training run with no complete checkpoint; pass --overwrite "
-                    "to start over, or choose another --out"
+                    f"{out} holds an unfinished training run with no complete checkpoint; pass "
+                    f"{opt('--overwrite', 'overwrite=True')} to start over, or choose another "
+                    f"{opt('--out', 'output folder')}"
                 )
             raise ConfigError(
-                f"{out} holds an unfinished training run; continue it with --resume last, or pass "
-                "--overwrite to start over"
+                f"{out} holds an unfinished training run; continue it with "
+                f"{opt('--resume last', 'resume=True')}, or pass {opt('--overwrite', 'overwrite=True')} to "
+                "start over"
             )
         if has_run and write:
             _clear(out)
@@ -202,13 +209,18 @@ def prepare(
     if resume is True:
         checkpoint = last_complete(out)
         if checkpoint is None:
-            raise ConfigError(f"--resume: no complete checkpoint-* folder in {out}; start without --resume")
+            raise ConfigError(
+                f"{opt('--resume', 'resume')}: no complete checkpoint-* folder in {out}; start without "
+                f"{opt('--resume', 'resume')}"
+            )
     else:
         checkpoint = Path(resume)
         if not checkpoint.is_dir():
-            raise ConfigError(f"--resume {resume}: no such checkpoint directory")
+            raise ConfigError(f"{opt('--resume', 'resume')} {resume}: no such checkpoint directory")
         if not is_complete(checkpoint):
-            raise ConfigError(f"--resume {resume}: not a complete checkpoint (it has no {TRAINER_STATE})")
+            raise ConfigError(
+                f"{opt('--resume', 'resume')} {resume}: not a complete checkpoint (it has no {TRAINER_STATE})"
+            )
     recorded = _recorded(info.model_dump(mode="json")) if info is not None else None
     if recorded is None:  # the run file is gone: the checkpoint's own record, if it has one
         from votabench_d2po.meta import read_checkpoint_meta
@@ -218,7 +230,8 @@ def prepare(
         new = manifest_from(run, TrainManifest)
         check_resume(
             recorded, new, out, error=ConfigError, free=FREE_OPTIONS | {"data_sha256"},
-            hint="resume with the recorded options, or pass --overwrite to start over",
+            hint=f"resume with the recorded options, or pass {opt('--overwrite', 'overwrite=True')} to start "
+            "over",
         )  # fmt: skip
         was, now = recorded.config.data_sha256, new.config.data_sha256
         if was is not None and was != now:  # the same path, other content: replaced or edited rows

@@ -68,9 +68,11 @@ def compare_cmd(
     result["usage"] = usage.compare_usage(groups)  # tokens and latency of each run
     if plot is not None:
         cmp.plot(result, plot)
+    for w in result["warnings"]:  # stderr: stdout holds only the tables (or the JSON, which lists them too)
+        typer.echo(f"warning: {w}", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
     else:
-        typer.echo(cmp.markdown(result) + usage.compare_markdown(result["usage"]), nl=False)
+        typer.echo(cmp.markdown(result, warnings=False) + usage.compare_markdown(result["usage"]), nl=False)
     if plot is not None:
         typer.echo(f"wrote {plot}", err=True)

@@ -33,6 +33,14 @@ CORE_COMMANDS = (
 )
 
 
+@app.callback()
+def _name_options_by_flag(ctx: typer.Context) -> None:
+    # Errors raised while a command runs name options as flags (--resume); the API's name parameters.
+    from votabench.wording import use_cli_words
+
+    ctx.call_on_close(use_cli_words())
+
+
 def _register_all() -> None:
     for mod in CORE_COMMANDS:
         importlib.import_module(mod).register(app)
@@ -58,8 +66,9 @@ _register_all()
 def main(argv: list[str] | None = None) -> None:
     """The console entry point: run a command; a user error ends it with one line on stderr."""
     from votabench.cli.failures import run_app
+    from votabench.loop.workers import exit_process
 
-    raise SystemExit(run_app(app, argv))
+    exit_process(run_app(app, argv))  # not an abort while an abandoned policy call still runs
 
 
 if __name__ == "__main__":

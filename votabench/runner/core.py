@@ -38,6 +38,7 @@ from votabench.runs.records import (
     scrub_secrets,
 )
 from votabench.runs.rundir_lock import LOCK_NAME, check_unlocked, dir_lock
+from votabench.wording import opt
 
 
 def make_executor(cfg: RunConfig, policy: Policy | None) -> Executor:
@@ -124,6 +125,10 @@ class Runner:
                 from votabench.registry import backends
 
                 backends.get(self.cfg.backend)  # an unknown name fails before the run folder exists
+                if self.cfg.executor == "ray":  # so does a Ray cluster that does not answer (in seconds)
+                    from votabench.runner.ray_executor import check_ray_address
+
+                    check_ray_address(self.cfg.ray_address)
             if todo and policy is None:  # what the policy talks to: recorded, and a resume must match it
                 self._resolve()
             if todo and policy is None:  # so does a policy that cannot start
@@ -252,7 +257,8 @@ class Runner:
         old = rd.read_manifest()
         if not self.resume:
             raise RunError(
-                f"{rd.path} already holds a run; pass --resume to continue it, or choose another --out"
+                f"{rd.path} already holds a run; pass {opt('--resume', 'resume=True')} to continue it, or "
+                f"choose another {opt('--out', 'run directory')}"
             )
         if old is None:
             raise RunError(
@@ -262,7 +268,7 @@ class Runner:
         also = (*RunManifest.COMPARED, *(("recipe",) if old.recipe is not None else ()))
         check_resume(
             old, new, rd.path, error=RunError, also=also,
-            hint="resume with the recorded options, or choose another --out",
+            hint=f"resume with the recorded options, or choose another {opt('--out', 'run directory')}",
         )  # fmt: skip
         self._old_manifest = old
         self._check_resolved(old)
@@ -352,7 +358,9 @@ class Runner:
         def stop() -> None:
             self._stop = True
 
-        with soft_interrupts(stop, lambda: self._stop):
+        # The policy call in progress finishes first (a model's generate, an HTTP request): say so.
+        note = "stopping after the current step (again: stop at once)"
+        with soft_interrupts(stop, lambda: self._stop, message=note):
             yield
 
     # ------------------------------------------------------------------------------------- the loop

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from votabench.errors import VotabenchError
+from votabench.wording import opt
 
 try:
     import fcntl
@@ -52,14 +53,15 @@ def dir_lock(directory: str | Path, what: str) -> Iterator[Path]:
     # A folder that cannot be made or written (read-only, full, a file in the way) raises its OSError,
     # which the CLI words as one line naming the path.
     directory.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)  # & ~umask
     try:
         if fcntl is not None:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 raise DirectoryLockedError(
-                    f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another --out"
+                    f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another "
+                    f"{opt('--out', 'folder')}"
                 ) from None
         data = f"{os.getpid()} {what}\n".encode()
         os.lseek(fd, 0, os.SEEK_SET)
@@ -85,7 +87,8 @@ def check_unlocked(directory: str | Path) -> None:
         fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
         raise DirectoryLockedError(
-            f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another --out"
+            f"{directory} is in use by {_holder(path)}; wait for it to finish or choose another "
+            f"{opt('--out', 'folder')}"
         ) from None
     finally:
         os.close(fd)

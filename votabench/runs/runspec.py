@@ -17,6 +17,7 @@ from typing import Any, Literal, get_args
 from votabench.errors import VotabenchError
 from votabench.spec import Cli, option, same_as
 from votabench.vocab import DEFAULT_OBSERVATION, OBSERVATION_MODES
+from votabench.wording import opt
 
 # How the policy reads an episode's goal: the benchmark's human instruction, or the template wording of the
 # same goal (the wording of the train episodes): planning told apart from reading the wording.
@@ -93,8 +94,12 @@ class RunConfig:
         'Task types to keep, comma-separated or repeated: heat,cool, "Heat & Place" or an ALFRED task type.',
         compared=False,
     )
+    # N >= 1 everywhere (eval, collect, fidelity); None (the flag left out): every selected episode.
     limit: int | None = option(
-        None, "Run only the first N selected episodes.", cli=Cli(min=0), compared=False
+        None,
+        "Run only the first N selected episodes (N >= 1; leave it out for all).",
+        cli=Cli(min=1),
+        compared=False,
     )
     episodes: list[str] | None = option(
         None, "Episode ids, comma-separated or repeated; @FILE reads one id per line.", compared=False
@@ -103,7 +108,10 @@ class RunConfig:
         16, "Episodes in flight (one batched policy call per step).", cli=Cli(min=1), compared=False
     )
     workers: int = option(
-        0, "Worker processes (for heavy backends); 0 = this process.", cli=Cli(min=0), compared=False
+        0,
+        "Worker processes, each with its own policy and backend (for heavy ones); 0 = this process.",
+        cli=Cli(min=0),
+        compared=False,
     )
     seed: int = option(0, "Layout seed (also given to policies that take one).", cli=Cli(show_default=True))
     backend: str = option("symbolic", "symbolic | ai2thor")
@@ -160,8 +168,10 @@ class RunConfig:
         bad = _non_finite(self.policy_args)
         if bad:  # NaN would fail every request (or silently sample garbage); refuse it before the run
             raise RunError(f"policy option {bad[0]}={bad[1]!r} is not a finite number")
-        if self.limit is not None and self.limit < 0:
-            raise RunError("limit must be >= 0")
+        if self.limit is not None and (isinstance(self.limit, bool) or self.limit < 1):
+            raise RunError(
+                f"limit must be an integer >= 1 (None: every selected episode), not {self.limit!r}"
+            )
         if self.goal_wording not in GOAL_WORDINGS:
             choices = ", ".join(GOAL_WORDINGS)
             raise RunError(f"goal_wording must be one of {choices}, not {self.goal_wording!r}")
@@ -180,7 +190,7 @@ class RunConfig:
         try:
             Rules.resolve(self.rules)
         except ValueError as e:
-            raise RunError(f"--rules {self.rules!r}: {e}") from None
+            raise RunError(f"{opt('--rules', 'rules')} {self.rules!r}: {e}") from None
 
 
 def _non_finite(args: Any, prefix: str = "") -> tuple[str, float] | None:

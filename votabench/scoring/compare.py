@@ -40,6 +40,7 @@ from votabench.data.models import LABEL_ORDER
 from votabench.errors import VotabenchError
 from votabench.runs.records import EpisodeRecord, RunManifest
 from votabench.scoring import metrics
+from votabench.wording import opt
 
 if TYPE_CHECKING:
     import numpy as np
@@ -394,7 +395,7 @@ def parse_group(spec: str) -> tuple[str, list[Path]]:
     name, sep, dirs = spec.partition("=")
     paths = [Path(p) for p in dirs.split(",") if p.strip()]
     if not sep or not name.strip() or not paths:
-        raise CompareError(f"--group expects NAME=DIR,DIR,... (got {spec!r})")
+        raise CompareError(f"{opt('--group', 'a group')} expects NAME=DIR,DIR,... (got {spec!r})")
     return name.strip(), paths
 
 
@@ -431,8 +432,8 @@ def check_comparable(groups: Sequence[Group], force: bool = False) -> list[str]:
                 continue
             msg = f"the runs' {word}s differ (" + "; ".join(f"{d}: {getattr(m, f)}" for d, m in runs) + ")"
         if not force:
-            raise CompareError(msg + "; pass --force to compare them anyway")
-        warnings.append("compared with --force although " + msg)
+            raise CompareError(msg + f"; pass {opt('--force', 'force=True')} to compare them anyway")
+        warnings.append(f"compared with {opt('--force', 'force=True')} although " + msg)
     return warnings
 
 
@@ -567,9 +568,9 @@ def compare(
     t-interval over seeds (seeds paired by :func:`pair_seeds`). Returns a JSON-able dict (``votabench
     compare --json`` prints it)."""
     if len(groups) < 2:
-        raise CompareError("compare needs at least two runs (or two --group)")
+        raise CompareError(f"compare needs at least two runs (or two {opt('--group', 'groups')})")
     if resamples < 1:
-        raise CompareError("--resamples must be at least 1")
+        raise CompareError(f"{opt('--resamples', 'resamples')} must be at least 1")
     several = any(len(g.dirs) > 1 for g in groups)
     paired_by, orders = pair_seeds(groups) if several else (None, [[0] for _ in groups])
     all_runs = [recs for g in groups for recs in g.records]
@@ -662,8 +663,9 @@ def _interval_cell(ci: Sequence[float] | None) -> str:
     return _fmt_interval(None if ci is None else (ci[0], ci[1]), True)
 
 
-def markdown(result: Mapping[str, Any]) -> str:
-    """The comparison as markdown: SR and PL of each run, then one table per difference to the first."""
+def markdown(result: Mapping[str, Any], *, warnings: bool = True) -> str:
+    """The comparison as markdown: SR and PL of each run, then one table per difference to the first;
+    then its warnings, unless ``warnings`` is False (the command prints them on stderr)."""
     groups = [g["name"] for g in result["groups"]]
     several = result.get("paired_by") is not None
     s = result["settings"]
@@ -720,7 +722,7 @@ def markdown(result: Mapping[str, Any]) -> str:
                 cells += [format_p(d["mcnemar_p"]), "{} / {}".format(*d["discordant"])]
                 cells += [_num(d["pl"], True), _interval_cell(d["pl_interval"])]
             lines.append("| " + " | ".join(cells) + " |")
-    if result["warnings"]:
+    if warnings and result["warnings"]:
         lines += ["", *[f"warning: {w}" for w in result["warnings"]]]
     return "\n".join(lines) + "\n"
 
@@ -731,7 +733,8 @@ def plot(result: Mapping[str, Any], path: Path) -> Path:
         import matplotlib
     except ImportError:
         raise CompareError(
-            "--plot needs matplotlib: install the plots extra (pip install 'votabench[plots]')"
+            f"{opt('--plot', 'plot')} needs matplotlib: install the plots extra "
+            "(pip install 'votabench[plots]')"
         ) from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
