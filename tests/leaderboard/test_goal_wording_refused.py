@@ -23,13 +23,15 @@ def test_submit_refuses_a_run_with_templated_goals(
     Runner(RunConfig(policy="expert", split="seen", limit=3), human, progress=False).run()
     cfg = RunConfig(policy="expert", split="unseen", limit=3, goal_wording="template")
     Runner(cfg, template, progress=False).run()
-    sub = build_submission([human], name="human-goals", allow_partial=True)  # the same run, human goals: fine
+    # expert runs (cheap, exact) are reference points: --baseline, so only the wording can be refused
+    sub = build_submission([human], name="human-goals", allow_partial=True, baseline=True)  # fine
     assert sub.splits["seen"].overall.n == 3
     for dirs in ([template], [human, template]):
         with pytest.raises(SubmissionError, match=r"goal_wording 'template'; a leaderboard row reads the"):
-            build_submission(dirs, name="templated", allow_partial=True)
+            build_submission(dirs, name="templated", allow_partial=True, baseline=True)
     out = tmp_path / "sub.json"
-    argv = ["submit", str(template), "--name", "templated", "--allow-partial", "--out", str(out)]
+    argv = ["submit", str(template), "--name", "templated", "--allow-partial", "--baseline"]
+    argv += ["--out", str(out)]
     assert run_app(app, argv) != 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "goal_wording 'template'" in err and not out.exists()
