@@ -9,7 +9,9 @@ from votabench.data.models import LABEL_ORDER
 from votabench.scoring.metrics import (
     as_record,
     counts_line,
+    episode_gc,
     episode_pl,
+    episode_plw_gc,
     markdown_table,
     path_length,
     rich_table,
@@ -67,6 +69,8 @@ def test_summary_hand_computed():
         "mean_steps": None,
         "sr_reference_compatible": None,
         "n_dropped_by_reference": 0,
+        "gc": None,
+        "plw_gc": None,
     }
 
 
@@ -169,3 +173,96 @@ def test_reference_compatible_sr_leaves_out_what_the_reference_drops():
     )
     plain = summarize(RECORDS)  # nothing dropped: the two SRs agree and the counts line says nothing more
     assert plain["sr_reference_compatible"] == plain["sr"] and "reference" not in counts_line(plain)
+
+
+# ------------------------------------------------------------------------------------ GC and PLW-GC
+def gc_rec(eid, task_type, success, steps, l_star, met, total, **extra):
+    return rec(
+        eid, task_type, success, steps, l_star, goal_conditions_met=met, goal_conditions_total=total, **extra
+    )
+
+
+GC_RECORDS = [
+    # success, all 1 met, L = 2, L* = 2: GC 1, PLW-GC 1
+    gc_rec("a", PICK, True, ["find apple", "pick up apple", "done"], 2, 1, 1),
+    # failed, 0/1: GC 0
+    gc_rec("c", PICK, False, ["find apple", "done"], 2, 0, 1),
+    # heat failed with 2 of 3 met, L = 8, L* = 4: GC 2/3, PLW-GC 2/3 · 4/8 = 1/3
+    gc_rec("d", HEAT, False, ["s"] * 8 + ["done"], 4, 2, 3),
+    # heat success with 4/4 (sliced), L = 5, L* = 4: GC 1, PLW-GC 0.8
+    gc_rec("e", HEAT, True, ["s1", "s2", "s3", "s4", "s5", "done"], 4, 4, 4),
+]
+
+
+def test_gc_and_plw_gc_hand_computed():
+    s = summarize(GC_RECORDS)
+    assert s["sr"] == pytest.approx(50.0)
+    assert s["gc"] == pytest.approx(100 * (1 + 0 + 2 / 3 + 1) / 4)
+    assert s["plw_gc"] == pytest.approx(100 * (1 + 0 + 1 / 3 + 0.8) / 4)
+    heat = s["by_type"]["Heat & Place"]
+    assert heat["gc"] == pytest.approx(100 * (2 / 3 + 1) / 2)
+    assert heat["plw_gc"] == pytest.approx(100 * (1 / 3 + 0.8) / 2)
+    assert s["by_type"]["Pick & Place"]["gc"] == pytest.approx(50.0)
+    assert s["by_type"]["Cool & Place"]["gc"] is None  # no episode of the type
+    assert s["n_without_goal_conditions"] == 0
+    # an SR-0 run shows its progress in GC
+    failed = summarize([r for r in GC_RECORDS if not r["success"]])
+    assert failed["sr"] == 0.0 and failed["gc"] == pytest.approx(100 / 3)
+
+
+def test_plw_gc_of_a_success_is_its_pl_weight():
+    for r in GC_RECORDS:
+        if r["success"]:
+            got = as_record(r)
+            assert episode_plw_gc(got) == pytest.approx(episode_pl(got))
+
+
+def test_records_without_condition_counts_have_no_gc_not_zero():
+    old = summarize(RECORDS)  # records of a votabench that did not count conditions
+    assert old["gc"] is None and old["plw_gc"] is None
+    assert old["n_without_goal_conditions"] == len(RECORDS)
+    assert all(t["gc"] is None for t in old["by_type"].values())
+    assert episode_gc(as_record(RECORDS[0])) is None
+    # A resumed run across versions: GC over the episodes that have counts, and the counts line says so.
+    mixed = summarize([*GC_RECORDS, rec("z", PICK, False, ["done"], 2)])
+    assert mixed["gc"] == pytest.approx(100 * (1 + 0 + 2 / 3 + 1) / 4)
+    assert mixed["sr"] == pytest.approx(40.0)  # SR still counts every episode
+    assert mixed["n_without_goal_conditions"] == 1
+    assert "1 without goal-condition counts (left out of GC" in counts_line(mixed)
+    assert "goal-condition" not in counts_line(old)  # no GC at all: nothing to explain
+
+
+def test_plw_gc_needs_an_expert_length():
+    r = as_record(gc_rec("t", PICK, False, ["find apple", "done"], None, 1, 2))
+    assert episode_gc(r) == 0.5 and episode_plw_gc(r) is None
+
+
+def test_goal_counts_are_checked_when_read():
+    with pytest.raises(ValueError, match="exceeds goal_conditions_total"):
+        as_record(gc_rec("x", PICK, False, ["done"], 2, 3, 2))
+    with pytest.raises(ValueError, match="both or neither"):
+        as_record(rec("x", PICK, False, ["done"], 2, goal_conditions_met=1))
+
+
+def test_tables_show_gc_where_a_run_has_it():
+    md = markdown_table([("new", summarize(GC_RECORDS))], first_header="Method")
+    cols = [c.strip() for c in md.splitlines()[0].strip("|").split("|")]
+    assert cols == ["Method", *table_columns(("SR", "PL", "GC", "PLW-GC"))]
+    assert cols[-4:] == ["Overall SR", "Overall PL", "Overall GC", "Overall PLW-GC"]
+    cells = [c.strip() for c in md.splitlines()[2].strip("|").split("|")]
+    assert cells[-4:] == ["50.00", "45.00", "66.67", "53.33"]
+    # an old run beside it: its GC cells are empty, not 0
+    both = markdown_table([("new", summarize(GC_RECORDS)), ("old", summarize(RECORDS))])
+    assert both.splitlines()[3].endswith("| 60.00 | 46.00 | – | – |")
+    # only old runs: the paper's SR/PL layout, as before
+    assert markdown_table([("old", summarize(RECORDS))]).splitlines()[0].endswith("| Overall PL |")
+    assert markdown_table(summarize(GC_RECORDS), measures=("SR", "PL")).count("GC") == 0
+    with pytest.raises(ValueError, match="unknown measures"):
+        markdown_table(summarize(GC_RECORDS), measures=("SR", "SPL"))
+    from rich.console import Console
+
+    for width in (100, 300):  # one row per type, or the paper's layout
+        console = Console(width=width, record=True)
+        console.print(rich_table(summarize(GC_RECORDS), name="new"))
+        text = console.export_text()
+        assert "PLW-GC" in text and "66.67" in text and "53.33" in text

@@ -16,7 +16,8 @@ The contract, field by field (a new backend, e.g. the AI2-THOR plugin, fills exa
     raises on bad text: an undispatchable text is ``outcome="invalid"``. It may raise on a broken
     simulator; then the step did not happen (the backend must be as before the call).
 ``goal_satisfied() -> bool`` and ``goal_report() -> GoalReport``
-    The goal check on the current state, and which conditions fail (``GoalReport``), in words.
+    The goal check on the current state, and which conditions hold (``GoalReport``), in words; the
+    record's goal-condition counts (GC, docs/metrics.md) come from the report.
 ``describe() -> str``
     Natural-language text of the current state (the world-model objective's target).
 ``snapshot() -> Snapshot`` and ``restore(snap) -> None``
@@ -137,6 +138,11 @@ class GoalReport:
     def failures(self) -> tuple[str, ...]:
         """The conditions that do not hold, in words."""
         return tuple(c.condition for c in self.conditions if not c.satisfied)
+
+    @property
+    def n_met(self) -> int:
+        """How many conditions hold (the numerator of the episode's GC)."""
+        return sum(c.satisfied for c in self.conditions)
 
 
 @runtime_checkable

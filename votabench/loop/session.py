@@ -24,6 +24,8 @@ Rules (the reference's ``alfred_evaluator_former.py``; docs/metrics.md), per pla
    at once (``end_reason="parser_crash"``), else the value counts as missing and the episode goes on.
 5. L is the number of executed or attempted non-``done`` outputs (invalid ones included).
 6. Success is the goal check on the final state, once, after ``done`` or the limit.
+7. The goal conditions met on the final state are counted for every episode the rules end (GC,
+   docs/metrics.md); an episode ended by a crash or a timeout meets none (its state is not checked).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from votabench.policies.base import HistoryItem, PolicyOutput, coerce_output
 from votabench.runs.records import EndReason, EpisodeRecord, ErrorKind, StepKind, StepRecord
 from votabench.runs.redact import scrub
 from votabench.vocab import MAX_OUTPUTS
+from votabench.world.goals import condition_count
 from votabench.world.rules import Rules
 
 if TYPE_CHECKING:
@@ -115,6 +118,7 @@ class SessionSnapshot(NamedTuple):
     reference_parser_crash: bool
     success: bool | None
     goal_failures: tuple[str, ...]
+    goal_counts: tuple[int, int] | None
     env_s: float
 
     @property
@@ -152,6 +156,7 @@ class EpisodeSession:
     env_s: float = field(init=False, default=0.0)
     _success: bool | None = field(init=False, default=None)
     _goal_failures: list[str] = field(init=False, default_factory=list)
+    _goal_counts: tuple[int, int] | None = field(init=False, default=None)  # (met, total) at the end
 
     def __post_init__(self) -> None:
         self.rule_set = Rules.resolve(self.rules)
@@ -187,6 +192,7 @@ class EpisodeSession:
         self.env_s += time.perf_counter() - t0
         self.steps, self.history = [], []
         self.end_reason, self.error, self._success, self._goal_failures = None, None, None, []
+        self._goal_counts = None
         self.reference_parser_crash = False
         self.error_kind = None
         return self.observation
@@ -296,6 +302,7 @@ class EpisodeSession:
             self.reference_parser_crash,
             self._success,
             tuple(self._goal_failures),
+            self._goal_counts,
             self.env_s,
         )
 
@@ -307,6 +314,7 @@ class EpisodeSession:
         self.error, self.error_kind = snap.error, snap.error_kind
         self.reference_parser_crash, self._success = snap.reference_parser_crash, snap.success
         self._goal_failures, self.env_s = list(snap.goal_failures), snap.env_s
+        self._goal_counts = snap.goal_counts
 
     def try_step(
         self,
@@ -335,16 +343,20 @@ class EpisodeSession:
         self.error_kind = kind
         self.end_reason = reason
         self._success = False
+        self._goal_counts = _no_progress(self.episode)
 
     def _end(self, reason: EndReason) -> None:
         self.end_reason = reason
-        if reason in ("first_step_invalid", "parser_crash"):
-            self._success = False
-            return
         t0 = time.perf_counter()
-        self._success = bool(self.backend.goal_satisfied())
-        if not self._success:
-            self._goal_failures = _goal_failures(self.backend)
+        report = _goal_report(self.backend)
+        # Counted on the final state however the rules ended the episode, as ALFRED counts them.
+        self._goal_counts = None if isinstance(report, str) else (report.n_met, len(report.conditions))
+        if reason in ("first_step_invalid", "parser_crash"):
+            self._success = False  # the rules end these as failures, without a goal check
+        else:
+            self._success = bool(self.backend.goal_satisfied())
+            if not self._success:
+                self._goal_failures = [report] if isinstance(report, str) else list(report.failures)
         self.env_s += time.perf_counter() - t0
 
     @property
@@ -364,6 +376,8 @@ class EpisodeSession:
         """The episode's record, with secrets masked (a server may echo an API key in an answer or an
         error; a URL may carry one): records are written as they are (:mod:`votabench.runs.redact`)."""
         e = self.episode
+        # An episode that never ended (a replay cut short) met none of its conditions, as a crash.
+        counts = self._goal_counts if self.finished else _no_progress(e)
         rec = EpisodeRecord(
             episode_id=e.id,
             split=e.split,
@@ -383,6 +397,8 @@ class EpisodeSession:
             error=self.error,
             error_kind=self.error_kind,
             goal_failures=list(self._goal_failures),
+            goal_conditions_met=counts[0] if counts else None,
+            goal_conditions_total=counts[1] if counts else None,
             timings={"env_s": round(self.env_s, 6), **(timings or {})},
         )
         data = rec.model_dump()
@@ -390,10 +406,17 @@ class EpisodeSession:
         return rec if clean is data else EpisodeRecord.model_validate(clean)
 
 
-def _goal_failures(backend: Backend) -> list[str]:
-    """The goal conditions that fail on the final state (:class:`~votabench.backends.base.GoalReport`)."""
+def _goal_report(backend: Backend) -> GoalReport | str:
+    """Which goal conditions hold on the final state, or why the backend could not say."""
     try:
-        report: GoalReport = backend.goal_report()
-        return list(report.failures)
+        return backend.goal_report()
     except Exception as e:  # a broken report must not lose the episode's record
-        return [f"goal report failed: {type(e).__name__}: {e}"]
+        return f"goal report failed: {type(e).__name__}: {e}"
+
+
+def _no_progress(episode: Episode) -> tuple[int, int] | None:
+    """(0, the episode's condition count): a crashed episode meets none; None for an unknown task type."""
+    try:
+        return 0, condition_count(episode)
+    except ValueError:
+        return None

@@ -279,12 +279,28 @@ class EpisodeRecord(BaseModel):
     goal_failures: list[str] = Field(
         default_factory=list, description="the goal conditions that failed, and why"
     )
+    # None in records written before votabench counted them: their GC is absent, never 0.
+    goal_conditions_met: int | None = Field(
+        default=None, ge=0, description="goal conditions that hold on the final state (0 for a crash)"
+    )
+    goal_conditions_total: int | None = Field(
+        default=None, ge=0, description="the episode's goal conditions (GC = met / total)"
+    )
     timings: dict[str, float] = Field(default_factory=dict, description="policy_s, env_s, total_s")
 
     @model_validator(mode="before")
     @classmethod
     def _json_safe(cls, data: Any) -> Any:
         return _sanitize_fields(data, cls, ("error",), ("goal_failures",))
+
+    @model_validator(mode="after")
+    def _goal_counts(self) -> EpisodeRecord:
+        met, total = self.goal_conditions_met, self.goal_conditions_total
+        if (met is None) != (total is None):
+            raise ValueError("goal_conditions_met and goal_conditions_total go together (both or neither)")
+        if met is not None and total is not None and met > total:
+            raise ValueError(f"goal_conditions_met ({met}) exceeds goal_conditions_total ({total})")
+        return self
 
     @property
     def crashed(self) -> bool:
@@ -321,6 +337,8 @@ def encode_record(rec: EpisodeRecord) -> tuple[str, EpisodeRecord]:
             end_reason="error",
             error=f"the episode's record could not be written: {type(e).__name__}: {str(e)[:300]}",
             error_kind="record",
+            goal_conditions_met=None if rec.goal_conditions_total is None else 0,  # a crash meets none
+            goal_conditions_total=rec.goal_conditions_total,
             timings={k: float(v) for k, v in rec.timings.items() if isinstance(v, (int, float))},
         )
         return stub.model_dump_json(), stub
@@ -346,6 +364,8 @@ class TypeSummary(BaseModel):
     mean_steps: float | None = None
     sr_reference_compatible: float | None = None
     n_dropped_by_reference: int = 0
+    gc: float | None = Field(default=None, description="goal-condition success, percent")
+    plw_gc: float | None = Field(default=None, description="path-length-weighted GC, percent")
 
 
 class RunSummary(BaseModel):
@@ -365,6 +385,11 @@ class RunSummary(BaseModel):
     sr_reference_compatible: float | None = None
     n_dropped_by_reference: int = 0
     n_without_expert_length: int = 0
+    gc: float | None = Field(default=None, description="goal-condition success, percent")
+    plw_gc: float | None = Field(default=None, description="path-length-weighted GC, percent")
+    n_without_goal_conditions: int = Field(
+        default=0, description="episodes left out of GC (records of a votabench that did not count them)"
+    )
     n_duplicate_records: int = 0
     pl_length: str = "executed"
     n_selected: int | None = Field(default=None, description="episodes the run selects")

@@ -255,3 +255,16 @@ def goal_for(episode: Episode, layout: GoalObjects) -> Goal:
     if g.sliced:
         conds.append(SliceExists(what, P))
     return Goal(tt, tuple(conds))
+
+
+class _NoObjects:
+    """A table without objects: the goal's conditions without anything that could meet them."""
+
+    ids: Sequence[str] = ()
+    flags: Sequence[int] = ()
+
+
+def condition_count(episode: Episode) -> int:
+    """How many goal conditions ``episode`` has (the denominator of its GC): fixed by the task type and
+    the ``sliced`` flag alone, so it is known without a world (a crashed episode's record needs it)."""
+    return len(goal_for(episode, _NoObjects()).conditions)
