@@ -167,7 +167,12 @@ def test_report_on_a_real_random_run(random_run, tmp_path):
     rep = json.loads((tmp_path / "rep" / "analysis.json").read_text())
     # the report recomputes the runner's numbers exactly
     assert rep["summary"]["sr"] == summary["sr"] and rep["summary"]["pl"] == summary["pl"]
+    assert rep["summary"]["gc"] == summary["gc"] and rep["summary"]["plw_gc"] == summary["plw_gc"]
     assert rep["summary"]["n_episodes"] == 12
+    # GC and PLW-GC beside SR and PL: in the table, in words, and per trajectory
+    assert "| Overall SR | Overall PL | Overall GC | Overall PLW-GC |" in md
+    assert md.count("goal conditions met: ") == 4
+    assert "Overall" in res.output and "PLW-GC" in res.output
     a = rep["analysis"]
     assert a["n_failed"] == 12 - summary["n_success"]
     # random steps on a real world: every failed episode shows at least one classified error
@@ -208,6 +213,10 @@ def test_compare_two_runs(random_run, tmp_path):
     assert res.exit_code == 0, res.output
     md = (out / "comparison.md").read_text()
     assert "| Method | Examine&Light SR |" in md
+    # the handmade records have no goal-condition counts: their GC cells are empty, not 0
+    assert "| Overall GC | Overall PLW-GC |" in md and md.split("| handmade |")[1].split("\n")[0].endswith(
+        "| – | – |"
+    )
     assert "| random |" in md and "| handmade |" in md
     assert "| | random | handmade |" in md  # the error table: one column per run
     assert (out / "random" / "report.md").is_file() and (out / "run" / "report.md").is_file()

@@ -52,6 +52,11 @@ def assert_frames_match_summary(run_dir: Path) -> None:
     assert summary["n_crashed"] == int(eps.crashed.sum())
     assert summary["mean_steps"] == (int(eps.L.sum()) / n if n else None)
     assert summary["n_without_expert_length"] == int(eps.expert_length.isna().sum())
+    # GC over the episodes with goal-condition counts, PLW-GC over those with an L* too
+    if "n_without_goal_conditions" in written.model_fields_set:  # a summary.json before GC lacks it
+        assert summary["n_without_goal_conditions"] == int(eps.gc.isna().sum())
+    assert _close(summary["gc"], _pl(float(eps.gc.sum()), int(eps.gc.notna().sum())))
+    assert _close(summary["plw_gc"], _pl(float(eps.plw_gc.sum()), int(eps.plw_gc.notna().sum())))
 
     # Per type: every label is in summary.json (n == 0 where the run has none)
     by_type = eps.groupby("type_label").agg(
@@ -62,6 +67,9 @@ def assert_frames_match_summary(run_dir: Path) -> None:
         n_crashed=("crashed", "sum"),
     )
     pl = with_l_star.groupby("type_label").agg(total=("pl_weight", "sum"), n=("pl_weight", "size"))
+    gc = eps.groupby("type_label").agg(
+        gc=("gc", "sum"), n_gc=("gc", "count"), plw=("plw_gc", "sum"), n_plw=("plw_gc", "count")
+    )
     assert set(by_type.index) <= set(summary["by_type"]) == set(LABEL_ORDER)
     for label, t in summary["by_type"].items():
         if label not in by_type.index:
@@ -75,6 +83,9 @@ def assert_frames_match_summary(run_dir: Path) -> None:
         assert _close(t["pl"], None if p is None else _pl(float(p.total), int(p.n))), label
         assert t["n_invalid_outputs"] == int(g.n_invalid), label
         assert t["n_crashed"] == int(g.n_crashed), label
+        c = gc.loc[label]
+        assert _close(t["gc"], _pl(float(c.gc), int(c.n_gc))), label
+        assert _close(t["plw_gc"], _pl(float(c.plw), int(c.n_plw))), label
         assert t["mean_steps"] == int(g.L) / tn, label
 
     # Steps: one row per planner output; L counts the counted ones, n_invalid the invalid ones

@@ -39,6 +39,8 @@ def test_the_runs_cover_what_the_check_must_see(runs):
     assert flaky.crashed.any() and (flaky.n_invalid > 0).any() and flaky.success.any()
     assert set(flaky[flaky.crashed].end_reason) == {"error"}
     assert flaky[flaky.crashed].error.str.startswith("policy: RuntimeError: flaky").all()
+    assert (flaky[flaky.crashed].gc == 0.0).all()  # a crash meets none of its conditions
+    assert results.episodes(runs["random"]).gc.notna().all()
 
 
 def test_episode_frame_columns_and_values(runs):
@@ -47,6 +49,10 @@ def test_episode_frame_columns_and_values(runs):
     assert len(eps) == 40 and eps.episode_id.is_unique
     assert (eps.run == "expert").all() and (eps.split == "seen").all()
     assert eps.success.all() and (eps.pl_weight == 1.0).all()
+    assert (eps.gc == 1.0).all() and (eps.plw_gc == 1.0).all()
+    assert (eps.goal_conditions_met == eps.goal_conditions_total).all() and (
+        eps.goal_conditions_total >= 1
+    ).all()
     assert str(eps.expert_length.dtype) == "Int64" and (eps.expert_length >= 1).all()
     # the frame is the records, in record order
     _, records, _ = read_run(runs["expert"])

@@ -121,10 +121,16 @@ def render(
         metrics.counts_line(summary) + ".",
         "",
     ]
+    gc_note = (
+        " GC: mean share of an episode's goal conditions met on its final state (ALFRED's goal-condition "
+        "success; conditions that held from the start count too). PLW-GC: mean of GC·L*/max(L*, L)."
+        if metrics.has_gc(summary)
+        else ""
+    )
     lines += [
         "SR: share of episodes whose final state meets the goal. PL: mean of success·L*/max(L*, L), "
-        "with L the executed non-`done` steps. The interval beside each SR is its 95% Wilson interval; "
-        "compare two runs with `votabench compare` (docs/metrics.md).",
+        f"with L the executed non-`done` steps.{gc_note} The interval beside each SR is its 95% Wilson "
+        "interval; compare two runs with `votabench compare` (docs/metrics.md).",
         "",
     ]
     if "sr_reference_compatible" in summary:
@@ -200,6 +206,8 @@ def render(
             f"L*={rec.expert_length}",
             f"end: {rec.end_reason}",
         ]
+        if rec.goal_conditions_total is not None:
+            facts.append(f"goal conditions met: {rec.goal_conditions_met}/{rec.goal_conditions_total}")
         if rec.goal_failures:
             facts.append("goal failures: " + md_escape("; ".join(map(str, rec.goal_failures))))
         if rec.error:

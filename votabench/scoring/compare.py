@@ -3,7 +3,7 @@
 Every run directory holds every episode, so two runs on the same episodes can be compared *paired*:
 each episode is its own control. ``votabench compare`` (docs/metrics.md, "Comparing runs") uses:
 
-* **the paired bootstrap** for the difference of SR or PL: resample the shared episodes with
+* **the paired bootstrap** for the difference of SR, PL, GC or PLW-GC: resample the shared episodes with
   replacement (the same episodes for every run), recompute each run's mean, take the difference; the
   95% interval is the 2.5 and 97.5 percentiles of 10,000 such differences (seeded: same inputs, same
   interval). A difference that is the same on every episode (two identical runs) gives a zero-width
@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from statistics import NormalDist
@@ -268,6 +268,20 @@ def check_comparable(groups: Sequence[Group], force: bool = False) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------- comparison
+def _values(
+    groups: Sequence[Group], ids: Sequence[str], value: Callable[[EpisodeRecord], float | None]
+) -> list[np.ndarray]:
+    """Per group, ``(runs, episodes)`` of ``value`` on ``ids`` (which all have one)."""
+    import numpy as np
+
+    return [
+        np.array([[value(r[e]) for e in ids] for r in g.records], dtype=float).reshape(
+            len(g.records), len(ids)
+        )
+        for g in groups
+    ]
+
+
 def _row_rng(seed: int, label: str) -> np.random.Generator:
     # One stream per row, keyed by its label: a row's interval does not depend on the other rows.
     import numpy as np
@@ -300,8 +314,9 @@ def _stats(
 def compare(
     groups: Sequence[Group], *, resamples: int = RESAMPLES, seed: int = 0, level: float = LEVEL
 ) -> dict[str, Any]:
-    """Per type and overall, each group's SR and PL and each group's difference to the first, with
-    bootstrap intervals (and McNemar's p between single runs), on the episodes all runs share.
+    """Per type and overall, each group's SR, PL, GC and PLW-GC and each group's difference to the first,
+    with bootstrap intervals (and McNemar's p between single runs), on the episodes all runs share (GC on
+    those that every run counted goal conditions for: ``n_gc``).
     Returns a JSON-able dict (``votabench compare --json`` prints it)."""
     import numpy as np
 
@@ -333,18 +348,33 @@ def compare(
         pl = [y.reshape(len(g.records), len(pl_ids)) for y, g in zip(pl, groups, strict=True)]
         sr_stats, sr_boot = _stats(sr, resamples, rng, level)
         pl_stats, pl_boot = _stats(pl, resamples, rng, level)
+        # GC on the episodes every run counted conditions for (runs of an older votabench have none);
+        # drawn after SR and PL, so their intervals are the same as without GC.
+        gc_ids = [e for e in ids if all(metrics.episode_gc(r[e]) is not None for r in all_runs)]
+        plw_ids = [e for e in gc_ids if metrics.episode_plw_gc(ref[e]) is not None]
+        gc = _values(groups, gc_ids, metrics.episode_gc)
+        plw = _values(groups, plw_ids, metrics.episode_plw_gc)
+        gc_stats, gc_boot = _stats(gc, resamples, rng, level)
+        plw_stats, plw_boot = _stats(plw, resamples, rng, level)
+        per_group = zip(groups, sr_stats, pl_stats, gc_stats, plw_stats, strict=True)
         row: dict[str, Any] = {
             "label": label,
             "n": len(ids),
             "n_pl": len(pl_ids),
-            "groups": {
-                g.name: {"sr": s, "pl": p} for g, s, p in zip(groups, sr_stats, pl_stats, strict=True)
-            },
+            "n_gc": len(gc_ids),
+            "n_plw_gc": len(plw_ids),
+            "groups": {g.name: {"sr": s, "pl": p, "gc": c, "plw_gc": w} for g, s, p, c, w in per_group},
             "differences": [],
         }
+        measured = (
+            ("sr", sr_stats, sr_boot),
+            ("pl", pl_stats, pl_boot),
+            ("gc", gc_stats, gc_boot),
+            ("plw_gc", plw_stats, plw_boot),
+        )
         for gi in range(1, len(groups)):
             d: dict[str, Any] = {"a": groups[0].name, "b": groups[gi].name}
-            for key, stats, boot in (("sr", sr_stats, sr_boot), ("pl", pl_stats, pl_boot)):
+            for key, stats, boot in measured:
                 if boot is None:
                     d[key], d[f"{key}_interval"] = None, None
                     continue
@@ -394,6 +424,9 @@ def format_p(p: float | None) -> str:
     return "1" if p == 1.0 else f"{p:.2g}"
 
 
+_NAMES = {"sr": "SR", "pl": "PL", "gc": "GC", "plw_gc": "PLW-GC"}
+
+
 def _cell(stats: Mapping[str, Any], several: bool) -> str:
     if stats["mean"] is None:
         return "–"
@@ -404,7 +437,8 @@ def _cell(stats: Mapping[str, Any], several: bool) -> str:
 
 
 def markdown(result: Mapping[str, Any]) -> str:
-    """The comparison as markdown: SR and PL of each run, then one table per difference to the first."""
+    """The comparison as markdown: SR and PL (GC and PLW-GC where the runs have them) of each run, then one
+    table per difference to the first."""
     groups = [g["name"] for g in result["groups"]]
     several = result["method"].startswith("hierarchical")
     s = result["settings"]
@@ -418,19 +452,23 @@ def markdown(result: Mapping[str, Any]) -> str:
     ]
     if several:
         lines += [f"Each cell: mean ± std over seeds [{pct} interval over seeds and episodes].", ""]
-    head = ["type", "n", *[f"{g} {m}" for g in groups for m in ("SR", "PL")]]
+    # GC and PLW-GC where the runs counted goal conditions (runs of an older votabench did not)
+    with_gc = any(row.get("n_gc") for row in result["rows"])
+    keys = [k for k in ("sr", "pl", "gc", "plw_gc") if with_gc or k in ("sr", "pl")]
+    head = ["type", "n", *[f"{g} {_NAMES[k]}" for g in groups for k in keys]]
     lines += ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (len(head) - 1)]
     for row in result["rows"]:
         cells = [metrics.paper_label(row["label"]), str(row["n"])]
         for g in groups:
-            cells += [_cell(row["groups"][g]["sr"], several), _cell(row["groups"][g]["pl"], several)]
+            cells += [_cell(row["groups"][g][k], several) for k in keys if k in row["groups"][g]]
         lines.append("| " + " | ".join(cells) + " |")
     for k in range(1, len(groups)):
         a, b = groups[0], groups[k]
         lines += ["", f"**{b} − {a}** (percentage points; positive: {b} is higher)", ""]
         head = ["type", "n", "ΔSR", f"{pct} interval"]
         head += [] if several else ["McNemar p", f"only {a} / only {b}"]
-        head += ["ΔPL", f"{pct} interval"]
+        for key in keys[1:]:
+            head += [f"Δ{_NAMES[key]}", f"{pct} interval"]
         lines += ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (len(head) - 1)]
         for row in result["rows"]:
             d = row["differences"][k - 1]
@@ -438,7 +476,9 @@ def markdown(result: Mapping[str, Any]) -> str:
             cells.append(_fmt_interval(d["sr_interval"] and tuple(d["sr_interval"]), True))
             if not several:
                 cells += [format_p(d["mcnemar_p"]), "{} / {}".format(*d["discordant"])]
-            cells += [_num(d["pl"], True), _fmt_interval(d["pl_interval"] and tuple(d["pl_interval"]), True)]
+            for key in keys[1:]:
+                interval = d.get(f"{key}_interval")
+                cells += [_num(d.get(key), True), _fmt_interval(interval and tuple(interval), True)]
             lines.append("| " + " | ".join(cells) + " |")
     if result["warnings"]:
         lines += ["", *[f"warning: {w}" for w in result["warnings"]]]

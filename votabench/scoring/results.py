@@ -9,7 +9,9 @@ pandas comes with the ``analysis`` extra (``pip install 'votabench[analysis]'``)
 inside these functions, so ``import votabench`` stays light. Both read through :func:`votabench.runs.rundir.
 read_run` (its policy for torn, damaged and duplicate lines applies; ``strict`` is passed on), and the
 per-episode numbers come from :mod:`votabench.scoring.metrics`, the one home of the SR/PL rules: ``pl_weight``
-is the episode's ``success · L*/max(L*, L)`` (None without an L*), so ``100 * pl_weight.mean()`` is PL.
+is the episode's ``success · L*/max(L*, L)`` (None without an L*), so ``100 * pl_weight.mean()`` is PL;
+``gc`` and ``plw_gc`` are the episode's GC and PLW-GC in [0, 1] (None in records without goal-condition
+counts), so their means are the summary's GC and PLW-GC.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ EPISODE_COLUMNS = (
     "L",
     "expert_length",
     "pl_weight",
+    "goal_conditions_met",
+    "goal_conditions_total",
+    "gc",
+    "plw_gc",
     "n_invalid",
     "end_reason",
     "crashed",
@@ -114,6 +120,10 @@ def episodes(run_dir: str | Path, *, strict: bool = True) -> pd.DataFrame:
                 "L": metrics.path_length(r),
                 "expert_length": metrics.expert_length(r),
                 "pl_weight": metrics.episode_pl(r),
+                "goal_conditions_met": r.goal_conditions_met,
+                "goal_conditions_total": r.goal_conditions_total,
+                "gc": metrics.episode_gc(r),
+                "plw_gc": metrics.episode_plw_gc(r),
                 "n_invalid": metrics.n_invalid_outputs(r),
                 "end_reason": r.end_reason,
                 "crashed": metrics.is_crashed(r),
@@ -127,9 +137,10 @@ def episodes(run_dir: str | Path, *, strict: bool = True) -> pd.DataFrame:
         )
     df = pd.DataFrame(rows, columns=list(EPISODE_COLUMNS))
     # Nullable integers: a train-split run has no L* (None), which must not turn the column into floats.
-    for col in ("scene", "expert_length"):
+    for col in ("scene", "expert_length", "goal_conditions_met", "goal_conditions_total"):
         df[col] = df[col].astype("Int64")
-    df["pl_weight"] = df["pl_weight"].astype("float64")
+    for col in ("pl_weight", "gc", "plw_gc"):
+        df[col] = df[col].astype("float64")
     return df
 
 
