@@ -172,11 +172,15 @@ def test_markdown_keeps_submitted_strings_as_text(tmp_path: Path) -> None:
     entries = _hostile_entries(tmp_path)
     md = render_markdown(entries)
     tables = _md_tables(md)
-    assert len(tables) == 2
-    for table, split in zip(tables, ("seen", "unseen"), strict=True):
+    assert len(tables) == 4  # per split, the SR/PL table, then the GC table of the reproduced rows
+    for i, split in enumerate(("seen", "unseen")):
+        sr_table, gc_table = tables[2 * i], tables[2 * i + 1]
         n_rows = sum(split in e.sub.splits for e in entries)
-        assert len(table) == 1 + n_rows  # the header and one row per submission: nothing injected
-        assert {len(row) for row in table} == {15}  # Method + 7 × (SR, PL): no cell split or added
+        assert len(sr_table) == 1 + n_rows  # the header and one row per submission: nothing injected
+        assert {len(row) for row in sr_table} == {15}  # Method + 7 × (SR, PL): no cell split or added
+        with_gc = [e for e in entries if split in e.sub.splits and e.sub.splits[split].overall.gc is not None]
+        assert with_gc and len(gc_table) == 1 + len(with_gc)  # the header and the reproduced rows
+        assert {len(row) for row in gc_table} == {15}  # Method + 7 × (GC, PLW-GC)
     cells = {row[0][0]: row[0][1] for row in tables[0][1:]}
     for label in HOSTILE_LABELS:
         text = next(t for t in cells if t.startswith(label))

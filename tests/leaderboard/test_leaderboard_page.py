@@ -213,7 +213,7 @@ def test_page_fits_or_scrolls_in_its_frame_with_the_method_column_in_view(tmp_pa
     m = json.loads(html_unescape(res.stdout.split('<pre id="measure">', 1)[1].split("</pre>", 1)[0]))
     assert m["viewport"] == width
     assert m["page"] <= width, "the page itself scrolls sideways: a table overflows its frame"
-    assert len(m["frames"]) == 2  # seen and unseen
+    assert len(m["frames"]) == 4  # seen and unseen, each with its table of goal conditions
     for f in m["frames"]:
         fits = f["scroll"] <= f["client"]
         if width >= 1400:

@@ -44,12 +44,16 @@ def test_verify_reproduces_every_reproduced_entry_exactly(path: Path) -> None:
     assert result.n_episodes == sum(len(r.episodes or ()) for r in sub.splits.values())
     for split, r in sub.splits.items():
         assert result.recomputed[split]["sr"] == pytest.approx(r.overall.sr, abs=1e-9)
+        assert r.overall.gc is not None  # the committed rows carry GC, and verify reproduced it
+        assert result.recomputed[split]["gc"] == pytest.approx(r.overall.gc, abs=1e-9)
 
 
 def test_expert_row_is_what_the_expert_should_score() -> None:
     sub = load_submission(next(p for p in SUBMISSIONS if p.stem == "votabench-expert"))
     for r in sub.splits.values():
         assert r.overall.sr > 95.0 and r.overall.pl <= r.overall.sr
+        # every goal condition of every episode met (the committed row carries GC; verify recomputes it)
+        assert (r.overall.gc, r.overall.plw_gc) == (100.0, 100.0)
 
 
 def test_one_changed_sr_is_caught_by_validate_and_verify() -> None:
@@ -173,13 +177,14 @@ def test_a_changed_rules_preset_is_a_difference() -> None:
 
 
 def test_retired_rule_flags_in_a_row_are_not_differences() -> None:
-    # The committed rows were produced while Rules still had object_list_order and remap_calls; neither
-    # ever changed a run, so whatever value a row records for them, verify finds nothing.
+    # Rows produced while Rules still had object_list_order and remap_calls record them (as the committed
+    # baselines did until they were regenerated); neither ever changed a run, so whatever value a row
+    # records for them, verify finds nothing.
     from votabench.leaderboard.submit import rule_flags
     from votabench.world.rules import FLAGS_RETIRED
 
     data = _seen_only("votabench-random")
-    recorded = data["provenance"]["rule_flags"]
+    recorded = {**data["provenance"]["rule_flags"], "object_list_order": "sorted", "remap_calls": True}
     assert set(FLAGS_RETIRED) <= set(recorded) and not set(FLAGS_RETIRED) & set(rule_flags("reference") or {})
     data["provenance"]["rule_flags"] = {**recorded, "remap_calls": False}
     assert verify(Submission.model_validate(data)).differences == []

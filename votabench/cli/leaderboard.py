@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 
@@ -93,9 +93,9 @@ def submit(
     size = write_submission(sub, path, force=force)
     con = _console()
     for split, r in sub.splits.items():
-        con.print(
-            f"{split}: SR {r.overall.sr:.2f}  PL {r.overall.pl:.2f}  ({r.overall.n_success}/{r.overall.n})"
-        )
+        o = r.overall
+        gc = "" if o.gc is None or o.plw_gc is None else f"  GC {o.gc:.2f}  PLW-GC {o.plw_gc:.2f}"
+        con.print(f"{split}: SR {o.sr:.2f}  PL {o.pl:.2f}{gc}  ({o.n_success}/{o.n})")
     for flag in report.flags:
         con.print(f"marked {flag} (shown so on the leaderboard)", markup=False)
     if sub.provenance is not None and sub.provenance.withheld_options:
@@ -178,7 +178,7 @@ def _verify_one(path: Path) -> bool:
         return False
     dt = time.perf_counter() - t0
     if result.ok:
-        parts = [f"{s} SR {r['sr']:.2f} PL {r['pl']:.2f}" for s, r in result.recomputed.items()]
+        parts = [_scores_line(s, r) for s, r in result.recomputed.items()]
         con.print(
             f"ok   {path}: {result.n_episodes} episodes re-executed in {dt:.1f} s, scores reproduced "
             f"exactly ({'; '.join(parts)})",
@@ -205,6 +205,12 @@ def _verify_one(path: Path) -> bool:
             markup=False,
         )
     return False
+
+
+def _scores_line(split: str, r: dict[str, Any]) -> str:
+    # GC as re-executed here (never the row's claim), even for a row that claims none.
+    gc = "" if r.get("gc") is None else f" GC {r['gc']:.2f} PLW-GC {r['plw_gc']:.2f}"
+    return f"{split} SR {r['sr']:.2f} PL {r['pl']:.2f}{gc}"
 
 
 @lb.command("verify")

@@ -239,6 +239,7 @@ def render_markdown(entries: Sequence[Entry]) -> str:
             mark += " ≈" if near else ""
             table_rows.append((md_text(e.sub.label) + mark, _summary(e.sub.splits[split])))
         out += [markdown_table(table_rows, first_header="Method").rstrip("\n"), ""]
+        out += _gc_markdown(rows, split)
     notes = _grouped_notes(entries)
     if notes:
         out += [
@@ -294,6 +295,7 @@ th,td{padding:5px 6px;border-bottom:1px solid var(--line)}
 thead .stick{background:var(--head);z-index:2}
 .rank{left:0;width:2.6em;min-width:2.6em;max-width:2.6em}
 .stick.name{left:2.6em;box-shadow:inset -1px 0 0 var(--line)}
+.stick.name.first{left:0}
 @media (max-width:900px){body{padding:16px 12px}}
 thead th{background:var(--head);font-weight:600;text-align:center;border-bottom:1px solid var(--line)}
 thead tr.types th{border-bottom:none}
@@ -472,7 +474,9 @@ def _ranks(values: list[float]) -> list[int]:
 def render_html(entries: Sequence[Entry]) -> str:
     refs = _citations(entries)
     tables = [
-        _html_table(split, _ranked(entries, split), refs) for split in SPLIT_TITLES if _ranked(entries, split)
+        _html_table(split, _ranked(entries, split), refs) + _gc_html(split, _ranked(entries, split))
+        for split in SPLIT_TITLES
+        if _ranked(entries, split)
     ]
     notes = [
         f"<li><code>{_esc(key)}</code>: {_esc(note)} <i>({_esc(', '.join(labels))})</i></li>"
@@ -514,6 +518,75 @@ episodes alone do not establish their order; hover over an SR for its interval.<
 <script>{_JS}</script>
 </body></html>
 """
+
+
+# ------------------------------------------------------------------------------------ goal conditions
+GC_LEGEND = (
+    "Goal-condition success (GC, ALFRED's): the mean share of an episode's goal conditions met on its "
+    "final state; PLW-GC weights it by path length as PL weights SR ([docs/metrics.md](../docs/metrics.md)). "
+    "Reproduced rows only: `votabench leaderboard verify` recomputes both from the planner outputs and "
+    "refuses a row whose numbers differ; the papers report no GC."
+)
+
+
+def _with_gc(rows: Sequence[Entry], split: LeaderboardSplit) -> list[Entry]:
+    return [e for e in rows if e.sub.splits[split].overall.gc is not None]
+
+
+def _gc_summary(result: SplitResult) -> dict[str, Any]:
+    return {
+        "gc": result.overall.gc,
+        "plw_gc": result.overall.plw_gc,
+        "by_type": {lab: {"gc": s.gc, "plw_gc": s.plw_gc} for lab, s in result.by_type.items()},
+    }
+
+
+def _gc_markdown(rows: Sequence[Entry], split: LeaderboardSplit) -> list[str]:
+    """The split's GC table (rows in the order of the SR table), or nothing when no row has GC."""
+    from votabench.scoring.metrics import markdown_table
+
+    shown = _with_gc(rows, split)
+    if not shown:
+        return []
+    table = []
+    for e in shown:  # the marks of the SR table that concern GC too (every row here is reproduced)
+        part = _partial(e.sub, split)
+        mark = (
+            " †"
+            + (" (baseline)" if e.sub.baseline else "")
+            + (f" (partial: {part[0]}/{part[1]})" if part else "")
+        )
+        table.append((md_text(e.sub.label) + mark, _gc_summary(e.sub.splits[split])))
+    md = markdown_table(table, first_header="Method", measures=("GC", "PLW-GC")).rstrip("\n")
+    return [f"### {SPLIT_TITLES[split]}: goal conditions", "", GC_LEGEND, "", md, ""]
+
+
+def _gc_html(split: LeaderboardSplit, rows: Sequence[Entry]) -> str:
+    shown = _with_gc(rows, split)
+    if not shown:
+        return ""
+    labels = (*LABEL_ORDER, OVERALL)
+    head1 = "".join(f'<th colspan="2" class="grp">{_esc(lab.replace(" & ", "&"))}</th>' for lab in labels)
+    head2 = "".join('<th class="grp">GC</th><th>PLW-GC</th>' for _ in labels)
+    body = []
+    for e in shown:
+        cells = [f'<td class="name stick first">{_esc(e.sub.label)}</td>']
+        for lab in labels:
+            sc = e.sub.splits[split].overall if lab == OVERALL else e.sub.splits[split].by_type[lab]
+            ov = " ov" if lab == OVERALL else ""
+            cells += [
+                f'<td class="num{ov}">{"–" if v is None else f"{v:.2f}"}</td>' for v in (sc.gc, sc.plw_gc)
+            ]
+        body.append(f'<tr class="reproduced" data-name="{_esc(e.sub.name)}">' + "".join(cells) + "</tr>")
+    legend = _esc(
+        GC_LEGEND.replace("[docs/metrics.md](../docs/metrics.md)", "docs/metrics.md").replace("`", "")
+    )
+    return (
+        f'<h3 id="{split}-gc">{SPLIT_TITLES[split]}: goal conditions</h3>\n<p class="lead">{legend}</p>\n'
+        f'<div class="wrap"><table id="table-{split}-gc">\n<thead><tr class="types">'
+        f'<th rowspan="2" class="stick name first">Method</th>{head1}</tr>\n'
+        f"<tr>{head2}</tr></thead>\n<tbody>\n" + "\n".join(body) + "\n</tbody></table></div>\n"
+    )
 
 
 def build(leaderboard_dir: Path) -> tuple[Path, Path, int]:

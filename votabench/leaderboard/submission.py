@@ -139,6 +139,13 @@ class Score(_Strict):
     )
     sr: float = Field(ge=0.0, le=100.0, description="Success rate, percent.")
     pl: float = Field(ge=0.0, le=100.0, description="Path-length-weighted success rate, percent.")
+    # Reproduced rows only: `votabench leaderboard verify` recomputes both from the planner outputs.
+    gc: float | None = Field(
+        default=None, ge=0.0, le=100.0, description="Goal-condition success (ALFRED's GC), percent."
+    )
+    plw_gc: float | None = Field(
+        default=None, ge=0.0, le=100.0, description="Path-length-weighted GC, percent."
+    )
 
     @model_validator(mode="after")
     def _success_le_n(self) -> Score:
@@ -213,6 +220,10 @@ class SplitResult(_Strict):
                 parts.append(f"missing task types {missing}")
             raise ValueError("; ".join(parts) + f" (the six types are {list(LABEL_ORDER)})")
         return {lab: by_type[lab] for lab in LABEL_ORDER}
+
+
+def _scores(result: SplitResult) -> list[Score]:
+    return [*result.by_type.values(), result.overall]
 
 
 class Citation(_Strict):
@@ -343,6 +354,13 @@ class Submission(_Strict):
         if self.source == "reported":
             if self.citation is None:
                 raise ValueError("a reported row needs a citation")
+            if any(
+                sc.gc is not None or sc.plw_gc is not None for r in self.splits.values() for sc in _scores(r)
+            ):
+                raise ValueError(
+                    "a reported row carries no GC or PLW-GC: they are recomputed from planner outputs, "
+                    "which only reproduced rows have"
+                )
             if self.partial:
                 raise ValueError("only reproduced rows can be partial")
         if self.source == "reproduced":

@@ -160,7 +160,13 @@ def _split_result(
     _check_summary_file(run_dir, written, metrics.summarize(records))
 
     def score(d: dict[str, Any]) -> Score:
-        return Score(n=d["n"], n_success=d["n_success"], sr=d["sr"] or 0.0, pl=d["pl"] or 0.0)
+        # GC only where the run counted goal conditions for every episode (verify recomputes it).
+        gc = {
+            k: d[k]
+            for k in ("gc", "plw_gc")
+            if d.get(k) is not None and not summary["n_without_goal_conditions"]
+        }
+        return Score(n=d["n"], n_success=d["n_success"], sr=d["sr"] or 0.0, pl=d["pl"] or 0.0, **gc)
 
     steps = [
         EpisodeSteps(
@@ -181,6 +187,8 @@ def _split_result(
                 "n_success": summary["n_success"],
                 "sr": summary["sr"],
                 "pl": summary["pl"],
+                "gc": summary["gc"],
+                "plw_gc": summary["plw_gc"],
             }
         ),
         n_invalid_outputs=summary["n_invalid_outputs"],

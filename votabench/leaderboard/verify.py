@@ -2,8 +2,10 @@
 
 Each episode's recorded outputs are fed, in order, to :class:`votabench.loop.session.EpisodeSession` (the one
 implementation of the evaluator's loop rules) on the symbolic backend with the submission's rules and the
-episode's seed; SR and PL are recomputed with :func:`votabench.scoring.metrics.summarize`. Any difference from
-the submitted numbers, per episode, per type or overall, is reported with both values.
+episode's seed; SR and PL, and GC and PLW-GC, are recomputed with :func:`votabench.scoring.metrics.summarize`.
+Any difference from the submitted numbers, per episode, per type or overall, is reported with both values.
+A row's GC is never taken on trust: a claimed GC must equal the re-executed one, and the re-executed GC is
+what verify reports (``VerifyResult.recomputed``) whether the row claims one or not.
 """
 
 from __future__ import annotations
@@ -61,11 +63,14 @@ def _compare_score(where: str, sub: Score, got: Mapping[str, Any], out: list[str
         out.append(f"{where}: submitted n = {sub.n}, re-executed n = {got['n']}")
     if sub.n_success is not None and sub.n_success != got["n_success"]:
         out.append(f"{where}: submitted n_success = {sub.n_success}, re-executed {got['n_success']}")
-    for metric in ("sr", "pl"):
+    for metric in ("sr", "pl", "gc", "plw_gc"):
         want, have = getattr(sub, metric), got[metric]
+        if want is None:  # GC is optional in a row (rows submitted before it); SR and PL never are
+            continue
         have = 0.0 if have is None and got["n"] == 0 else have
         if have is None or not math.isclose(want, have, rel_tol=0.0, abs_tol=EXACT):
-            out.append(f"{where} {metric.upper()}: submitted {_fmt(want)}, re-executed {_fmt(have)}")
+            name = metric.upper().replace("_", "-")
+            out.append(f"{where} {name}: submitted {_fmt(want)}, re-executed {_fmt(have)}")
 
 
 def compare_split(split: str, result: SplitResult, summary: Mapping[str, Any], out: list[str]) -> None:
@@ -77,6 +82,8 @@ def compare_split(split: str, result: SplitResult, summary: Mapping[str, Any], o
         "n_success": summary["n_success"],
         "sr": summary["sr"],
         "pl": summary["pl"],
+        "gc": summary["gc"],
+        "plw_gc": summary["plw_gc"],
     }
     _compare_score(f"{split} {OVERALL}", result.overall, overall, out)
     for key in ("n_invalid_outputs", "n_crashed"):
