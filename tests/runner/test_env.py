@@ -78,6 +78,8 @@ def test_expert_solves_an_episode_through_the_env():
     obs, reward, term, trunc, info = env.step("done")
     assert term and not trunc and reward == 1.0
     assert info["success"] and info["is_success"] and info["end_reason"] == "done"
+    met, total = info["goal_conditions"]
+    assert met == total >= 1  # every goal condition holds
     assert info["L"] == len(plan) and info["step_index"] == len(plan) + 1
     with pytest.raises(RuntimeError, match="reset"):
         env.step("find apple")
@@ -92,6 +94,8 @@ def test_step_limit_truncates_and_raw_responses_work():
     for _ in range(24):
         obs, _, term, trunc, info = env.step(f"open {word}")
     assert trunc and not term and info["step_index"] == 25 and info["end_reason"] == "step_limit"
+    met, total = info["goal_conditions"]
+    assert 0 <= met < total and len(info["goal_failures"]) == total - met
 
 
 def test_same_seed_and_episode_give_the_runner_world():

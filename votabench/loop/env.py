@@ -62,7 +62,7 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
     ``info``: ``episode_id``, ``step_index``, ``step`` (the parsed skill text), ``kind``
     (executed / done / invalid), ``step_success``, ``message``, ``feedback``, ``L``, and ``success``
     (the goal check on the final state; False before the end). At the end also ``is_success``,
-    ``end_reason`` and ``goal_failures``.
+    ``end_reason``, ``goal_failures`` and ``goal_conditions`` (``(met, total)``: GC's counts).
     """
 
     # A class-level value is gymnasium's documented use of ``metadata``, but its Env annotates it as an
@@ -182,7 +182,13 @@ class VoTaBenchEnv(gym.Env[dict[str, Any], str]):
             terminated = s.end_reason != "step_limit"
             truncated = not terminated
             reward = 1.0 if s.success else 0.0
-            info.update(is_success=s.success, end_reason=s.end_reason, goal_failures=s.record().goal_failures)
+            ep = s.record()
+            info.update(
+                is_success=s.success,
+                end_reason=s.end_reason,
+                goal_failures=ep.goal_failures,
+                goal_conditions=(ep.goal_conditions_met, ep.goal_conditions_total),
+            )
         return self._obs(res.observation), reward, terminated, truncated, info
 
     def render(self) -> Any:
