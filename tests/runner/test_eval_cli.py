@@ -58,6 +58,9 @@ def test_eval_expert_prints_the_paper_table_and_writes_the_run(tmp_path):
     assert len(recs) == 30 and {r["type_label"] for r in recs} <= {"Heat & Place", "Cool & Place"}
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_episodes"] == 30 and summary["complete"]
+    # ALFRED's goal-condition metrics beside SR and PL: every condition of every episode met
+    assert (summary["gc"], summary["plw_gc"]) == (100.0, 100.0) and "PLW-GC" in p.stdout
+    assert all(r["goal_conditions_met"] == r["goal_conditions_total"] >= 3 for r in recs)
     assert json.loads((out / "manifest.json").read_text())["config"]["types"] == [
         "Heat & Place",
         "Cool & Place",
