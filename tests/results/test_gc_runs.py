@@ -152,3 +152,40 @@ def test_an_older_run_loads_with_gc_absent_and_compares_without_it(
         for key in ("sr", "sr_interval", "pl", "pl_interval"):  # GC draws after SR and PL
             assert a["differences"][0][key] == b["differences"][0][key], (a["label"], key)
     assert "GC" not in cmp.markdown(new)
+
+
+def test_groups_of_seeds_give_gc_the_trial_clustered_interval_and_the_t_interval(
+    runs: dict[str, Path], tmp_path: Path
+) -> None:
+    # seeds paired by order: random with partial, expert with partial
+    spec = (("A", ("random", "expert")), ("B", ("partial", "partial")))
+    res = cmp.compare([cmp.load_group(n, [runs[k] for k in ks]) for n, ks in spec], resamples=500)
+    assert res["paired_by"] == "order"
+    overall = {r["label"]: r for r in res["rows"]}["Overall"]
+    assert (overall["n_gc"], overall["n_plw_gc"]) == (LIMIT, LIMIT)
+
+    def gc_of(run: str) -> float:
+        _, records, _ = read_run(runs[run])
+        return 100 * sum(metrics.episode_gc(r) or 0.0 for r in records) / len(records)
+
+    (d,) = overall["differences"]
+    per_seed = [gc_of("partial") - gc_of("random"), gc_of("partial") - gc_of("expert")]
+    assert d["gc_per_seed"] == pytest.approx(per_seed) and d["gc"] == pytest.approx(sum(per_seed) / 2)
+    assert d["gc_t_interval"] == pytest.approx(list(cmp.t_interval(d["gc_per_seed"])))
+    lo, hi = d["gc_interval"]
+    assert lo <= d["gc"] <= hi and d["plw_gc_per_seed"][1] < 0  # partial's PLW-GC is below the expert's
+    b = overall["groups"]["B"]["gc"]
+    assert b["std"] == 0.0 and b["per_seed"] == pytest.approx([gc_of("partial")] * 2)
+    assert "| ΔGC | 95% interval (trials) | 95% t-interval (seeds) | per seed |" in cmp.markdown(res)
+    # the same runs without counts: no GC, and SR's and PL's cells and differences are the same
+    old = {k: strip_counts(runs[k], tmp_path / k) for k in ("random", "expert", "partial")}
+    res_old = cmp.compare([cmp.load_group(n, [old[k] for k in ks]) for n, ks in spec], resamples=500)
+    for a, b_row in zip(res_old["rows"], res["rows"], strict=True):
+        assert a["n_gc"] == 0 and a["differences"][0]["gc"] is None and a["groups"]["A"]["gc"]["mean"] is None
+        for g in ("A", "B"):
+            assert {k: a["groups"][g][k] for k in ("sr", "pl")} == {
+                k: b_row["groups"][g][k] for k in ("sr", "pl")
+            }
+        for key in ("sr", "sr_interval", "sr_t_interval", "pl", "pl_interval", "pl_t_interval"):
+            assert a["differences"][0][key] == b_row["differences"][0][key], (a["label"], key)
+    assert "GC" not in cmp.markdown(res_old)
