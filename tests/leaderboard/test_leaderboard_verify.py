@@ -44,12 +44,16 @@ def test_verify_reproduces_every_reproduced_entry_exactly(path: Path) -> None:
     assert result.n_episodes == sum(len(r.episodes or ()) for r in sub.splits.values())
     for split, r in sub.splits.items():
         assert result.recomputed[split]["sr"] == pytest.approx(r.overall.sr, abs=1e-9)
+        assert r.overall.gc is not None  # the committed rows carry GC, and verify reproduced it
+        assert result.recomputed[split]["gc"] == pytest.approx(r.overall.gc, abs=1e-9)
 
 
 def test_expert_row_is_what_the_expert_should_score() -> None:
     sub = load_submission(next(p for p in SUBMISSIONS if p.stem == "votabench-expert"))
     for r in sub.splits.values():
         assert r.overall.sr > 95.0 and r.overall.pl <= r.overall.sr
+        # every goal condition of every episode met (the committed row carries GC; verify recomputes it)
+        assert (r.overall.gc, r.overall.plw_gc) == (100.0, 100.0)
 
 
 def test_one_changed_sr_is_caught_by_validate_and_verify() -> None:

@@ -3,18 +3,19 @@
 Every run directory holds every episode, so two runs on the same episodes can be compared *paired*:
 each episode is its own control. ``votabench compare`` (docs/metrics.md, "Comparing runs") uses:
 
-* **the paired bootstrap** for the difference of SR or PL between single runs: resample the shared
-  episodes with replacement (the same episodes for every run), recompute each run's mean, take the
-  difference; the 95% interval is the 2.5 and 97.5 percentiles of 10,000 such differences (seeded: same
-  inputs, same interval). A difference that is the same on every episode (two identical runs) gives a
-  zero-width interval: no resample can change it;
+* **the paired bootstrap** for the difference of SR, PL, GC or PLW-GC between single runs: resample
+  the shared episodes with replacement (the same episodes for every run), recompute each run's mean,
+  take the difference; the 95% interval is the 2.5 and 97.5 percentiles of 10,000 such differences
+  (seeded: same inputs, same interval). A difference that is the same on every episode (two identical
+  runs) gives a zero-width interval: no resample can change it;
 * **the trial-clustered, seed-paired bootstrap** for several seeds of one method (``--group``,
   :func:`clustered_paired_interval`): the episodes of one trial (``<trial>#k``: one scene and goal, other
   wordings) succeed or fail together, so a resample draws *trials* with replacement (within each split)
   and takes all their episodes; seed s of A is compared with seed s of B on the drawn episodes, and the
   statistic is the mean over seeds of those differences. Seeds are held, not resampled (three seeds
   have only ten distinct resamples): their spread is reported beside it as a **Student-t interval** of
-  the per-seed differences (df = seeds - 1), from :func:`t_quantile` (the math module, no scipy);
+  the per-seed differences (df = seeds - 1), from :func:`t_quantile` (the math module, no scipy). SR,
+  PL, GC and PLW-GC each get it;
 * **McNemar's exact test** for SR between two single runs: under "no difference", each episode that one
   run solves and the other does not (a discordant pair) is equally likely to go either way, so the
   smaller count is binomial(discordant, 1/2); the two-sided p is twice its tail, at most 1. It needs only
@@ -23,6 +24,11 @@ each episode is its own control. ``votabench compare`` (docs/metrics.md, "Compar
   a binomial proportion, which stays inside [0, 100] and is honest near 0 and 100, where the normal
   approximation is not.
 
+GC and PLW-GC are compared on the episodes that every run counted goal conditions for (``n_gc``; runs
+of a votabench before those counts have none, and then GC is left out). Between single runs their
+resamples are drawn after SR's and PL's from the row's stream, and with seeds each cell has its own
+stream: SR's and PL's intervals are the same as without GC.
+
 numpy is imported inside the bootstrap functions only: the report and the leaderboard need Wilson alone.
 """
 
@@ -30,7 +36,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from statistics import NormalDist
@@ -468,6 +474,16 @@ def pair_seeds(groups: Sequence[Group]) -> tuple[str, list[list[int]]]:
     return "order", [list(range(len(g.dirs))) for g in groups]
 
 
+# Per key, the episode's value in [0, 1] (None where the record has none: see the episode ids of each).
+_EPISODE_VALUE: dict[str, Callable[[EpisodeRecord], float | None]] = {
+    "sr": lambda r: float(r.success),
+    "pl": metrics.episode_pl,
+    "gc": metrics.episode_gc,
+    "plw_gc": metrics.episode_plw_gc,
+}
+KEYS = tuple(_EPISODE_VALUE)  # sr, pl, gc, plw_gc: the order of a row's cells and its draws
+
+
 def _stats(
     ys: list[np.ndarray], resamples: int, rng: np.random.Generator, level: float
 ) -> tuple[list[dict[str, Any]], np.ndarray | None]:
@@ -484,27 +500,30 @@ def _stats(
 
 
 def _single_row(
-    groups: Sequence[Group], ids: list[str], pl_ids: list[str], rng: np.random.Generator, resamples: int,
+    groups: Sequence[Group], ids: Mapping[str, list[str]], rng: np.random.Generator, resamples: int,
     level: float,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
-    """One row between single runs: the paired bootstrap over episodes and McNemar's test."""
+    """One row between single runs: the paired bootstrap over episodes and McNemar's test. ``ids``: per
+    key of :data:`KEYS`, the episodes it is measured on; the keys draw from ``rng`` in that order."""
     import numpy as np
 
-    sr = [np.array([float(g.records[0][e].success) for e in ids]) for g in groups]
-    pl = [np.array([metrics.episode_pl(g.records[0][e]) for e in pl_ids], dtype=float) for g in groups]
-    sr_stats, sr_boot = _stats(sr, resamples, rng, level)
-    pl_stats, pl_boot = _stats(pl, resamples, rng, level)
-    cells = {g.name: {"sr": s, "pl": p} for g, s, p in zip(groups, sr_stats, pl_stats, strict=True)}
+    def values(key: str) -> list[np.ndarray]:
+        value = _EPISODE_VALUE[key]
+        return [np.array([value(g.records[0][e]) for e in ids[key]], dtype=float) for g in groups]
+
+    ys = {key: values(key) for key in KEYS}
+    measured = {key: _stats(ys[key], resamples, rng, level) for key in KEYS}  # in order: SR, PL, then GC
+    cells = {g.name: {key: measured[key][0][gi] for key in KEYS} for gi, g in enumerate(groups)}
     differences = []
     for gi in range(1, len(groups)):
         d: dict[str, Any] = {"a": groups[0].name, "b": groups[gi].name}
-        for key, stats, boot in (("sr", sr_stats, sr_boot), ("pl", pl_stats, pl_boot)):
+        for key, (stats, boot) in measured.items():
             if boot is None:
                 d[key], d[f"{key}_interval"] = None, None
                 continue
             d[key] = stats[gi]["mean"] - stats[0]["mean"]
             d[f"{key}_interval"] = list(percentile_interval(100 * (boot[:, gi] - boot[:, 0]), level))
-        a, b = sr[0], sr[gi]
+        a, b = ys["sr"][0], ys["sr"][gi]
         only_a, only_b = int(((a == 1) & (b == 0)).sum()), int(((a == 0) & (b == 1)).sum())
         d["discordant"] = [only_a, only_b]
         d["mcnemar_p"] = mcnemar_exact(only_a, only_b)
@@ -513,20 +532,17 @@ def _single_row(
 
 
 def _seeds_row(
-    groups: Sequence[Group], orders: list[list[int]], ids: list[str], pl_ids: list[str], label: str,
+    groups: Sequence[Group], orders: list[list[int]], ids: Mapping[str, list[str]], label: str,
     seed: int, resamples: int, level: float,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
     """One row between groups of paired seeds: each group's mean over seeds with its trial-clustered
-    interval (seeds held) and t-interval; each difference to the first group the same way."""
+    interval (seeds held) and t-interval; each difference to the first group the same way. ``ids``: per
+    key of :data:`KEYS`, the episodes it is measured on; every cell draws from its own stream."""
     import numpy as np
 
     def scores(g: int, key: str, eids: list[str]) -> dict[int, np.ndarray]:
-        runs = [groups[g].records[i] for i in orders[g]]
-        if key == "sr":
-            return {k: np.array([float(r[e].success) for e in eids]) for k, r in enumerate(runs)}
-        return {
-            k: np.array([metrics.episode_pl(r[e]) for e in eids], dtype=float) for k, r in enumerate(runs)
-        }
+        runs, value = [groups[g].records[i] for i in orders[g]], _EPISODE_VALUE[key]
+        return {k: np.array([value(r[e]) for e in eids], dtype=float) for k, r in enumerate(runs)}
 
     def summary(values: dict[int, np.ndarray], eids: list[str], stream: str) -> dict[str, Any] | None:
         if not eids:
@@ -535,7 +551,8 @@ def _seeds_row(
 
     cells: dict[str, Any] = {g.name: {} for g in groups}
     differences: list[dict[str, Any]] = [{"a": groups[0].name, "b": g.name} for g in groups[1:]]
-    for key, eids in (("sr", ids), ("pl", pl_ids)):
+    for key in KEYS:
+        eids = ids[key]
         values = [scores(g, key, eids) for g in range(len(groups))]
         for g, group in enumerate(groups):
             r = summary(values[g], eids, f"{key}|{group.name}")
@@ -562,9 +579,10 @@ def _seeds_row(
 def compare(
     groups: Sequence[Group], *, resamples: int = RESAMPLES, seed: int = 0, level: float = LEVEL
 ) -> dict[str, Any]:
-    """Per type and overall, each group's SR and PL and each group's difference to the first, with
-    bootstrap intervals, on the episodes all runs share: between single runs the paired bootstrap over
-    episodes and McNemar's p; between groups of seeds the trial-clustered, seed-paired bootstrap and the
+    """Per type and overall, each group's SR, PL, GC and PLW-GC and each group's difference to the first,
+    with bootstrap intervals, on the episodes all runs share (GC and PLW-GC on those every run counted
+    goal conditions for: ``n_gc``, ``n_plw_gc``): between single runs the paired bootstrap over episodes
+    and McNemar's p; between groups of seeds the trial-clustered, seed-paired bootstrap and the
     t-interval over seeds (seeds paired by :func:`pair_seeds`). Returns a JSON-able dict (``votabench
     compare --json`` prints it)."""
     if len(groups) < 2:
@@ -593,12 +611,12 @@ def compare(
     if no_length:
         left_out.append(
             f"{no_length} of the {len(shared)} shared episodes have no expert_length (L*) in some run "
-            "and are left out of PL"
+            "and are left out of PL and PLW-GC"
         )
     if len(no_pl) > no_length:
         left_out.append(
             f"{len(no_pl) - no_length} of the {len(shared)} shared episodes have different expert_length "
-            "(L*) values in the runs (their data or records differ) and are left out of PL"
+            "(L*) values in the runs (their data or records differ) and are left out of PL and PLW-GC"
         )
     pl_ok = set(shared) - set(no_pl)
     rows = []
@@ -607,11 +625,17 @@ def compare(
         if not ids:
             continue
         pl_ids = [e for e in ids if e in pl_ok]
+        # GC on the episodes every run counted conditions for (runs of an older votabench have none);
+        # PLW-GC weighs by L*, so it leaves out what PL leaves out
+        gc_ids = [e for e in ids if all(metrics.episode_gc(r[e]) is not None for r in all_runs)]
+        plw_ids = [e for e in gc_ids if e in pl_ok and metrics.episode_plw_gc(ref[e]) is not None]
+        by_key = {"sr": ids, "pl": pl_ids, "gc": gc_ids, "plw_gc": plw_ids}
         if several:
-            cells, differences = _seeds_row(groups, orders, ids, pl_ids, label, seed, resamples, level)
+            cells, differences = _seeds_row(groups, orders, by_key, label, seed, resamples, level)
         else:
-            cells, differences = _single_row(groups, ids, pl_ids, _row_rng(seed, label), resamples, level)
+            cells, differences = _single_row(groups, by_key, _row_rng(seed, label), resamples, level)
         row: dict[str, Any] = {"label": label, "n": len(ids), "n_pl": len(pl_ids)}
+        row |= {"n_gc": len(gc_ids), "n_plw_gc": len(plw_ids)}
         if several:
             row["n_trials"] = len({trial_of(e) for e in ids})
         rows.append({**row, "groups": cells, "differences": differences})
@@ -650,6 +674,9 @@ def format_p(p: float | None) -> str:
     return "1" if p == 1.0 else f"{p:.2g}"
 
 
+_NAMES = {"sr": "SR", "pl": "PL", "gc": "GC", "plw_gc": "PLW-GC"}
+
+
 def _cell(stats: Mapping[str, Any], several: bool) -> str:
     if stats["mean"] is None:
         return "–"
@@ -664,8 +691,9 @@ def _interval_cell(ci: Sequence[float] | None) -> str:
 
 
 def markdown(result: Mapping[str, Any], *, warnings: bool = True) -> str:
-    """The comparison as markdown: SR and PL of each run, then one table per difference to the first;
-    then its warnings, unless ``warnings`` is False (the command prints them on stderr)."""
+    """The comparison as markdown: SR and PL (GC and PLW-GC where the runs have them) of each run, then one
+    table per difference to the first; then its warnings, unless ``warnings`` is False (the command prints
+    them on stderr)."""
     groups = [g["name"] for g in result["groups"]]
     several = result.get("paired_by") is not None
     s = result["settings"]
@@ -688,39 +716,45 @@ def markdown(result: Mapping[str, Any], *, warnings: bool = True) -> str:
             f"Seeds paired by {result['paired_by']}: {pairs}.",
             "",
         ]
+    # GC and PLW-GC where the runs counted goal conditions (runs of an older votabench did not)
+    with_gc = any(row.get("n_gc") for row in result["rows"])
+    keys = [k for k in KEYS if with_gc or k in ("sr", "pl")]
     trials = ["trials"] if several else []
-    head = ["type", "n", *trials, *[f"{g} {m}" for g in groups for m in ("SR", "PL")]]
+    head = ["type", "n", *trials, *[f"{g} {_NAMES[k]}" for g in groups for k in keys]]
     lines += ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (len(head) - 1)]
     for row in result["rows"]:
         cells = [metrics.paper_label(row["label"]), str(row["n"])]
         cells += [str(row["n_trials"])] if several else []
         for g in groups:
-            cells += [_cell(row["groups"][g]["sr"], several), _cell(row["groups"][g]["pl"], several)]
+            cells += [_cell(row["groups"][g][k], several) for k in keys]
         lines.append("| " + " | ".join(cells) + " |")
     for k in range(1, len(groups)):
         a, b = groups[0], groups[k]
         lines += ["", f"**{b} − {a}** (percentage points; positive: {b} is higher)", ""]
         if several:
             head = ["type", "n", "trials"]
-            for m in ("SR", "PL"):
-                head += [f"Δ{m}", f"{pct} interval (trials)", f"{pct} t-interval (seeds)", "per seed"]
+            for m in keys:
+                head += [f"Δ{_NAMES[m]}", f"{pct} interval (trials)", f"{pct} t-interval (seeds)"]
+                head.append("per seed")
         else:
-            head = ["type", "n", "ΔSR", f"{pct} interval", "McNemar p", f"only {a} / only {b}", "ΔPL"]
-            head.append(f"{pct} interval")
+            head = ["type", "n", "ΔSR", f"{pct} interval", "McNemar p", f"only {a} / only {b}"]
+            for m in keys[1:]:
+                head += [f"Δ{_NAMES[m]}", f"{pct} interval"]
         lines += ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (len(head) - 1)]
         for row in result["rows"]:
             d = row["differences"][k - 1]
             cells = [metrics.paper_label(row["label"]), str(row["n"])]
             if several:
                 cells.append(str(row["n_trials"]))
-                for m in ("sr", "pl"):
+                for m in keys:
                     per_seed = ", ".join(_num(v, True) for v in d[f"{m}_per_seed"]) or "–"
                     cells += [_num(d[m], True), _interval_cell(d[f"{m}_interval"])]
                     cells += [_interval_cell(d[f"{m}_t_interval"]), per_seed]
             else:
                 cells += [_num(d["sr"], True), _interval_cell(d["sr_interval"])]
                 cells += [format_p(d["mcnemar_p"]), "{} / {}".format(*d["discordant"])]
-                cells += [_num(d["pl"], True), _interval_cell(d["pl_interval"])]
+                for m in keys[1:]:
+                    cells += [_num(d[m], True), _interval_cell(d[f"{m}_interval"])]
             lines.append("| " + " | ".join(cells) + " |")
     if warnings and result["warnings"]:
         lines += ["", *[f"warning: {w}" for w in result["warnings"]]]
