@@ -149,9 +149,14 @@ def _recorded(data: Any) -> TrainManifest | None:
     """A run file's or a checkpoint's record of the run (paths as typed in older ones resolved); None when
     it is not one."""
     try:
-        m = manifest_from(data, TrainManifest)
+        return _normalized(manifest_from(data, TrainManifest))
     except ValueError:
         return None
+
+
+def _normalized(m: TrainManifest) -> TrainManifest:
+    """``m`` with its paths resolved and the :data:`ADDED_OPTIONS` it does not record at the value runs
+    before them computed with, so that a record and a new run are compared on the same options."""
     c = m.config
     names = option_names(TrainOptions if c.method == "sft" else DPOOptions)
     added = {k: v for k, v in ADDED_OPTIONS.items() if k in names}
@@ -227,7 +232,7 @@ def prepare(
 
         recorded = _recorded(read_checkpoint_meta(checkpoint).get("run"))
     if recorded is not None:
-        new = manifest_from(run, TrainManifest)
+        new = _normalized(manifest_from(run, TrainManifest))
         check_resume(
             recorded, new, out, error=ConfigError, free=FREE_OPTIONS | {"data_sha256"},
             hint=f"resume with the recorded options, or pass {opt('--overwrite', 'overwrite=True')} to start "

@@ -104,8 +104,9 @@ CASES = [
     ("leaderboard validate --dir {root}/nolb", "no files given"),
     ("leaderboard build --dir {afile}", "no submissions"),
     ("leaderboard schema --out {afile}", "already exists"),
-    ("submit {full} --name Bad_Name --out {root}/s1.json", "name: 'Bad_Name'"),
-    ("submit {full} --name ok --label " + HUNDRED + " --out {root}/s2.json", "label:"),
+    # (--baseline: the workspace's runs are the expert's, a privileged policy)
+    ("submit {full} --baseline --name Bad_Name --out {root}/s1.json", "name: 'Bad_Name'"),
+    ("submit {full} --baseline --name ok --label " + HUNDRED + " --out {root}/s2.json", "label:"),
     ("submit {badutf8} --name ok --out {root}/s3.json", "episodes.jsonl:4: not UTF-8"),
     ("submit {small} --name ok --out {root}/s4.json", "the whole split"),
     ("submit /nonexistent --name ok", "is not a directory (expected a run directory"),
@@ -124,6 +125,8 @@ CASES = [
     ("compare {root}/nonexistent-a {root}/nonexistent-b", "is not a directory"),
     ("cache stats --cache {afile}", "is not a directory"),
     ("cache clear --cache {afile}", "is not a directory"),
+    ("view {root}/nonexistent", "is not a directory (expected a run directory"),
+    ("view {full} {full}", "give --out FILE (or --serve) to view two runs"),
     ("eval -p expert --cache {afile}", "--cache"),
     # tiny-model
     ("tiny-model foo --out {root}/m1", "'text', 'vlm'"),

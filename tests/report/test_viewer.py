@@ -123,7 +123,8 @@ def test_episode_details_hold_goal_observations_answers_and_end_conditions(runs:
     index = blocks["vb-index"]
     expert, random = (read_run(runs[n]) for n in ("expert", "random"))
     assert page.n_episodes == len(index["rows"]) == 40 and page.n_replayed == 70
-    # These records carry no goal-condition counts: GC comes from the re-executed final state.
+    # These records carry the session's goal-condition counts: GC comes from them (the re-executed
+    # final state's conditions are still listed, and agree).
     assert index["gc"] is True
     # Rows: the union, in the runs' selection order; an episode of one run only has no cell of the other.
     assert expert.manifest and random.manifest
@@ -140,7 +141,7 @@ def test_episode_details_hold_goal_observations_answers_and_end_conditions(runs:
             s.get("differs") for s in a["steps"]
         )
         assert a["conds"] and all(ok for _, ok in a["conds"])  # the expert meets every condition
-        assert row["r"][0]["gc"] == a["gc"] == 1.0 and a["gc_replayed"] is True
+        assert row["r"][0]["gc"] == a["gc"] == 1.0 and "gc_replayed" not in a
         assert "raw" not in first and a["answers"] is False  # the expert gives steps, not answers
     failed = [k for k, r in enumerate(index["rows"]) if r["r"][1] and not r["r"][1]["ok"]]
     assert failed
@@ -161,6 +162,7 @@ def test_goal_condition_column_only_when_the_records_have_it(runs: dict[str, Pat
     shutil.copytree(runs["random"], run)
     lines = [json.loads(x) for x in (run / "episodes.jsonl").read_text().splitlines()]
     for rec in lines:
+        del rec["goal_conditions_met"], rec["goal_conditions_total"]  # as an older votabench wrote them
         rec["goal_conditions"] = [
             {"condition": "a", "satisfied": True},
             {"condition": "b", "satisfied": False},
@@ -185,10 +187,19 @@ def test_goal_condition_counts_of_the_records_come_first(runs: dict[str, Path], 
     assert blocks["vb-index"]["runs"][0]["gc"] == 25.0
     part = blocks["ep-0"]["runs"][0]
     assert part["gc"] == 0.25 and "gc_replayed" not in part and part["conds"]  # the conditions still shown
-    # Without records' counts or re-execution there is no GC to show: no column.
-    plain = _blocks(build_page([runs["random"]], observations=False).html)["vb-index"]
+    # Without records' counts (an older votabench's) or re-execution there is no GC to show: no column.
+    old = tmp_path / "without-counts"
+    shutil.copytree(runs["random"], old)
+    lines = [json.loads(x) for x in (old / "episodes.jsonl").read_text().splitlines()]
+    for rec in lines:
+        del rec["goal_conditions_met"], rec["goal_conditions_total"]
+    (old / "episodes.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    plain = _blocks(build_page([old], observations=False).html)["vb-index"]
     assert plain["gc"] is False and not any("gc" in r["r"][0] for r in plain["rows"])
     assert "gc" not in plain["runs"][0]
+    # With re-execution, such records get GC from the re-executed final state, marked so.
+    replayed = _blocks(build_page([old]).html)
+    assert replayed["vb-index"]["gc"] is True and replayed["ep-0"]["runs"][0]["gc_replayed"] is True
 
 
 def test_image_runs_embed_the_frames_the_model_saw(tmp_path: Path) -> None:

@@ -37,7 +37,8 @@ def test_leaderboard_marks_each_row_whose_interval_overlaps_the_row_above():
     marked = unmarked = 0
     for split in ("seen", "unseen"):
         rows = _ranked(entries, split)
-        section = md.split(f"## {split.capitalize()} (")[1].split("\n## ")[0]
+        # the ranked table only: up to the next section or the split's goal-condition table
+        section = md.split(f"## {split.capitalize()} (")[1].split("\n## ")[0].split("\n### ")[0]
         names = [x.split(" | ")[0][2:] for x in section.splitlines()[4:] if x.startswith("| ")]
         assert len(names) == len(rows) and not names[0].endswith(" ≈")
         for above, row, name in zip(rows, rows[1:], names[1:], strict=False):

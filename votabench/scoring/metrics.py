@@ -366,7 +366,9 @@ def _types_table(rows: list[tuple[str, Any]], title: str | None, measures: Seque
 
 
 class _AutoTable:
-    """Renders the paper layout when it fits the console, else one row per type."""
+    """Renders the paper layout when it fits the console, else one row per type; when that is still too
+    wide (several runs, each with GC and PLW-GC), one such table per run, so no run's numbers or name are
+    cut short."""
 
     def __init__(self, rows: list[tuple[str, Any]], title: str | None, measures: Sequence[str]) -> None:
         self.rows, self.title, self.measures = rows, title, measures
@@ -374,11 +376,21 @@ class _AutoTable:
     def __rich_console__(self, console: Any, options: Any) -> Any:
         from rich.measure import Measurement
 
+        def fits(table: Table) -> bool:
+            width = Measurement.get(console, options.update(max_width=10_000), table).maximum
+            return bool(width <= options.max_width)
+
         paper = _paper_table(self.rows, self.title, self.measures)
-        if Measurement.get(console, options.update(max_width=10_000), paper).maximum <= options.max_width:
+        types = _types_table(self.rows, self.title, self.measures)
+        if fits(paper):
             yield paper
+        elif fits(types) or len(self.rows) == 1:
+            yield types
         else:
-            yield _types_table(self.rows, self.title, self.measures)
+            for i, row in enumerate(self.rows):
+                yield _types_table(
+                    [row], f"{self.title}: {row[0]}" if self.title and i == 0 else row[0], self.measures
+                )
 
 
 def counts_line(summary: Mapping[str, Any]) -> str:
