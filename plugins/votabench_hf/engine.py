@@ -25,14 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from votabench.errors import VotabenchError
 from votabench.wording import opt
+from votabench_hf.errors import ModelLoadError
 
 DTYPES = ("auto", "float32", "bfloat16", "float16")
-
-
-class ModelLoadError(VotabenchError, RuntimeError):
-    """The checkpoint cannot be loaded as asked (wrong path, no fit, bad option)."""
 
 
 @dataclass

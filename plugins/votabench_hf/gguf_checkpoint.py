@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from votabench.io import atomic_write_text
-from votabench_hf.engine import ModelLoadError
+from votabench_hf.errors import ModelLoadError
 
 SUFFIX = ".gguf"
 CARD = "votabench_gguf.json"

@@ -89,7 +89,7 @@ def test_bad_gguf_arguments_are_clear_errors(tiny_gguf: TinyGGUF, tmp_path: Path
 
     other = tmp_path / "weights.bin"
     other.write_bytes(b"x")
-    with pytest.raises(ModelLoadError, match=r"is a file; --model must be a checkpoint directory or a "):
+    with pytest.raises(ModelLoadError, match=r"is a file; model must be a checkpoint directory or a "):
         resolve_model(str(other))
 
 

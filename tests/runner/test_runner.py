@@ -117,7 +117,7 @@ def test_an_existing_run_needs_resume_and_the_same_settings(tmp_path):
 
     cfg = RunConfig(policy="replay", split="seen", limit=4)
     Runner(cfg, tmp_path / "r", progress=False).run()
-    with pytest.raises(RunError, match="--resume"):
+    with pytest.raises(RunError, match="pass resume=True to continue it"):
         Runner(cfg, tmp_path / "r", progress=False).run()
     with pytest.raises(RunError, match="seed"):
         Runner(RunConfig(policy="replay", split="seen", limit=4, seed=1), tmp_path / "r", resume=True).run()

@@ -125,7 +125,7 @@ def test_a_dead_worker_stops_the_run_without_recording_its_episodes(tmp_path: Pa
     coll = TreeSearchCollector(
         "ts_helpers:DyingPolicy", "oracle", policy_args={"die_on": eps[5].id}, workers=2
     )
-    with pytest.raises(VotabenchError, match=r"worker process died.*--resume"):
+    with pytest.raises(VotabenchError, match=r"worker process died.*rerun with resume=True"):
         coll.collect(eps, tmp_path / "out")
     recs = read_jsonl(tmp_path / "out" / "collect" / "episodes.jsonl")
     assert eps[5].id not in {r["episode_id"] for r in recs}
