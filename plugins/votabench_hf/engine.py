@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from votabench.wording import opt
-from votabench_hf.errors import ModelLoadError
+from votabench_hf.errors import ModelLoadError as ModelLoadError  # re-exported: raised here, caught by users
 
 DTYPES = ("auto", "float32", "bfloat16", "float16")
 

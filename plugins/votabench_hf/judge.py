@@ -44,7 +44,8 @@ class HFJudge:
         trust_remote_code: bool = False,
         allow_download: bool = False,
     ) -> None:
-        from votabench_hf.engine import LocalModel, ModelLoadError
+        from votabench_hf.engine import LocalModel
+        from votabench_hf.errors import ModelLoadError
 
         if model is None:
             raise ModelLoadError("the hf judge needs model=PATH (a checkpoint directory)")

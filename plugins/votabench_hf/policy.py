@@ -74,7 +74,8 @@ class HFPolicy:
         follow_up_tokens: int | None = None,
         system_prompt: str | None = None,
     ) -> None:
-        from votabench_hf.engine import LocalModel, ModelLoadError, resolve_model
+        from votabench_hf.engine import LocalModel, resolve_model
+        from votabench_hf.errors import ModelLoadError
 
         if model is None:
             raise ModelLoadError(
