@@ -33,17 +33,21 @@ def _free_port() -> int:
 
 
 def _wait_ready(proc: subprocess.Popen[bytes], url: str, log: Path, deadline_s: float) -> None:
-    """Poll ``/health`` until the server answers 200 (bounded in time; fails at once if it exits)."""
-    import httpx
+    """Poll ``/health`` until the server answers 200 (bounded in time; fails at once if it exits). The
+    standard library's client, without proxies: the openai extra's transport is aiohttp, not httpx."""
+    import urllib.error
+    import urllib.request
 
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
     end = time.monotonic() + deadline_s
     while time.monotonic() < end:
         if proc.poll() is not None:
             pytest.fail(f"transformers serve exited ({proc.returncode}):\n{log.read_text()[-3000:]}")
         try:
-            if httpx.get(f"{url}/health", timeout=5).status_code == 200:
-                return
-        except httpx.HTTPError:
+            with opener.open(f"{url}/health", timeout=5) as r:
+                if r.status == 200:
+                    return
+        except (urllib.error.URLError, OSError):
             pass
         time.sleep(1)
     tail = log.read_text()[-3000:]
