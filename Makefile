@@ -10,6 +10,10 @@ PYTEST_ARGS ?=
 # Marker expression of `make test`: the real-model tests (SmolLM2 from its wheel, about 70 s of CPU) run apart,
 # in `make test-real-model`, so the suite keeps its time budget. PYTEST_MARKS= runs everything.
 PYTEST_MARKS ?= not real_model
+# Worker processes of `make test` (pytest-xdist; one test file per worker at a time, so a file's fixtures
+# stay in one process). About 14 CPU-minutes of tests: two workers keep them under 10 minutes on two cores.
+# PYTEST_WORKERS=0 runs them in this process.
+PYTEST_WORKERS ?= 2
 
 .PHONY: help check test test-real-model format
 
@@ -30,7 +34,7 @@ check:
 # pytest exits 5 when it collected no tests (e.g. a PYTEST_ARGS selection that matches nothing).
 # That is reported loudly but is not a failure; its closing line still says that no test ran.
 test:
-	@set +e; $(PYTHON) -m pytest -q --timeout=$(PYTEST_TIMEOUT) -m "$(PYTEST_MARKS)" $(PYTEST_ARGS); rc=$$?; \
+	@set +e; $(PYTHON) -m pytest -q --timeout=$(PYTEST_TIMEOUT) -n $(PYTEST_WORKERS) --dist loadfile -m "$(PYTEST_MARKS)" $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests (exit 5); nothing was tested" >&2; exit 0; fi; \
 	exit $$rc
 

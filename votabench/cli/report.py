@@ -70,9 +70,10 @@ def report_cmd(
     log.print(metrics.counts_line(res.summary))
     log.print(wilson_line(res.summary))
     _print_notes(log, res)
-    log.print(
+    log.print(  # soft_wrap: a long path stays one line, to copy as it is
         f"[green]wrote[/] {res.markdown} ({plural(len(res.plots), 'plot')}, "
-        f"{plural(len(res.trajectories), 'trajectory strip')})"
+        f"{plural(len(res.trajectories), 'trajectory strip')})",
+        soft_wrap=True,
     )
 
 
