@@ -110,10 +110,6 @@ def _outcomes(method: str, lr: float, success: int, seeds=(0, 1)) -> list[dict]:
 
 def test_the_verdict_is_computed_from_outcomes_at_the_picked_rates() -> None:
     pytest.importorskip("numpy")
-    try:
-        from votabench.scoring.compare import clustered_paired_interval  # noqa: F401
-    except ImportError:
-        pytest.skip("votabench.scoring.compare.clustered_paired_interval has not landed yet")
     outcomes = _outcomes("d2po", 3e-5, 1) + _outcomes("d2po", 1e-4, 0) + _outcomes("dpo", 1e-5, 0)
     outcomes += _outcomes("sft-cont", 1e-5, 0)
     res = rule.verdict(outcomes, {"d2po": 3e-5, "dpo": 1e-5, "sft-cont": 1e-5}, resamples=200)
