@@ -17,13 +17,12 @@ import contextlib
 import json
 import os
 import signal
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from votabench.loop.workers import soft_interrupts
+from votabench.loop.workers import handling_stop_signals, soft_interrupts
 from votabench.policies.recipe import Recipe
 from votabench.wording import opt
 from votabench_d2po.config import ConfigError, DPOConfig, LoraOptions, SFTConfig, TrainConfig, preset
@@ -290,19 +289,12 @@ def stop_at_once() -> Iterator[None]:
     """While the block runs (in the main thread), SIGINT and SIGTERM raise :class:`SetupInterrupted` at
     once, even in a blocking call (importing torch, loading a model, reading a file), which a stop request
     would only end later. ``train`` runs its setup so; the CLI from before the run folder is locked."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
 
     def handler(signum: int, frame: Any) -> None:
         raise SetupInterrupted(signal.Signals(signum).name)
 
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with handling_stop_signals(handler):
         yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
 
 
 def _precomputed(

@@ -118,6 +118,21 @@ def sigterm_as_sigint() -> Iterator[None]:
 
 
 @contextlib.contextmanager
+def handling_stop_signals(handler: Callable[[int, Any], None]) -> Iterator[None]:
+    """While the block runs, ``handler`` handles SIGINT and SIGTERM; the previous handlers come back after.
+    Off the main thread, where signals cannot be handled, it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+@contextlib.contextmanager
 def soft_interrupts(
     stop: Callable[[], None], stopping: Callable[[], bool], message: str | None = None
 ) -> Iterator[None]:
@@ -125,9 +140,6 @@ def soft_interrupts(
     one arriving while ``stopping()`` raises KeyboardInterrupt (a second Ctrl-C stops at once). With
     ``message``, the first one prints ``SIGNAME: message`` on stderr. Off the main thread, where
     signals cannot be handled, it does nothing."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
 
     def handler(signum: int, frame: Any) -> None:
         if stopping():
@@ -136,9 +148,5 @@ def soft_interrupts(
         if message:
             print(f"\n{signal.Signals(signum).name}: {message}", file=sys.stderr)
 
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with handling_stop_signals(handler):
         yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
