@@ -8,6 +8,8 @@ once with one valid step), for each concurrency (1 / 8 / 32) and observation (te
 * ``client``: a bare loop of the project's :class:`ChatClient` sending those very bodies;
 * ``floor``: a bare ``aiohttp`` loop sending the same bodies (one session, ``concurrency`` in flight).
 
+Image runs send PNG (lossless, the default); ``--jpeg`` adds runs with ``image_format=JPEG``.
+
 The three modes alternate within each round (``--repeat`` rounds; min and median), so a load change
 on the machine hits them alike; the table gives, per mode, the wall time, the CPU time of this process
 (all its threads; the server runs in another) and each over the floor's. On a loaded machine the CPU
@@ -102,9 +104,12 @@ def _get(url: str) -> bytes:
 
 # ---------------------------------------------------------------------------------------- the modes
 def run_eval(root: str, url: str, n_episodes: int, conc: int, observation: str, out: Path) -> int:
+    """``observation``: text, image (PNG, the default encoding) or image/jpeg."""
     from votabench.runner import RunConfig, Runner
 
-    args = {"base_url": f"{url}/v1", "model": "m", "concurrency": conc}
+    args: dict[str, Any] = {"base_url": f"{url}/v1", "model": "m", "concurrency": conc}
+    if observation == "image/jpeg":
+        observation, args["image_format"] = "image", "JPEG"
     cfg = RunConfig(policy="openai", policy_args=args, limit=n_episodes, lanes=conc, observation=observation)
     r = Runner(cfg, out, progress=False)
     r.run()
@@ -174,7 +179,7 @@ def bench(url: str, observation: str, n_episodes: int, concs: list[int], repeat:
                 f"{lo:6.2f}/{med:6.2f} s {lo / floor_min:5.2f}x | cpu {cpu:5.2f} s "
                 f"{n_requests / cpu:6.0f}/cpu-s {cpu / floor_cpu:5.2f}x"
             )
-        rows.append(f"{observation:<6} {conc:>4} {n_requests:>6}  " + "  ".join(cells))
+        rows.append(f"{observation:<10} {conc:>4} {n_requests:>6}  " + "  ".join(cells))
     return rows
 
 
@@ -185,6 +190,7 @@ def main() -> None:
     ap.add_argument("--image-episodes", type=int, default=40, help="image-run episodes (0: none)")
     ap.add_argument("--concurrency", default="1,8,32")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--jpeg", action="store_true", help="also the image runs with image_format=JPEG (lossy)")
     args = ap.parse_args()
     if args.serve:
         serve(args.serve)
@@ -198,9 +204,12 @@ def main() -> None:
             "CPU-second, CPU over the floor's"
         )
         w = 58
-        print(f"{'obs':<6} {'conc':>4} {'reqs':>6}  {'eval':^{w}}  {'client':^{w}}  {'floor (aiohttp)':^{w}}")
+        print(f"{'obs':<10} {'conc':>4} {'reqs':>6}  {'eval':^{w}}  {'client':^{w}}  {'floor (aiohttp)':^{w}}")
         print(f"({head})")
-        for observation, n in (("text", args.episodes), ("image", args.image_episodes)):
+        runs = [("text", args.episodes), ("image", args.image_episodes)]
+        if args.jpeg:
+            runs.append(("image/jpeg", args.image_episodes))
+        for observation, n in runs:
             if n:
                 for row in bench(url, observation, n, concs, args.repeat):
                     print(row, flush=True)

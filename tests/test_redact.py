@@ -149,3 +149,34 @@ def test_url_identity_keeps_what_tells_servers_apart_and_no_secret() -> None:
     bare = url_identity("http://h/v1?BARESECRET")
     assert bare.startswith("http://h/v1?sha256:") and "BARESECRET" not in bare  # a bare item is a value
     assert url_identity("http://h/v1") == "http://h/v1"
+
+
+# --------------------------------------------------------- the one-pass check before the walk (issue 23)
+@pytest.mark.parametrize(
+    "secret",
+    ["plain-secret-value-123", 'quote"inside-secret', "back\\slash-secret-1", "tab\tin-the-secret-1"],
+)
+def test_records_are_scrubbed_wherever_the_secret_sits(secret: str) -> None:
+    register_secret(secret)
+    deep = {"steps": [{"raw": "ok", "meta": {"usage": [1, 2.5, None, True], "echo": f"key {secret}!"}}]}
+    out = scrub(deep)
+    assert out["steps"][0]["meta"]["echo"] == "key ***!" and out["steps"][0]["meta"]["usage"] == [
+        1,
+        2.5,
+        None,
+        True,
+    ]
+    assert scrub({"error": "see https://u:pw@h/x?token=abc"})["error"] == "see https://***@h/x?token=***"
+    assert scrub([("t", f"in a tuple {secret}")]) == [("t", "in a tuple ***")]
+    assert (
+        scrub({"k": {1, 2}, "v": f"next to a set {secret}"})["v"] == "next to a set ***"
+    )  # JSON cannot hold a set
+
+
+def test_a_record_with_nothing_to_mask_is_returned_as_the_very_object() -> None:
+    register_secret("never-appears-here-123")
+    rec = {
+        "steps": [{"raw": "Action: find\nObject: apple", "meta": {"usage": {"n": 3}}}],
+        "nan": float("nan"),
+    }
+    assert scrub(rec) is rec

@@ -68,6 +68,7 @@ from votabench.runs.redact import redact_url, register_secret, scrub, scrub_text
 from votabench.validate import M, validated
 from votabench.vocab import parse_bool
 from votabench.wording import opt
+from votabench.world.png import encode_png
 
 T = TypeVar("T")
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
@@ -185,22 +186,20 @@ class ChatResult:
         return out
 
 
-# PNG is lossless at every level: level 1 sends the very pixels the default level (6) sends, for about half
-# the CPU and about a third more bytes (docs/performance.md, "Image requests").
-PNG_COMPRESS_LEVEL = 1
-
-
 def image_data_url(image: Any, fmt: str = "PNG") -> str:
-    """A PIL image as a ``data:`` URL (the format chat-completions servers accept for inline images)."""
-    buf = io.BytesIO()
-    if fmt.upper() == "JPEG":
-        (image.convert("RGB") if image.mode != "RGB" else image).save(buf, format="JPEG")
-    elif fmt.upper() == "PNG":
-        image.save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    """A PIL image as a ``data:`` URL (the format chat-completions servers accept for inline images). PNG
+    (lossless) goes through :func:`votabench.world.png.encode_png`, twice as fast as Pillow's encoder."""
+    if fmt.upper() == "PNG":
+        data = encode_png(image)
     else:
-        image.save(buf, format=fmt.upper())
+        buf = io.BytesIO()
+        if fmt.upper() == "JPEG":
+            (image.convert("RGB") if image.mode != "RGB" else image).save(buf, format="JPEG")
+        else:
+            image.save(buf, format=fmt.upper())
+        data = buf.getvalue()
     mime = "jpeg" if fmt.upper() == "JPEG" else fmt.lower()
-    return f"data:image/{mime};base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+    return f"data:image/{mime};base64," + base64.b64encode(data).decode("ascii")
 
 
 class ImageURLs:

@@ -9,7 +9,6 @@ own ``describe()``. Rows are built with the trainer's format helpers, so the tra
 
 from __future__ import annotations
 
-import io
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,6 +16,7 @@ from typing import Any
 from votabench import answer
 from votabench.policies.recipe import Recipe
 from votabench.runs.training_data import action_pair, sft_row, state_pair, user_turn
+from votabench.world.png import encode_png
 from votabench_treesearch.config import SearchConfig
 from votabench_treesearch.tree import Candidate, Node, PathStep, SearchResult, normalize_step
 
@@ -111,9 +111,7 @@ def _rejected_actions(ps: PathStep, cfg: SearchConfig) -> list[Candidate]:
 
 
 def _png(image: Any) -> bytes:
-    buf = io.BytesIO()
-    image.save(buf, format="PNG", compress_level=1)  # level 6 (the default) is 3x slower, ~10% smaller
-    return buf.getvalue()
+    return encode_png(image)
 
 
 def episode_key(episode_id: str) -> str:

@@ -82,3 +82,52 @@ def test_json_safe_limits():
         )
     )
     assert rec.error == "bad \ufffd"
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        {"usage": {"prompt_tokens": 3}, "http_attempts": [{"status": 200, "s": 0.1}], "id": "x"},
+        {"a": [1, [2, [3, None]]], "b": True, "c": -1.5, "d": "é"},
+        {"deep": {"n": {"n": {"n": "x"}}}},
+    ],
+)
+def test_plain_metadata_is_kept_as_the_very_object(value) -> None:
+    from votabench.runs.records import _plain_value
+
+    assert _plain_value(value) and json_safe(value) == value
+    s = StepRecord(index=0, step="x", kind="invalid", success=False, counted=True, policy_meta=value)
+    assert s.policy_meta == value
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        {"n": float("inf")},
+        {"s": "\ud800"},
+        {1: "int key"},
+        {"t": (1, 2)},
+        {"x": "y" * (MAX_STR + 1)},
+        {"many": ["z" * 90_000] * 30},  # each string fits, all of them exceed the value's budget
+        {"n": 2**70},
+    ],
+)
+def test_metadata_json_cannot_hold_as_it_is_goes_through_json_safe(value) -> None:
+    from votabench.runs.records import _plain_value
+
+    assert not _plain_value(value)
+    s = StepRecord(index=0, step="x", kind="invalid", success=False, counted=True, policy_meta=value)
+    assert s.policy_meta == json_safe(value)
+    json.dumps(s.model_dump(), allow_nan=False)
+
+
+def test_metadata_nested_past_the_depth_limit_is_cut() -> None:
+    from votabench.runs.records import _plain_value
+
+    node: dict = {}
+    top = node
+    for _ in range(MAX_DEPTH + 3):
+        node["n"] = {}
+        node = node["n"]
+    assert not _plain_value(top)
+    assert "<truncated: nested deeper" in json.dumps(json_safe(top))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import hashlib
 import json
 import math
@@ -172,12 +173,33 @@ def _encodes(s: str) -> bool:
     return True
 
 
-def _plain_mapping(v: Any) -> bool:
-    return (
-        type(v) is dict
-        and len(v) <= MAX_ITEMS
-        and all(type(k) is str and _plain(k) and _plain(x) for k, x in v.items())
-    )
+def _plain_tree(v: Any, depth: int, budget: _Budget) -> bool:
+    """Whether :func:`json_safe` would return ``v`` unchanged: plain values, dicts with string keys and
+    lists, within every limit it applies (checked without building anything; a step's metadata is such a
+    tree, and rebuilding it cost more than the rest of the step)."""
+    budget.nodes -= 1
+    t = type(v)
+    if budget.nodes < 0:
+        return False
+    if t is str:
+        if len(v) > min(MAX_STR, budget.chars) or not (v.isascii() or _encodes(v)):
+            return False
+        budget.chars -= len(v)
+        return True
+    if t is dict or t is list:
+        if depth >= MAX_DEPTH or len(v) > MAX_ITEMS:
+            return False
+        if t is list:
+            return all(_plain_tree(x, depth + 1, budget) for x in v)
+        return all(
+            type(k) is str and _plain_tree(k, depth, budget) and _plain_tree(x, depth + 1, budget)
+            for k, x in v.items()
+        )
+    return _plain(v)
+
+
+def _plain_value(v: Any) -> bool:
+    return _plain_tree(v, 0, _Budget())
 
 
 def _sanitize_fields(
@@ -191,11 +213,11 @@ def _sanitize_fields(
         if v is not None and not (type(v) is str and _plain(v)):
             changes[k] = safe_text(v)
     for k in values:
-        if k in data and not _plain_mapping(data[k]):
+        if k in data and not _plain_value(data[k]):
             changes[k] = json_safe(data[k])
     fields = model.model_fields
     for k, v in data.items():  # extra="allow": what else a producer attached
-        if k not in fields and not _plain(v):
+        if k not in fields and not _plain_value(v):
             changes[k] = json_safe(v)
     return {**data, **changes} if changes else data
 
@@ -600,6 +622,12 @@ _PACKAGES = ("votabench", "gymnasium", "pydantic", "numpy", "pillow", "typer", "
 
 
 def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """The versions of Python and of the packages a run's results depend on (a fresh dict each call)."""
+    return dict(_package_versions(tuple(extra)))
+
+
+@functools.lru_cache(maxsize=8)  # read once per process: each read parses package metadata (50 ms a run)
+def _package_versions(extra: tuple[str, ...]) -> dict[str, str]:
     import platform
 
     out = {"python": platform.python_version()}

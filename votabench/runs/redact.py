@@ -18,6 +18,7 @@ names). Three rules, applied to every string written:
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from collections.abc import Iterable, Mapping
@@ -205,13 +206,36 @@ def scrub(obj: Any, secrets: list[str] | None = None) -> Any:
     the very same object when nothing needed masking (so callers can skip re-validation)."""
     if secrets is None:
         secrets = secret_values()
+    if not isinstance(obj, str) and _nothing_to_scrub(obj, secrets):
+        return obj
+    return _scrub(obj, secrets)
+
+
+# Characters json.dumps(ensure_ascii=False) escapes: a secret holding one would not appear verbatim.
+_JSON_ESCAPED = re.compile(r'["\\\x00-\x1f]')
+
+
+def _nothing_to_scrub(obj: Any, secrets: list[str]) -> bool:
+    """Whether no string in ``obj`` holds a secret or a URL, decided on its JSON text in one C pass (a
+    record's walk costs 2 ms): every string appears there verbatim but for the characters JSON escapes,
+    which no secret checked this way holds. False (walk it) whenever that cannot be decided."""
+    if any(_JSON_ESCAPED.search(s) for s in secrets):
+        return False
+    try:
+        blob = json.dumps(obj, ensure_ascii=False, check_circular=False)
+    except (TypeError, ValueError, RecursionError):
+        return False
+    return "://" not in blob and not any(s in blob for s in secrets)
+
+
+def _scrub(obj: Any, secrets: list[str]) -> Any:
     if isinstance(obj, str):
         return scrub_text(obj, secrets)
     if isinstance(obj, Mapping):
-        items = {k: scrub(v, secrets) for k, v in obj.items()}
+        items = {k: _scrub(v, secrets) for k, v in obj.items()}
         return obj if all(items[k] is v for k, v in obj.items()) else items
     if isinstance(obj, (list, tuple)):
-        seq = [scrub(v, secrets) for v in obj]
+        seq = [_scrub(v, secrets) for v in obj]
         if all(a is b for a, b in zip(seq, obj, strict=True)):
             return obj
         return seq if isinstance(obj, list) else tuple(seq)

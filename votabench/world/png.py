@@ -1,0 +1,53 @@
+"""A lossless PNG encoder for rendered observations, about 2x faster than Pillow's at the same size.
+
+Pillow's encoder tries the five PNG row filters on every row and keeps the best: on a 448x448 RGB
+observation that choice costs more than the compression itself (2.6 ms a frame at zlib level 1). A
+rendered observation is flat colour and anti-aliased text, where the "Sub" filter (each byte minus the
+one a pixel to its left) turns almost every byte to zero: one filter for all rows, computed with numpy,
+then zlib at level 1 gives about the size Pillow's level 1 gives, in 1.2 ms
+(docs/performance.md, "Image requests"). Any PNG decoder reads the result; the pixels are the same.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from typing import Any
+
+import numpy as np
+
+# PNG colour types of the 8-bit modes encoded here: grey, RGB, RGBA.
+_COLOUR_TYPE = {"L": (0, 1), "RGB": (2, 3), "RGBA": (6, 4)}
+LEVEL = 1  # zlib level: 6 makes an observation about 25 % smaller for 3x the time
+_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def encode_png(image: Any, level: int = LEVEL) -> bytes:
+    """``image`` (a PIL image) as PNG bytes: the Sub filter on every row, zlib at ``level``. Modes other
+    than L, RGB and RGBA go through Pillow's encoder."""
+    mode = image.mode
+    if mode not in _COLOUR_TYPE:
+        buf = io.BytesIO()
+        image.save(buf, format="PNG", compress_level=level)
+        return buf.getvalue()
+    colour_type, channels = _COLOUR_TYPE[mode]
+    width, height = image.size
+    pixels = np.asarray(image, dtype=np.uint8).reshape(height, width * channels)
+    rows = np.empty((height, width * channels + 1), dtype=np.uint8)
+    rows[:, 0] = 1  # filter type 1 (Sub) on every row
+    rows[:, 1 : 1 + channels] = pixels[:, :channels]
+    np.subtract(pixels[:, channels:], pixels[:, :-channels], out=rows[:, 1 + channels :])  # mod 256
+    header = struct.pack(">IIBBBBB", width, height, 8, colour_type, 0, 0, 0)
+    return b"".join(
+        (
+            _SIGNATURE,
+            _chunk(b"IHDR", header),
+            _chunk(b"IDAT", zlib.compress(rows.tobytes(), level)),
+            _chunk(b"IEND", b""),
+        )
+    )
