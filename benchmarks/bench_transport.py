@@ -204,7 +204,8 @@ def main() -> None:
             "CPU-second, CPU over the floor's"
         )
         w = 58
-        print(f"{'obs':<10} {'conc':>4} {'reqs':>6}  {'eval':^{w}}  {'client':^{w}}  {'floor (aiohttp)':^{w}}")
+        names = f"{'obs':<10} {'conc':>4} {'reqs':>6}  {'eval':^{w}}  {'client':^{w}}"
+        print(f"{names}  {'floor (aiohttp)':^{w}}")
         print(f"({head})")
         runs = [("text", args.episodes), ("image", args.image_episodes)]
         if args.jpeg:
