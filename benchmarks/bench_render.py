@@ -1,9 +1,10 @@
 """Cost of one rendered observation (``votabench.world.render``), measured side by side in one run.
 
 Part 1 renders the busiest place of many episodes' layouts and times: reading the state into a View,
-drawing it at 448x448 and 224x224, the whole ``render_observation`` (object cards are cached; also
-timed with the cache cleared before every frame), and, for scale, encoding the frame as PNG (what an
-HTTP VLM policy sends). Part 2 replays the upstream expert plans on the symbolic backend with
+drawing it at 448x448 and 224x224, the whole ``render_observation`` with a new step banner each frame
+(object cards and the fonts' glyph masks are kept; also timed with both cleared before every frame),
+and encoding the frame as PNG: ``votabench.world.png.encode_png`` (what an HTTP VLM policy sends) beside
+Pillow's encoder at zlib level 1. Part 2 replays the upstream expert plans on the symbolic backend with
 ``observation="none" | "text" | "image"``: what images cost per step end to end. Part 3 fits long step
 texts into the banner (``fit_text``): the bisection against the former one-character-at-a-time loop
 (kept here for the comparison), and a whole frame whose step text has 4,000 characters.
@@ -21,6 +22,7 @@ import time
 
 from votabench.data import load_episodes, load_scene
 from votabench.world.layout import build_world
+from votabench.world.png import encode_png
 from votabench.world.render import _card, default_font, draw_view, fit_text, render_observation, view_of
 from votabench.world.rules import Rules
 
@@ -58,24 +60,31 @@ def main() -> None:
     views = [view_of(s, "find counter top", 1) for s in states]
     render_observation(states[0], "warm up")  # font loading is cached after the first call
 
-    def cold(state):  # every object card drawn afresh (the first frame at a new place)
-        _card.cache_clear()
-        render_observation(state, "find counter top")
+    counter = iter(range(10**9))
 
-    def png(img):
-        img.save(io.BytesIO(), format="PNG")
+    def fresh_banner(state):  # the step banner ("<t>:<step>") differs from frame to frame, as in a run
+        render_observation(state, "find counter top", step_index=next(counter))
+
+    def cold(state):  # every object card and every text drawn afresh (the first frame at a new place)
+        _card.cache_clear()
+        for size in {19, 15, 12}:
+            font = default_font(size)
+            for kept in (font.getmask2, font.getlength):
+                getattr(kept, "cache_clear", lambda: None)()
+        fresh_banner(state)
+
+    def png_pillow(img):
+        img.save(io.BytesIO(), format="PNG", compress_level=1)
 
     imgs = [draw_view(v) for v in views]
     rows = [
         ("view_of(state)", _time(lambda s: view_of(s, "find counter top", 1), states, args.repeat)),
         ("draw_view 448x448", _time(lambda v: draw_view(v, (448, 448)), views, args.repeat)),
         ("draw_view 224x224", _time(lambda v: draw_view(v, (224, 224)), views, args.repeat)),
-        (
-            "render_observation 448x448",
-            _time(lambda s: render_observation(s, "find counter top"), states, args.repeat),
-        ),
-        ("  same, card cache cleared", _time(cold, states, args.repeat)),
-        ("PNG encode 448x448 (for scale)", _time(png, imgs, args.repeat)),
+        ("render_observation 448x448", _time(fresh_banner, states, args.repeat)),
+        ("  same, no card or text kept", _time(cold, states, args.repeat)),
+        ("PNG encode_png (what is sent)", _time(encode_png, imgs, args.repeat)),
+        ("PNG Pillow, zlib level 1", _time(png_pillow, imgs, args.repeat)),
     ]
     ref = rows[3][1]
     n_cards = statistics.mean(len(v.visible) for v in views)

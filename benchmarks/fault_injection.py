@@ -44,6 +44,7 @@ class SlowReplay:
     """The upstream plan, one small delay per batched call."""
 
     name = "slow-replay"
+    privileged = True  # it reads the episode's upstream plan
 
     def __init__(self, delay: float = 0.01) -> None:
         self.delay = float(delay)
@@ -57,7 +58,7 @@ class SlowReplay:
         time.sleep(self.delay)
         out = []
         for i in inputs:
-            plan, n = i.episode.expert_plan, len(i.history)
+            plan, n = i.privileged.episode.expert_plan, len(i.history)
             out.append(PolicyOutput(step=plan[n] if n < len(plan) else "done"))
         return out
 
@@ -66,6 +67,7 @@ class SlowNoisy:
     """The collector's noisy expert, one small delay per sample call."""
 
     name = "slow-noisy"
+    privileged = True  # it wraps the noisy expert, which reads the true state
 
     def __init__(self, delay: float = 0.005, **kw: Any) -> None:
         from votabench_treesearch.builtin import NoisyExpertPolicy
@@ -254,7 +256,13 @@ def reference(kind: str, tmp: Path) -> tuple[Any, set[str]]:
     p = subprocess.run(command(kind, out), env=env(), capture_output=True, timeout=600)
     if p.returncode != 0:
         raise SystemExit(f"reference {kind} run failed: {p.stderr.decode()[-500:]}")
-    return fingerprint(kind, out), {r["episode_id"] for r in records(kind, out)}
+    recs = records(kind, out)
+    # A reference whose episodes all crashed would be matched by resumed runs that crash alike.
+    crashed = [r["episode_id"] for r in recs if r.get("error")]
+    if not recs or crashed or (kind.startswith("eval") and not any(r["success"] for r in recs)):
+        why = f"{len(recs)} records, {len(crashed)} crashed"
+        raise SystemExit(f"reference {kind} run is not a clean run: {why}")
+    return fingerprint(kind, out), {r["episode_id"] for r in recs}
 
 
 def main() -> None:

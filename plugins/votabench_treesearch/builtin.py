@@ -165,9 +165,14 @@ class NoisyExpertPolicy:
 
     def sample(self, inp: AgentInput, k: int, temperature: float) -> list[PolicyOutput]:
         priv = inp.privileged
-        if priv is None or priv.state is None:
+        if priv is None:  # the runner gives it only to classes that declare privileged = True
             raise BuiltinPartError(
-                "noisy-expert needs the simulator's true state (AgentInput.privileged); "
+                "noisy-expert got no privileged input (AgentInput.privileged), so it cannot read the true "
+                "state: a policy that wraps it must declare privileged = True on its class"
+            )
+        if priv.state is None:
+            raise BuiltinPartError(
+                "noisy-expert needs the simulator's true state, which this backend does not expose; "
                 "use the symbolic backend"
             )
         plan = self._book.plan(priv.episode, inp.history, priv.state) or []

@@ -63,9 +63,13 @@ def test_noisy_expert_is_seeded_and_temperature_zero_is_the_expert(episodes) -> 
 
 def test_noisy_expert_needs_the_true_state(episodes) -> None:
     b = SymbolicBackend(observation="text")
-    inp = dataclasses.replace(_inp(b, episodes[0]), privileged=None)
-    with pytest.raises(Exception, match="true state"):
-        NoisyExpertPolicy().sample(inp, 2, 0.8)
+    inp = _inp(b, episodes[0])
+    with pytest.raises(Exception, match="must declare privileged = True"):  # a wrapper that did not
+        NoisyExpertPolicy().sample(dataclasses.replace(inp, privileged=None), 2, 0.8)
+    assert inp.privileged is not None
+    no_state = dataclasses.replace(inp, privileged=dataclasses.replace(inp.privileged, state=None))
+    with pytest.raises(Exception, match="true state, which this backend does not expose"):
+        NoisyExpertPolicy().sample(no_state, 2, 0.8)
 
 
 def test_oracle_scores_progress_redundancy_and_regress(episodes) -> None:

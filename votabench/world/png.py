@@ -1,11 +1,11 @@
-"""A lossless PNG encoder for rendered observations, about 2x faster than Pillow's at the same size.
+"""A lossless PNG encoder for rendered observations: 1.3-2x faster than Pillow's at about the same size.
 
 Pillow's encoder tries the five PNG row filters on every row and keeps the best: on a 448x448 RGB
 observation that choice costs more than the compression itself (2.6 ms a frame at zlib level 1). A
 rendered observation is flat colour and anti-aliased text, where the "Sub" filter (each byte minus the
 one a pixel to its left) turns almost every byte to zero: one filter for all rows, computed with numpy,
-then zlib at level 1 gives about the size Pillow's level 1 gives, in 1.2 ms
-(docs/performance.md, "Image requests"). Any PNG decoder reads the result; the pixels are the same.
+then zlib at level 1 gives about the size Pillow's level 1 gives, in 1.2-2.5 ms (docs/performance.md,
+"Rendering"). Any PNG decoder reads the result; the pixels are the same.
 """
 
 from __future__ import annotations
