@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Literal
 
 Split = Literal["seen", "unseen", "train"]
@@ -72,7 +72,12 @@ class Episode:
     step_descriptions: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The episode as plain data (what the built files hold). Built field by field: the fields are
+        strings, numbers and tuples of strings (shared, being immutable) and the goal; ``asdict``'s deep
+        copy was a tenth of an expert eval (the manifest digests every episode)."""
+        out = {name: getattr(self, name) for name in _EPISODE_FIELDS}
+        out["goal"] = asdict(self.goal)
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Episode:
@@ -81,6 +86,9 @@ class Episode:
         d["expert_plan"] = tuple(d["expert_plan"])
         d["step_descriptions"] = tuple(d.get("step_descriptions", ()))
         return cls(**d)
+
+
+_EPISODE_FIELDS = tuple(f.name for f in fields(Episode))
 
 
 @dataclass(frozen=True, slots=True)

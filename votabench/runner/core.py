@@ -103,6 +103,7 @@ class Runner:
         self._old_manifest: RunManifest | None = None  # the recorded run a resume continues
         self._resolved: dict[str, Any] | None = None  # what the policy resolved (resolved_config)
         self._resolved_read = False
+        self._digest: tuple[tuple[str, ...], str] | None = None  # (episode ids, their digest)
         self.executor_stats: dict[str, Any] = {}  # per-worker throughput of this attempt (manifest)
         # Workers (processes, Ray actors) build their own policy from its name and options.
         self._remote = cfg.executor == "ray" or cfg.workers > 1
@@ -196,7 +197,7 @@ class Runner:
             config=replace(self.cfg, policy_args=scrub_secrets(policy_args)),
             recipe=recipe,
             episode_ids=[e.id for e in episodes],
-            episodes_sha256=episodes_digest(episodes),
+            episodes_sha256=self._episodes_digest(episodes),
             data=data_provenance(),
             resolved=self._resolved,
             policy_privileged=self._privileged(),
@@ -205,6 +206,14 @@ class Runner:
         )
         found = policy_provenance(self.cfg.policy, policy_args)  # model file, chat template hashes
         return manifest.model_copy(update={PROVENANCE: found}) if found else manifest
+
+    def _episodes_digest(self, episodes: list[Episode]) -> str:
+        """The selection's digest, once per run: the run folder is prepared twice (a first look, then
+        under the lock), and hashing every episode's content is a tenth of an expert eval."""
+        key = tuple(e.id for e in episodes)
+        if self._digest is None or self._digest[0] != key:
+            self._digest = (key, episodes_digest(episodes))
+        return self._digest[1]
 
     def _resolve(self) -> None:
         """Ask the policy what it resolves beyond its options (:func:`resolved_config`), once: a new run
