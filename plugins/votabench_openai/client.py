@@ -188,7 +188,7 @@ class ChatResult:
 
 def image_data_url(image: Any, fmt: str = "PNG") -> str:
     """A PIL image as a ``data:`` URL (the format chat-completions servers accept for inline images). PNG
-    (lossless) goes through :func:`votabench.world.png.encode_png`, 1.3-2x faster than Pillow's encoder."""
+    (lossless) goes through :func:`votabench.world.png.encode_png`, about 2x faster than Pillow's encoder."""
     if fmt.upper() == "PNG":
         data = encode_png(image)
     else:

@@ -22,7 +22,22 @@ def _observations(n: int) -> list[Image.Image]:
     return out
 
 
-def test_rendered_observations_decode_to_the_same_pixels_at_about_pillows_size():
+@pytest.fixture(params=["isal", "zlib"])
+def deflate(request, monkeypatch):
+    """Both deflates: ISA-L's where the wheel is installed (the openai extra), the standard library's."""
+    import zlib
+
+    from votabench.world import png
+
+    if request.param == "zlib":
+        monkeypatch.setattr(png, "_deflate", zlib)
+    else:
+        isal_zlib = pytest.importorskip("isal.isal_zlib")  # installed with the dev extra
+        monkeypatch.setattr(png, "_deflate", isal_zlib)
+    return request.param
+
+
+def test_rendered_observations_decode_to_the_same_pixels_at_about_pillows_size(deflate):
     for img in _observations(6):
         data = encode_png(img)
         back = Image.open(io.BytesIO(data))
@@ -34,7 +49,7 @@ def test_rendered_observations_decode_to_the_same_pixels_at_about_pillows_size()
 
 
 @pytest.mark.parametrize("mode", ["L", "RGB", "RGBA", "P", "1"])
-def test_every_mode_round_trips(mode):
+def test_every_mode_round_trips(mode, deflate):
     import numpy as np
 
     rng = np.random.default_rng(0)
@@ -61,3 +76,13 @@ def test_kept_glyph_masks_draw_the_pixels_a_fresh_font_draws(monkeypatch):
     finally:
         render._card.cache_clear()
     assert [f.tobytes() for f in fresh] == [f.tobytes() for f in frames]
+
+
+@pytest.mark.parametrize("level", [0, 1, 6, 9])
+def test_every_level_gives_a_zlib_stream(level, deflate):
+    import zlib
+
+    from votabench.world.png import compress
+
+    data = bytes(range(256)) * 400 + b"\0" * 50_000
+    assert zlib.decompress(compress(data, level)) == data
