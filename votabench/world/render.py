@@ -87,7 +87,8 @@ def _memoized(font: FreeTypeFont) -> FreeTypeFont:
     """``font`` with its glyph masks and text widths kept (this process's fonts only): rasterising a text
     was 60 % of a frame, and a frame's texts but its step banner repeat from frame to frame. ``draw.text``
     asks the font for the mask and draws it as before, so the pixels are the same; masks are only read."""
-    font.getmask2 = lru_cache(maxsize=4096)(font.getmask2)  # type: ignore[method-assign,assignment]
+    # A mask is one byte a pixel: a 448-wide banner about 9 kB, so at most about 10 MB per font size.
+    font.getmask2 = lru_cache(maxsize=1024)(font.getmask2)  # type: ignore[method-assign,assignment]
     font.getlength = lru_cache(maxsize=8192)(font.getlength)  # type: ignore[method-assign,assignment]
     return font
 
