@@ -17,6 +17,7 @@ import contextlib
 import json
 import os
 import signal
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -240,7 +241,9 @@ def train(
     stopper = StopOnSignal()
     note = "saving a checkpoint after this step (again: stop at once)"
     on_signal = soft_interrupts(stopper.request, lambda: stopper.requested, message=note)
+    timings: dict[str, float] = {}  # this invocation's wall time per stage (a resumed run's own)
     with quiet_transformers(), on_signal:
+        t0 = time.perf_counter()
         try:
             with stop_at_once():  # before the first step there is nothing to save: a signal ends it now
                 built = build_trainer(method, model_path, data, out, cfg, [stopper, *(callbacks or ())])
@@ -253,13 +256,18 @@ def train(
         record["model_provenance"] = provenance(str(model), allow_download)
         if main:
             rundir.write_run_file(out, record)
+        timings["setup_s"] = round(time.perf_counter() - t0, 3)  # model, data, reference log-probs
+        t0 = time.perf_counter()
         trainer.train(resume_from_checkpoint=str(checkpoint) if checkpoint else None)
+        timings["train_s"] = round(time.perf_counter() - t0, 3)
+        t0 = time.perf_counter()
         history = trainer.state.log_history
         last: dict[str, float] = next((h for h in reversed(history) if "loss" in h), {})
         steps = (trainer.state.global_step, trainer.state.max_steps)
         if stopper.stopped_at is not None:
             if main:
-                rundir.write_run_file(out, {**record, "status": "interrupted", "global_step": steps[0]})
+                stopped = {**record, "status": "interrupted", "global_step": steps[0], "timings": timings}
+                rundir.write_run_file(out, stopped)
             state.wait_for_everyone()
             saved = out / f"checkpoint-{stopper.stopped_at}"
             return TrainResult(out, method, last, report, history, ref_cache, True, saved, *steps)
@@ -274,7 +282,8 @@ def train(
     if main:
         meta = {**trainer.checkpoint_meta, "global_step": steps[0]}
         (out / CHECKPOINT_FILE).write_text(json.dumps(meta, indent=2, default=str) + "\n")
-        rundir.write_run_file(out, _run_info(record, report, ref_cache, steps[0]))
+        timings["save_s"] = round(time.perf_counter() - t0, 3)  # the LoRA merge included
+        rundir.write_run_file(out, {**_run_info(record, report, ref_cache, steps[0]), "timings": timings})
     state.wait_for_everyone()
     return TrainResult(out, method, last, report, history, ref_cache, False, None, *steps)
 

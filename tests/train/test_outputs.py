@@ -122,7 +122,8 @@ def test_sigint_saves_a_checkpoint_that_resume_finishes(tiny_text, text_data, tm
     ckpt = max(out.glob("checkpoint-*"), key=lambda p: int(p.name.split("-")[1]))
     step = json.loads((ckpt / "trainer_state.json").read_text())["global_step"]
     assert 3 <= step < 50 and f"interrupted at step {step} of 50: saved {ckpt}" in err
-    assert json.loads((out / "votabench_train.json").read_text())["status"] == "interrupted"
+    stopped = json.loads((out / "votabench_train.json").read_text())
+    assert stopped["status"] == "interrupted" and set(stopped["timings"]) == {"setup_s", "train_s"}
     # transformers' own bars (loading the model, writing the checkpoint) stay out of the command's output
     assert "Loading weights" not in err and "Writing model shards" not in err
 
@@ -133,7 +134,12 @@ def test_sigint_saves_a_checkpoint_that_resume_finishes(tiny_text, text_data, tm
     done = train("sft", tiny_text, text_data, out, cfg, resume=True)
     assert not done.interrupted and done.global_step == 50
     assert _loss_steps(out) == list(range(1, 51))  # every step once, none repeated
-    assert json.loads((out / "votabench_train.json").read_text())["status"] == "finished"
+    run = json.loads((out / "votabench_train.json").read_text())
+    assert run["status"] == "finished"
+    # This invocation's wall time per stage: the resumed part's training, not the first part's.
+    t = run["timings"]
+    assert set(t) == {"setup_s", "train_s", "save_s"} and all(v >= 0 for v in t.values())
+    assert t["train_s"] > 0
 
 
 def test_the_default_save_interval_follows_the_run_length(tiny_text, text_data, tmp_path):
