@@ -175,6 +175,21 @@ def test_urls_in_published_options_are_redacted() -> None:
     assert public == {"temperature": "0.7"} and withheld == ["model"]
 
 
+def test_a_local_model_path_is_published_as_its_name(tmp_path, monkeypatch) -> None:
+    from votabench.leaderboard.submit import public_policy_args
+
+    def published(model: str) -> str:
+        return public_policy_args({"model": model})[0]["model"]
+
+    gguf = "SmolLM2-135M-Instruct.Q4_1.gguf"
+    assert published(f"/home/alice/models/{gguf}") == gguf
+    assert published("~/ckpt/d2po-final/") == "d2po-final" and published("./runs/sft") == "sft"
+    assert published("Qwen/Qwen2-VL-7B-Instruct") == "Qwen/Qwen2-VL-7B-Instruct"  # a hub id
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "org" / "ckpt").mkdir(parents=True)
+    assert published("org/ckpt") == "ckpt"  # relative, and there: a local folder
+
+
 # ---------------------------------------------------------------------- 11.7 a partial run is not final
 @pytest.fixture(scope="module")
 def interrupted_run(tmp_path_factory: pytest.TempPathFactory) -> Path:

@@ -78,6 +78,8 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
             v = scrub_text(
                 v
             )  # URLs lose user-info and query values (votabench.runs.redact, as in the manifest)
+            if k == "model":
+                v = _published_model(v)
         ok = (
             k in PUBLIC_OPTIONS
             and (v is None or isinstance(v, bool | int | float | str))
@@ -90,6 +92,18 @@ def public_policy_args(args: Mapping[str, Any]) -> tuple[dict[str, Any], list[st
         elif isinstance(k, str) and _OPTION_NAME.fullmatch(k):  # names only, and only name-like ones
             withheld.append(k)
     return public, withheld
+
+
+def _published_model(model: str) -> str:
+    """A local model path as its last component (``SmolLM2-135M-Instruct.Q4_1.gguf``, ``d2po-final``): a
+    row names the model, not the submitter's folders, which mean nothing elsewhere and may say who they
+    are. A hub id (``Qwen/Qwen2-VL-7B-Instruct``) or a URL stays as it is; a relative path counts as local
+    where it exists."""
+    if "://" in model:
+        return model
+    path = Path(model).expanduser()
+    local = path.is_absolute() or model.startswith(("~", "./", "../")) or path.exists()
+    return path.name or model if local else model
 
 
 def run_privileged(run_dir: Path, manifest: RunManifest) -> bool:
