@@ -23,7 +23,8 @@ def run(model: str, limit: int, extra: dict[str, Any], out: Path, max_tokens: in
     from votabench.runner import RunConfig, Runner
 
     args = {"model": model, "max_tokens": max_tokens, "prompt_mode": "sft", **extra}
-    cfg = RunConfig(policy="hf", policy_args=args, limit=limit, lanes=8)
+    # No step timeout: one batched call of a real model on a shared CPU can run past the default 300 s.
+    cfg = RunConfig(policy="hf", policy_args=args, limit=limit, lanes=8, step_timeout=None)
     t0, c0 = time.perf_counter(), time.process_time()
     runner = Runner(cfg, out, progress=False)
     runner.run()
