@@ -86,3 +86,21 @@ def test_every_level_gives_a_zlib_stream(level, deflate):
 
     data = bytes(range(256)) * 400 + b"\0" * 50_000
     assert zlib.decompress(compress(data, level)) == data
+
+
+def test_a_kept_method_still_takes_unhashable_arguments_and_keeps_its_own_errors():
+    from votabench.world.render import _kept
+
+    calls = []
+
+    def method(text, features=None):
+        calls.append(text)
+        if text == "bad":
+            raise TypeError("the method's own error")
+        return len(text) + len(features or [])
+
+    kept = _kept(method, 4)
+    assert kept("apple") == 5 and kept("apple") == 5 and calls == ["apple"]  # the second call was kept
+    assert kept("apple", features=["-liga"]) == 6 and calls == ["apple", "apple"]  # a list: not kept
+    with pytest.raises(TypeError, match="own error"):
+        kept("bad")

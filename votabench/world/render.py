@@ -14,14 +14,17 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from PIL import Image, ImageDraw, ImageFont
 
 from votabench.world import facts
 from votabench.world.state import FLOOR_BASE
+
+T = TypeVar("T")
 
 if TYPE_CHECKING:
     from PIL.ImageFont import FreeTypeFont
@@ -88,9 +91,35 @@ def _memoized(font: FreeTypeFont) -> FreeTypeFont:
     was 60 % of a frame, and a frame's texts but its step banner repeat from frame to frame. ``draw.text``
     asks the font for the mask and draws it as before, so the pixels are the same; masks are only read."""
     # A mask is one byte a pixel: a 448-wide banner about 9 kB, so at most about 10 MB per font size.
-    font.getmask2 = lru_cache(maxsize=1024)(font.getmask2)  # type: ignore[method-assign,assignment]
-    font.getlength = lru_cache(maxsize=8192)(font.getlength)  # type: ignore[method-assign,assignment]
+    font.getmask2 = _kept(font.getmask2, 1024)  # type: ignore[method-assign]
+    font.getlength = _kept(font.getlength, 8192)  # type: ignore[method-assign]
     return font
+
+
+def _kept(method: Callable[..., T], size: int) -> Callable[..., T]:
+    """``method`` with its ``size`` latest results kept; a call with an unhashable argument (a list of
+    OpenType ``features``, which votabench never passes) goes straight to it."""
+    cached = lru_cache(maxsize=size)(method)
+
+    def call(*args: Any, **kwargs: Any) -> T:
+        try:
+            return cached(*args, **kwargs)
+        except TypeError:
+            if all(_hashable(a) for a in (*args, *kwargs.values())):
+                raise  # the method's own error
+            return method(*args, **kwargs)
+
+    call.cache_info = cached.cache_info  # type: ignore[attr-defined]
+    call.cache_clear = cached.cache_clear  # type: ignore[attr-defined]
+    return call
+
+
+def _hashable(value: Any) -> bool:
+    try:
+        hash(value)
+    except TypeError:
+        return False
+    return True
 
 
 def _px(font: Font) -> float:
