@@ -112,12 +112,11 @@ def _partial(sub: Submission, split: LeaderboardSplit) -> tuple[int, int] | None
     return (n, size) if sub.partial and n < size else None
 
 
-def _summary(result: SplitResult) -> dict[str, Any]:
-    # The shape votabench.scoring.metrics' table renderers read.
+def _summary(result: SplitResult, keys: tuple[str, ...] = ("sr", "pl")) -> dict[str, Any]:
+    # The shape votabench.scoring.metrics' table renderers read: the overall scores and each type's.
     return {
-        "sr": result.overall.sr,
-        "pl": result.overall.pl,
-        "by_type": {lab: {"sr": s.sr, "pl": s.pl} for lab, s in result.by_type.items()},
+        **{k: getattr(result.overall, k) for k in keys},
+        "by_type": {lab: {k: getattr(s, k) for k in keys} for lab, s in result.by_type.items()},
     }
 
 
@@ -548,14 +547,6 @@ def _with_gc(rows: Sequence[Entry], split: LeaderboardSplit) -> list[Entry]:
     return [e for e in rows if e.sub.splits[split].overall.gc is not None]
 
 
-def _gc_summary(result: SplitResult) -> dict[str, Any]:
-    return {
-        "gc": result.overall.gc,
-        "plw_gc": result.overall.plw_gc,
-        "by_type": {lab: {"gc": s.gc, "plw_gc": s.plw_gc} for lab, s in result.by_type.items()},
-    }
-
-
 def _gc_markdown(rows: Sequence[Entry], split: LeaderboardSplit) -> list[str]:
     """The split's GC table (rows in the order of the SR table), or nothing when no row has GC."""
     from votabench.scoring.metrics import markdown_table
@@ -571,7 +562,7 @@ def _gc_markdown(rows: Sequence[Entry], split: LeaderboardSplit) -> list[str]:
             + (" (baseline)" if e.sub.baseline else "")
             + (f" (partial: {part[0]}/{part[1]})" if part else "")
         )
-        table.append((md_text(e.sub.label) + mark, _gc_summary(e.sub.splits[split])))
+        table.append((md_text(e.sub.label) + mark, _summary(e.sub.splits[split], ("gc", "plw_gc"))))
     md = markdown_table(table, first_header="Method", measures=("GC", "PLW-GC")).rstrip("\n")
     return [f"### {SPLIT_TITLES[split]}: goal conditions", "", GC_LEGEND, "", md, ""]
 
