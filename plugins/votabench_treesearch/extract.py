@@ -110,10 +110,6 @@ def _rejected_actions(ps: PathStep, cfg: SearchConfig) -> list[Candidate]:
     return out
 
 
-def _png(image: Any) -> bytes:
-    return encode_png(image)
-
-
 def episode_key(episode_id: str) -> str:
     """A file-name-safe episode key (``#`` is awkward in paths and URLs)."""
     return re.sub(r"[^A-Za-z0-9_.-]", "_", episode_id)
@@ -132,7 +128,7 @@ def build_rows(result: SearchResult, cfg: SearchConfig, judge_name: str, policy_
         img = node.observation.image
         if img is not None and cfg.save_images:
             rel = f"images/{episode_key(ep.id)}/node{node.id:04d}.png"
-            rows.images[rel] = _png(img)
+            rows.images[rel] = encode_png(img)
             images = [rel]
         prompt = user_turn(sft_prompt(node, ep), n_images=len(images))
         reasoning = sft_reasoning(node)
