@@ -23,6 +23,11 @@ Presets with ``"round": 2`` (``round2``, ``round2-smoke``) run here; stages, per
 9. ``aggregate`` (an invocation over all seeds): ``results.json``, ``outcomes.jsonl``, ``table.md``,
    ``curves.png``, and the verdict of the pre-registered rule.
 
+Invocations on one ``--out`` share the work: each stage runs under a lock file of its own, and an
+invocation skips a stage another one holds (and whatever needs its outputs), then comes back to it. So
+``--seeds 1,2,0`` beside ``--seeds 2,0,1`` keeps both cores busy to the end, whichever seed is
+slower; an invocation given every seed (in any order) also writes the aggregate.
+
 The primary arms (DPO, D²PO, SFT-continued) are trained and evaluated before the others, so a stopped
 run has the primary endpoint's models first. Every stage is skipped when complete and resumes when
 partial (collections and evaluations where they stopped, training from its last checkpoint).
@@ -36,6 +41,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -180,12 +186,12 @@ class Round2(Pipeline):
 
             self.stage(f"s{seed}/derive-shared", derive.is_complete(out), shared)
 
-    def train_arm(self, seed: int, arm: Arm, lr: float) -> None:
+    def train_arm(self, seed: int, arm: Arm, lr: float) -> bool:
         data = self.data_dir(seed, arm)
         info = self.epoch(arm, data)
         t = {**self.p["pref"], "lr": lr, "max_steps": info["epoch"]["max_steps"]}
         key = arm.key(lr)
-        self.train(
+        return self.train(
             f"s{seed}/{key}",
             arm.method,
             self.ckpt(seed, "S"),
@@ -204,9 +210,17 @@ class Round2(Pipeline):
                 self.eval_one(seed, key, split)
 
     def per_seed(self, seed: int, splits: dict[str, list[str]], sft_data: Path) -> None:
+        """One pass over a seed's stages; a stage another invocation holds is skipped for now, and so is
+        everything after it that needs its outputs (S, the on-policy data, the derived data)."""
         S = self.build_s(seed, sft_data)
+        if not self.train_done(S):
+            return
         pref = self.collect_pref(seed, splits, S)
+        if not self.collect_done(pref, len(splits["pref"])):
+            return
         self.derive_data(seed, pref, sft_data)
+        if not all(derive.is_complete(self.data_dir(seed, a)) for a in self.arms if a.data != "onpolicy"):
+            return
         for primary in (True, False):
             arms = [a for a in self.arms if (a.name in PRIMARY) == primary]
             for arm in arms:
@@ -235,6 +249,22 @@ class Round2(Pipeline):
                 path.unlink(missing_ok=True)  # an ended invocation's file
                 fcntl.flock(fh, fcntl.LOCK_UN)
         return False
+
+    def until_done(self, one_pass: Callable[[], None]) -> bool:
+        """Run ``one_pass`` again while it leaves stages to another live invocation (several invocations
+        may share the seeds: each takes the stages nobody holds). False if one is left with nobody on it."""
+        while True:
+            self.deferred = set()
+            one_pass()
+            if not self.deferred:
+                self.quiet = False
+                return True
+            if not self.others_alive():
+                print(f"left undone, with no other invocation running: {sorted(self.deferred)}", flush=True)
+                self.quiet = False
+                return False
+            self.quiet = True
+            time.sleep(POLL_S)
 
     def wait_for_dev(self) -> bool:
         """True once every seed's dev evaluations are complete; waits while another invocation runs."""
@@ -272,8 +302,8 @@ class Round2(Pipeline):
         splits, sft_data = self.shared_stages()
         if len(splits["dev"]) < self.p["split"].get("min_dev_episodes", 0):
             raise SystemExit(f"error: dev has {len(splits['dev'])} episodes, fewer than min_dev_episodes")
-        for seed in self.seeds:
-            self.per_seed(seed, splits, sft_data)
+        if not self.until_done(lambda: [self.per_seed(seed, splits, sft_data) for seed in self.seeds]):
+            return {}
         if not self.wait_for_dev():
             print(
                 "dev is not evaluated for every seed yet and no other invocation is running: run the other "
@@ -283,14 +313,19 @@ class Round2(Pipeline):
             return {}
         picks = self.pick_lrs()
         if self.templated:
-            for seed in self.seeds:
-                for split in self.p["eval"]["splits"]:
-                    for key in self.picked(picks):
-                        self.eval_one(seed, key, split, goal_wording="template")
-        if self.seeds != self.all_seeds:
-            print("done for the seeds given; rerun without --seeds to aggregate", flush=True)
+            templated = [(seed, key, split) for seed in self.seeds for split in self.p["eval"]["splits"]
+                         for key in self.picked(picks)]  # fmt: skip
+            if not self.until_done(lambda: [self.eval_one(*t, goal_wording="template") for t in templated]):
+                return {}
+        if sorted(self.seeds) != sorted(self.all_seeds):
+            print("done for the seeds given; rerun without --seeds (or with all of them) to aggregate",
+                  flush=True)  # fmt: skip
             return {}
-        return self.write_results(picks, time.perf_counter() - t_all)
+        with self.claim("aggregate") as mine:
+            if not mine:
+                print("another invocation is writing the aggregate", flush=True)
+                return {}
+            return self.write_results(picks, time.perf_counter() - t_all)
 
     # ---------------------------------------------------------------------------------------- results
     def labels(self) -> list[str]:

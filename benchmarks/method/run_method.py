@@ -46,7 +46,7 @@ import random
 import shutil
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +102,10 @@ class Pipeline:
             os.environ.setdefault(var, "1")
         import torch
 
+        # Stages another invocation holds (see ``stage``): a pass that left any is run again.
+        self.deferred: set[str] = set()
+        self._said_busy: set[str] = set()
+        self.quiet = False  # passes after the first do not list the stages found done again
         torch.set_num_threads(int(preset["threads"]))  # fp32 on 1-2 shared cores: more threads only contend
 
     def record(self, key: str, rec: dict[str, Any]) -> None:
@@ -115,28 +119,67 @@ class Pipeline:
             self.stages = {**(_read_json(self.stages_path) or {}), key: rec}
             _write_json(self.stages_path, self.stages)
 
-    def stage(self, key: str, done: bool, work: Any, cli: Sequence[Sequence[Any]] = (),
-              info: dict[str, Any] | None = None) -> None:  # fmt: skip
-        """Run ``work()`` unless ``done``; record status, seconds, the equivalent command lines and ``info``
-        (what the stage was sized from, e.g. the rows an epoch covers)."""
-        if done:
-            rec = self.stages.get(key) or {}
-            if rec.get("status") != "done":
-                self.record(key, {**rec, "status": "done", "note": "outputs found complete"})
+    @contextlib.contextmanager
+    def claim(self, key: str) -> Iterator[bool]:
+        """Hold stage ``key``'s lock file while it runs: yields False, at once, while another invocation
+        on the same ``--out`` holds it. Several invocations can then share one seed's stages; the lock
+        goes with its process, however that ends."""
+        import fcntl
+
+        locks = self.out / ".locks"
+        locks.mkdir(exist_ok=True)
+        with open(locks / f"{key.replace('/', '__')}.lock", "w") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                yield False
+                return
+            try:
+                yield True
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    def _found_done(self, key: str) -> None:
+        rec = self.stages.get(key) or {}
+        if rec.get("status") != "done":
+            self.record(key, {**rec, "status": "done", "note": "outputs found complete"})
+        if not self.quiet:
             print(f"[skip] {key}", flush=True)
-            return
-        print(f"[run ] {key}", flush=True)
-        t0 = time.perf_counter()
-        cmds = [" ".join(map(str, c)) for c in cli]
-        try:
-            work()
-        except BaseException as e:
-            self.record(key, {"status": "failed", "seconds": round(time.perf_counter() - t0, 1),
-                              "error": f"{type(e).__name__}: {e}", "commands": cmds})  # fmt: skip
-            raise
-        seconds = time.perf_counter() - t0
-        self.record(key, {"status": "done", "seconds": round(seconds, 1), "commands": cmds, **(info or {})})
-        print(f"[done] {key} in {seconds:.1f} s", flush=True)
+
+    def stage(self, key: str, done: bool | Callable[[], bool], work: Any, cli: Sequence[Sequence[Any]] = (),
+              info: dict[str, Any] | None = None) -> bool:  # fmt: skip
+        """Run ``work()`` unless ``done``; record status, seconds, the equivalent command lines and ``info``
+        (what the stage was sized from, e.g. the rows an epoch covers). True when the stage is complete;
+        False when another invocation is running it (the key goes to ``deferred``). A callable ``done``
+        is asked again once the lock is held: the other invocation may have just finished the stage."""
+        check = done if callable(done) else (lambda: bool(done))
+        if check():
+            self._found_done(key)
+            return True
+        with self.claim(key) as mine:
+            if not mine:
+                self.deferred.add(key)
+                if key not in self._said_busy:
+                    self._said_busy.add(key)
+                    print(f"[busy] {key}: another invocation runs it", flush=True)
+                return False
+            if callable(done) and done():
+                self._found_done(key)
+                return True
+            print(f"[run ] {key}", flush=True)
+            t0 = time.perf_counter()
+            cmds = [" ".join(map(str, c)) for c in cli]
+            try:
+                work()
+            except BaseException as e:
+                self.record(key, {"status": "failed", "seconds": round(time.perf_counter() - t0, 1),
+                                  "error": f"{type(e).__name__}: {e}", "commands": cmds})  # fmt: skip
+                raise
+            seconds = time.perf_counter() - t0
+            rec = {"status": "done", "seconds": round(seconds, 1), "commands": cmds, **(info or {})}
+            self.record(key, rec)
+            print(f"[done] {key} in {seconds:.1f} s", flush=True)
+        return True
 
     def vb(self, *args: Any) -> list[str]:
         return ["votabench", *map(str, args)]
@@ -210,7 +253,7 @@ class Pipeline:
 
     def collect(
         self, key: str, ids: list[str], out: Path, cfg: dict[str, Any], policy_args: dict[str, Any]
-    ) -> None:
+    ) -> bool:
         """Tree search over ``ids`` (train) into ``out``, resuming a partial collection."""
         cli = self.vb("collect", "--policy", cfg["policy"], "--judge", "oracle", "--split", "train",
                       "--out", out, "--resume", "--k", cfg["k"], "--temperature", cfg["temperature"],
@@ -238,7 +281,7 @@ class Pipeline:
                     f"  {summary['status']['error']} episode(s) failed: {summary['errors'][:2]}", flush=True
                 )
 
-        self.stage(key, self.collect_done(out, len(ids)), work, [cli])
+        return self.stage(key, lambda: self.collect_done(out, len(ids)), work, [cli])
 
     def hf_args(self, model: Path) -> dict[str, Any]:
         ev = self.p["eval"]
@@ -251,7 +294,7 @@ class Pipeline:
 
     def train(self, key: str, method: str, model: Path, data: Path, out: Path, t: dict[str, Any], seed: int,
               lam: float | None = None, state_per_batch: int | None = None,
-              extra: dict[str, Any] | None = None, info: dict[str, Any] | None = None) -> None:  # fmt: skip
+              extra: dict[str, Any] | None = None, info: dict[str, Any] | None = None) -> bool:  # fmt: skip
         """One ``votabench train`` stage; ``extra``: more trainer options by name (``--name-with-dashes``).
 
         An interrupted stage continues from its newest complete checkpoint (``save_steps`` in the preset)
@@ -305,7 +348,7 @@ class Pipeline:
             print(f"  data: {res.report.summary()}; last: {last}",
                   flush=True)  # fmt: skip
 
-        self.stage(key, self.train_done(out), work, [cli], info)
+        return self.stage(key, lambda: self.train_done(out), work, [cli], info)
 
     # -------------------------------------------------------------------------------- methods
     def d2po_variants(self) -> list[tuple[str, float, int | None]]:
@@ -468,12 +511,16 @@ class Pipeline:
         for key in keys:
             self.eval_one(seed, key, split)
 
-    def eval_one(self, seed: int, key: str, split: str, goal_wording: str = "human") -> None:
+    def eval_one(self, seed: int, key: str, split: str, goal_wording: str = "human") -> bool:
         """One ``votabench eval`` stage: model ``key`` of ``seed`` on ``split`` (``dev``: the held-out
         train slice), resuming a partial run; ``goal_wording="template"`` swaps each human goal for the
-        template wording of the same goal (run directory and stage key end in ``-template``)."""
+        template wording of the same goal (run directory and stage key end in ``-template``). A model
+        still being trained by another invocation is left for a later pass (``deferred``)."""
         ev = self.p["eval"]
         label = split if goal_wording == "human" else f"{split}-{goal_wording}"
+        if not self.train_done(self.ckpt(seed, key)):
+            self.deferred.add(f"s{seed}/eval-{label}/{key}")
+            return False
         out = self.eval_dir(seed, key, label)
         args = self.hf_args(self.ckpt(seed, key))
         cli = self.vb("eval", "--policy", "hf", "--observation", "text", "--lanes", ev["lanes"],
@@ -503,7 +550,7 @@ class Pipeline:
                 raise KeyboardInterrupt
             print(f"  SR {res.summary['sr']:.2f} over {res.summary['n_episodes']} episodes", flush=True)
 
-        self.stage(f"s{seed}/eval-{label}/{key}", self.eval_done(out), work, [cli])
+        return self.stage(f"s{seed}/eval-{label}/{key}", lambda: self.eval_done(out), work, [cli])
 
     def pick_d2po(self) -> str:
         """The D²PO variant (λ, state share) with the best mean dev SR over seeds (ties: the first

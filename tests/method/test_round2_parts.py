@@ -211,3 +211,45 @@ def test_a_stage_whose_large_files_are_gone_is_not_done(tmp_path):
     assert not P.eval_done(ev)
     (ev / "episodes.jsonl").write_text("{}\n")
     assert P.eval_done(ev)
+
+
+def test_a_stage_another_invocation_holds_is_left_for_later_and_not_run_twice(r2, tmp_path: Path) -> None:
+    """Two invocations on one --out share a seed: each runs the stages nobody holds; one held elsewhere is
+    deferred (with what needs it), and a stage finished elsewhere while this one waited is not redone."""
+    preset = _load("run_method").load_preset("round2-smoke")
+    a = r2.Round2({**preset, "seeds": [0], "all_seeds": [0, 1]}, tmp_path, "round2-smoke")
+    b = r2.Round2({**preset, "seeds": [0, 1], "all_seeds": [0, 1]}, tmp_path, "round2-smoke")
+    ran: list[str] = []
+    marker = tmp_path / "made"
+    with a.claim("s0/x") as mine:
+        assert mine
+        assert b.stage("s0/x", lambda: marker.exists(), lambda: ran.append("b")) is False
+        assert b.deferred == {"s0/x"} and ran == []
+        marker.touch()  # a finishes the stage while b waits
+    assert b.stage("s0/x", lambda: marker.exists(), lambda: ran.append("b")) is True
+    assert ran == []
+    assert b.stage("s0/y", False, lambda: ran.append("b")) is True and ran == ["b"]
+    assert json.loads((tmp_path / "stages.json").read_text())["s0/y"]["status"] == "done"
+    # An evaluation waits for its model: nothing is trained yet, so it is deferred, not run.
+    b.deferred = set()
+    assert b.eval_one(0, "dpo-lr0.0001", "dev") is False
+    assert b.deferred == {"s0/eval-dev/dpo-lr0.0001"}
+    assert not b.eval_dir(0, "dpo-lr0.0001", "dev").exists()
+
+
+def test_passes_repeat_while_another_invocation_holds_a_stage(r2, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(r2, "POLL_S", 0.0)
+    preset = _load("run_method").load_preset("round2-smoke")
+    a = r2.Round2({**preset, "seeds": [0], "all_seeds": [0, 1]}, tmp_path, "round2-smoke")
+    b = r2.Round2({**preset, "seeds": [1], "all_seeds": [0, 1]}, tmp_path, "round2-smoke")
+    passes: list[int] = []
+
+    def one_pass() -> None:  # the other invocation holds the stage for two passes
+        passes.append(len(passes))
+        if len(passes) < 3:
+            a.deferred.add("s1/x")
+
+    assert a.until_done(one_pass) and passes == [0, 1, 2] and not a.quiet
+    b._alive.close()  # nobody else alive: a held stage can never come free, so a stops and says so
+    passes.clear()
+    assert a.until_done(lambda: a.deferred.add("s1/x")) is False
