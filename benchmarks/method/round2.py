@@ -37,9 +37,11 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import gzip
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -457,6 +459,30 @@ class Round2(Pipeline):
             out[d.name] = {k: s.get(k) for k in keys}
         out["epochs"] = {k: v["epoch"] for k, v in self.stages.items() if "epoch" in v}
         return out
+
+
+def publish(out: Path, dest: Path, name: str) -> list[Path]:
+    """Copy an aggregated run's results into ``dest`` for committing: ``<name>.json`` (results.json, with
+    where its outcomes are), ``<name>-outcomes.jsonl.gz`` (byte-reproducible gzip), ``<name>.md`` and
+    ``<name>-curves.png``. ``recompute_intervals.py DEST/<name>-outcomes.jsonl.gz`` then gives every
+    interval of the tables from the repository alone."""
+    result = _read_json(out / "results.json")
+    if not result:
+        raise SystemExit(f"error: {out} has no results.json yet: the aggregate has not run")
+    dest.mkdir(parents=True, exist_ok=True)
+    outcomes = dest / f"{name}-outcomes.jsonl.gz"
+    data = (out / "outcomes.jsonl").read_bytes()
+    with open(outcomes, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
+        gz.write(data)
+    result["outcomes_file"] = outcomes.name
+    result["recompute"] = f"python benchmarks/method/recompute_intervals.py {dest.name}/{outcomes.name}"
+    paths = [dest / f"{name}.json", outcomes, dest / f"{name}.md", dest / f"{name}-curves.png"]
+    _write_json(paths[0], result)
+    shutil.copyfile(out / "table.md", paths[2])
+    shutil.copyfile(out / "curves.png", paths[3])
+    for path in paths:
+        print(f"published {path}", flush=True)
+    return paths
 
 
 def union_sr(outcomes: list[dict[str, Any]], splits: list[str]) -> list[dict[str, Any]]:

@@ -870,6 +870,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seeds", default=None,
                     help="comma-separated subset of the preset's seeds (e.g. one invocation per core on "
                          "one --out); the aggregate needs a run over all seeds")  # fmt: skip
+    ap.add_argument("--publish", type=Path, default=None, metavar="DIR",
+                    help="round-two presets: after the aggregate, copy results, outcomes, table and plot "
+                         "into DIR (e.g. benchmarks/method/results)")  # fmt: skip
     args = ap.parse_args(argv)
     preset = load_preset(args.preset, args.config)
     if args.seeds:
@@ -880,10 +883,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = args.out or Path("method-runs") / args.preset
     if preset.get("round") == 2:
         sys.modules.setdefault("run_method", sys.modules[__name__])  # round2 builds on this module
-        from round2 import Round2
+        from round2 import Round2, publish
 
-        Round2(preset, out.resolve(), args.preset).run()
+        if Round2(preset, out.resolve(), args.preset).run() and args.publish:
+            publish(out.resolve(), args.publish, args.preset)
         return 0
+    if args.publish:
+        ap.error("--publish is for round-two presets")
     pipe = Pipeline(preset, out.resolve(), args.preset)
     pipe.run_s_only() if preset.get("only_s") else pipe.run()
     return 0

@@ -10,6 +10,7 @@ applied to per-episode means over seeds. Round two's intervals come from the per
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import statistics
@@ -146,13 +147,13 @@ def _line_problem(row: Any) -> str | None:
 
 
 def read_outcomes(path: Path) -> list[dict[str, Any]]:
-    """The outcomes lines of ``path``, checked: a bad or repeated line is an :class:`OutcomesError`
-    naming the file and line."""
+    """The outcomes lines of ``path`` (gzip-compressed if it ends in ``.gz``), checked: a bad or repeated
+    line is an :class:`OutcomesError` naming the file and line."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as e:
-        raise OutcomesError(f"{path}: cannot read it ({e.strerror or e})") from None
+        text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
+    except (OSError, EOFError) as e:
+        raise OutcomesError(f"{path}: cannot read it ({getattr(e, 'strerror', None) or e})") from None
     rows, seen = [], set()
     for i, line in enumerate(text.splitlines(), start=1):
         if not line.strip():

@@ -4,6 +4,7 @@ committed per-seed rows, and one-line errors."""
 
 from __future__ import annotations
 
+import gzip
 import importlib.util
 import json
 import subprocess
@@ -219,3 +220,15 @@ def test_requests_that_cannot_be_answered_are_refused(synthetic, tmp_path):
         SystemExit, match=r"D²PO \(lr 3e-05\) vs DPO \(lr 1e-05\) on seen\+unseen: seeds are paired"
     ):
         recompute.main([str(unpaired)])
+
+
+def test_gzipped_outcomes_read_the_same_and_a_broken_one_is_one_line(synthetic, tmp_path):
+    path, _ = synthetic
+    gz = tmp_path / "o.jsonl.gz"
+    gz.write_bytes(gzip.compress(path.read_bytes()))
+    assert stats.read_outcomes(gz) == stats.read_outcomes(path)
+    for name, data in (("cut.jsonl.gz", gz.read_bytes()[:40]), ("plain.jsonl.gz", path.read_bytes())):
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(SystemExit) as info:
+            recompute.main([str(tmp_path / name)])
+        assert str(info.value).startswith(f"error: {tmp_path / name}: cannot read it")

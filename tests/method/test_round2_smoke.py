@@ -111,7 +111,24 @@ def test_a_rerun_redoes_nothing_and_a_lost_evaluation_is_redone_alone(run: Path,
     shutil.copytree(run, copy, symlinks=True)
     lost = copy / "seed0" / "runs" / "dpo-lr0.001-unseen"
     shutil.rmtree(lost)
-    r = _run(str(METHOD_DIR / "run_method.py"), "--preset", "round2-smoke", "--out", str(copy))
+    published = tmp_path / "results"
+    r = _run(str(METHOD_DIR / "run_method.py"), "--preset", "round2-smoke", "--out", str(copy),
+             "--publish", str(published))  # fmt: skip
     ran = [line.split()[-1] for line in r.stdout.splitlines() if line.startswith("[run ]")]
     assert ran == ["s0/eval-unseen/dpo-lr0.001", "aggregate"] or ran == ["s0/eval-unseen/dpo-lr0.001"]
     assert (lost / "summary.json").is_file()
+    # What is committed: results, the outcomes gzipped (byte-reproducible), table and plot; the
+    # intervals recomputed from the gzipped outcomes are the verdict's.
+    result = json.loads((published / "round2-smoke.json").read_text())
+    gz = published / result["outcomes_file"]
+    assert gz.name == "round2-smoke-outcomes.jsonl.gz" and (published / "round2-smoke.md").is_file()
+    first = gz.read_bytes()
+    _run(str(METHOD_DIR / "run_method.py"), "--preset", "round2-smoke", "--out", str(copy),
+         "--publish", str(published))  # fmt: skip
+    assert gz.read_bytes() == first
+    rows = json.loads(_run(str(METHOD_DIR / "recompute_intervals.py"), str(gz), "--json", "--resamples",
+                           str(PRESET["bootstrap"]["n"])).stdout)["rows"]  # fmt: skip
+    got = result["verdict"]["intervals"]["dpo"]
+    same = [x for x in rows
+            if x["split"] == "seen+unseen" and x["metric"] == "sr" and x["b"].startswith("DPO")]  # fmt: skip
+    assert [(x["diff"], x["lo"], x["hi"]) for x in same] == [(got["diff"], got["lo"], got["hi"])]
