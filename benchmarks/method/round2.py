@@ -335,24 +335,30 @@ class Round2(Pipeline):
         splits = list(self.p["eval"]["splits"])
         return ["dev", *splits, *([f"{s}-template" for s in splits] if self.templated else [])]
 
-    def evaluated(self, picks: dict[str, Any]) -> list[tuple[str, str, float | None, str]]:
-        """(method, model key, lr, run label) of every evaluation of the design."""
+    def evaluated(
+        self, picks: dict[str, Any], primary: bool = False
+    ) -> list[tuple[str, str, float | None, str]]:
+        """(method, model key, lr, run label) of every evaluation of the design (``primary``: only the
+        primary endpoint's arms on dev and the human-goal splits)."""
         out = []
-        chosen = set(self.picked(picks))
+        chosen = set(self.picked(picks)) if not primary else set()
+        labels = ["dev", *self.p["eval"]["splits"]] if primary else self.labels()
         for key, arm, lr in self.models():
-            for label in self.labels():
+            if primary and (arm is None or arm.name not in PRIMARY):
+                continue
+            for label in labels:
                 if label.endswith("-template") and key not in chosen:
                     continue
                 out.append((arm.name if arm else "S", key, lr, label))
         return out
 
-    def outcomes(self, picks: dict[str, Any]) -> list[dict[str, Any]]:
+    def outcomes(self, picks: dict[str, Any], primary: bool = False) -> list[dict[str, Any]]:
         """Per-episode outcomes (success 0/1, PL in [0, 1] or None) of every evaluation and seed."""
         from votabench.runs.rundir import read_episodes
         from votabench.scoring.metrics import episode_pl
 
         rows = []
-        for method, key, lr, label in self.evaluated(picks):
+        for method, key, lr, label in self.evaluated(picks, primary):
             for seed in self.all_seeds:
                 records, _ = read_episodes(self.eval_dir(seed, key, label))
                 for r in records:
@@ -406,6 +412,38 @@ class Round2(Pipeline):
             for view, metric in views:
                 descriptive.append(rule.interval(outcomes, (a, lr.get(a)), (b, lr.get(b)), view, metric, n))
         return {"verdict": rule.verdict(outcomes, lr, resamples=n), "descriptive": descriptive}
+
+    def primary_verdict(self) -> dict[str, Any]:
+        """The pre-registered verdict as soon as the primary endpoint's evaluations are complete for every
+        seed (DPO, D²PO, SFT-continued at every lr on dev, seen and unseen): the rule reads nothing else,
+        and each arm's lr pick reads only that arm's dev runs, so this is the verdict the aggregate will
+        write. Runs no stage; writes ``verdict.json``."""
+        arms = [a for a in self.arms if a.name in PRIMARY]
+        missing = [
+            f"s{seed}/eval-{label}/{key}"
+            for _, key, _, label in self.evaluated({}, primary=True)
+            for seed in self.all_seeds
+            if not self.eval_done(self.eval_dir(seed, key, label))
+        ]
+        if missing:
+            raise SystemExit(
+                f"error: the primary endpoint needs {len(missing)} more evaluation(s), e.g. {missing[:3]}"
+            )
+        picks = {}
+        for arm in arms:
+            dev = {lr: stats.mean_std(self.srs(arm.key(lr), "dev", self.all_seeds))[0] for lr in arm.lrs}
+            picks[arm.name] = {"lr": pick_lr(dev), "dev_sr": {f"{lr:g}": sr for lr, sr in dev.items()}}
+        n = int(self.p.get("bootstrap", {}).get("n", rule.RESAMPLES))
+        outcomes = self.outcomes(picks, primary=True)
+        result = {
+            "preset": self.name,
+            "dev_picks": picks,
+            "verdict": rule.verdict(outcomes, {a: picks[a]["lr"] for a in picks}, resamples=n),
+            "n_outcomes": len(outcomes),
+        }
+        _write_json(self.out / "verdict.json", result)
+        print(result["verdict"]["statement"], flush=True)
+        return result
 
     def write_results(self, picks: dict[str, Any], wall_s: float) -> dict[str, Any]:
         t0 = time.perf_counter()

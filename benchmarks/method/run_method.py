@@ -873,6 +873,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--publish", type=Path, default=None, metavar="DIR",
                     help="round-two presets: after the aggregate, copy results, outcomes, table and plot "
                          "into DIR (e.g. benchmarks/method/results)")  # fmt: skip
+    ap.add_argument("--verdict-only", action="store_true",
+                    help="round-two presets: run no stage; write the pre-registered verdict (verdict.json) "
+                         "once the primary arms are evaluated for every seed")  # fmt: skip
     args = ap.parse_args(argv)
     preset = load_preset(args.preset, args.config)
     if args.seeds:
@@ -885,11 +888,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.modules.setdefault("run_method", sys.modules[__name__])  # round2 builds on this module
         from round2 import Round2, publish
 
+        if args.verdict_only:
+            Round2(preset, out.resolve(), args.preset).primary_verdict()
+            return 0
         if Round2(preset, out.resolve(), args.preset).run() and args.publish:
             publish(out.resolve(), args.publish, args.preset)
         return 0
-    if args.publish:
-        ap.error("--publish is for round-two presets")
+    if args.publish or args.verdict_only:
+        ap.error("--publish and --verdict-only are for round-two presets")
     pipe = Pipeline(preset, out.resolve(), args.preset)
     pipe.run_s_only() if preset.get("only_s") else pipe.run()
     return 0

@@ -253,3 +253,12 @@ def test_passes_repeat_while_another_invocation_holds_a_stage(r2, tmp_path: Path
     b._alive.close()  # nobody else alive: a held stage can never come free, so a stops and says so
     passes.clear()
     assert a.until_done(lambda: a.deferred.add("s1/x")) is False
+
+
+def test_the_early_verdict_refuses_until_the_primary_arms_are_evaluated(r2, tmp_path: Path) -> None:
+    preset = _load("run_method").load_preset("round2-smoke")
+    p = r2.Round2(preset, tmp_path, "round2-smoke")
+    n_primary = sum(len(a.lrs) for a in p.arms if a.name in r2.PRIMARY) * 3 * len(preset["seeds"])
+    with pytest.raises(SystemExit, match=f"needs {n_primary} more evaluation"):
+        p.primary_verdict()
+    assert not (tmp_path / "verdict.json").exists()

@@ -104,6 +104,11 @@ def test_results_rows_outcomes_and_the_verdict_agree_with_the_recompute_command(
         assert len(same) == 1
         assert (same[0]["diff"], same[0]["lo"], same[0]["hi"]) == (got["diff"], got["lo"], got["hi"])
     assert (run / "table.md").read_text().count("## Verdict") == 1 and (run / "curves.png").stat().st_size
+    # The verdict from the primary arms alone, before the other arms are done, is the aggregate's.
+    _run(str(METHOD_DIR / "run_method.py"), "--preset", "round2-smoke", "--out", str(run), "--verdict-only")
+    early = json.loads((run / "verdict.json").read_text())
+    assert early["verdict"] == v
+    assert early["dev_picks"] == {m: result["dev_picks"][m] for m in ("dpo", "d2po", "sft-cont")}
 
 
 def test_a_rerun_redoes_nothing_and_a_lost_evaluation_is_redone_alone(run: Path, tmp_path: Path) -> None:
