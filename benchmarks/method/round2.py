@@ -252,7 +252,7 @@ class Round2(Pipeline):
                 fcntl.flock(fh, fcntl.LOCK_UN)
         return False
 
-    def until_done(self, one_pass: Callable[[], None]) -> bool:
+    def until_done(self, one_pass: Callable[[], object]) -> bool:
         """Run ``one_pass`` again while it leaves stages to another live invocation (several invocations
         may share the seeds: each takes the stages nobody holds). False if one is left with nobody on it."""
         while True:
@@ -304,7 +304,12 @@ class Round2(Pipeline):
         splits, sft_data = self.shared_stages()
         if len(splits["dev"]) < self.p["split"].get("min_dev_episodes", 0):
             raise SystemExit(f"error: dev has {len(splits['dev'])} episodes, fewer than min_dev_episodes")
-        if not self.until_done(lambda: [self.per_seed(seed, splits, sft_data) for seed in self.seeds]):
+
+        def training_and_evals() -> None:
+            for seed in self.seeds:
+                self.per_seed(seed, splits, sft_data)
+
+        if not self.until_done(training_and_evals):
             return {}
         if not self.wait_for_dev():
             print(
@@ -429,13 +434,13 @@ class Round2(Pipeline):
             raise SystemExit(
                 f"error: the primary endpoint needs {len(missing)} more evaluation(s), e.g. {missing[:3]}"
             )
-        picks = {}
+        picks: dict[str, Any] = {}
         for arm in arms:
             dev = {lr: stats.mean_std(self.srs(arm.key(lr), "dev", self.all_seeds))[0] for lr in arm.lrs}
             picks[arm.name] = {"lr": pick_lr(dev), "dev_sr": {f"{lr:g}": sr for lr, sr in dev.items()}}
         n = int(self.p.get("bootstrap", {}).get("n", rule.RESAMPLES))
         outcomes = self.outcomes(picks, primary=True)
-        result = {
+        result: dict[str, Any] = {
             "preset": self.name,
             "dev_picks": picks,
             "verdict": rule.verdict(outcomes, {a: picks[a]["lr"] for a in picks}, resamples=n),
