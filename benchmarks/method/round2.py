@@ -447,6 +447,7 @@ class Round2(Pipeline):
             "n_outcomes": len(outcomes),
         }
         _write_json(self.out / "verdict.json", result)
+        _write_outcomes(self.out / "outcomes-primary.jsonl", outcomes)
         print(result["verdict"]["statement"], flush=True)
         return result
 
@@ -458,10 +459,7 @@ class Round2(Pipeline):
                 row = self.summary_row(method, key, seed, label)
                 rows.append({**row, "lr": lr, "model": key})
         outcomes = self.outcomes(picks)
-        with open(self.out / "outcomes.jsonl.tmp", "w", encoding="utf-8") as fh:
-            for o in outcomes:
-                fh.write(json.dumps(o, ensure_ascii=False) + "\n")
-        (self.out / "outcomes.jsonl.tmp").replace(self.out / "outcomes.jsonl")
+        _write_outcomes(self.out / "outcomes.jsonl", outcomes)
         union = union_sr(outcomes, list(self.p["eval"]["splits"]))
         comparisons = self.comparisons(outcomes, picks)
         self.record("aggregate", {"status": "done", "seconds": round(time.perf_counter() - t0, 1)})
@@ -504,6 +502,39 @@ class Round2(Pipeline):
         return out
 
 
+def _write_outcomes(path: Path, outcomes: list[dict[str, Any]]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        for o in outcomes:
+            fh.write(json.dumps(o, ensure_ascii=False) + "\n")
+    tmp.replace(path)
+
+
+def _gzip_to(src: Path, dest: Path) -> None:
+    """``src`` gzipped into ``dest``, byte-reproducible (no name, no time in the header)."""
+    with open(dest, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
+        gz.write(src.read_bytes())
+
+
+def publish_verdict(out: Path, dest: Path, name: str) -> list[Path]:
+    """Copy the early verdict (``--verdict-only``) into ``dest``: ``<name>-verdict.json`` and the primary
+    arms' outcomes ``<name>-primary-outcomes.jsonl.gz``, from which ``recompute_intervals.py`` gives the
+    verdict's intervals."""
+    verdict = _read_json(out / "verdict.json")
+    if not verdict:
+        raise SystemExit(f"error: {out} has no verdict.json yet: run --verdict-only first")
+    dest.mkdir(parents=True, exist_ok=True)
+    outcomes = dest / f"{name}-primary-outcomes.jsonl.gz"
+    _gzip_to(out / "outcomes-primary.jsonl", outcomes)
+    verdict["outcomes_file"] = outcomes.name
+    verdict["recompute"] = f"python benchmarks/method/recompute_intervals.py {dest.name}/{outcomes.name}"
+    paths = [dest / f"{name}-verdict.json", outcomes]
+    _write_json(paths[0], verdict)
+    for path in paths:
+        print(f"published {path}", flush=True)
+    return paths
+
+
 def publish(out: Path, dest: Path, name: str) -> list[Path]:
     """Copy an aggregated run's results into ``dest`` for committing: ``<name>.json`` (results.json, with
     where its outcomes are), ``<name>-outcomes.jsonl.gz`` (byte-reproducible gzip), ``<name>.md`` and
@@ -514,9 +545,7 @@ def publish(out: Path, dest: Path, name: str) -> list[Path]:
         raise SystemExit(f"error: {out} has no results.json yet: the aggregate has not run")
     dest.mkdir(parents=True, exist_ok=True)
     outcomes = dest / f"{name}-outcomes.jsonl.gz"
-    data = (out / "outcomes.jsonl").read_bytes()
-    with open(outcomes, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
-        gz.write(data)
+    _gzip_to(out / "outcomes.jsonl", outcomes)
     result["outcomes_file"] = outcomes.name
     result["recompute"] = f"python benchmarks/method/recompute_intervals.py {dest.name}/{outcomes.name}"
     paths = [dest / f"{name}.json", outcomes, dest / f"{name}.md", dest / f"{name}-curves.png"]

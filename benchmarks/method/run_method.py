@@ -886,10 +886,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = args.out or Path("method-runs") / args.preset
     if preset.get("round") == 2:
         sys.modules.setdefault("run_method", sys.modules[__name__])  # round2 builds on this module
-        from round2 import Round2, publish
+        from round2 import Round2, publish, publish_verdict
 
         if args.verdict_only:
             Round2(preset, out.resolve(), args.preset).primary_verdict()
+            if args.publish:
+                publish_verdict(out.resolve(), args.publish, args.preset)
             return 0
         if Round2(preset, out.resolve(), args.preset).run() and args.publish:
             publish(out.resolve(), args.publish, args.preset)

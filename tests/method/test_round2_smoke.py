@@ -105,10 +105,18 @@ def test_results_rows_outcomes_and_the_verdict_agree_with_the_recompute_command(
         assert (same[0]["diff"], same[0]["lo"], same[0]["hi"]) == (got["diff"], got["lo"], got["hi"])
     assert (run / "table.md").read_text().count("## Verdict") == 1 and (run / "curves.png").stat().st_size
     # The verdict from the primary arms alone, before the other arms are done, is the aggregate's.
-    _run(str(METHOD_DIR / "run_method.py"), "--preset", "round2-smoke", "--out", str(run), "--verdict-only")
-    early = json.loads((run / "verdict.json").read_text())
+    pub = run / "published-verdict"
+    _run(str(METHOD_DIR / "run_method.py"), "--preset", "round2-smoke", "--out", str(run), "--verdict-only",
+         "--publish", str(pub))  # fmt: skip
+    early = json.loads((pub / "round2-smoke-verdict.json").read_text())
     assert early["verdict"] == v
     assert early["dev_picks"] == {m: result["dev_picks"][m] for m in ("dpo", "d2po", "sft-cont")}
+    r = _run(str(METHOD_DIR / "recompute_intervals.py"), str(pub / early["outcomes_file"]), "--json",
+             "--resamples", str(PRESET["bootstrap"]["n"]))  # fmt: skip
+    got = v["intervals"]["sft-cont"]
+    same = [x for x in json.loads(r.stdout)["rows"] if x["split"] == "seen+unseen" and x["metric"] == "sr"
+            and x["b"].startswith("SFT-continued")]  # fmt: skip
+    assert [(x["diff"], x["lo"], x["hi"]) for x in same] == [(got["diff"], got["lo"], got["hi"])]
 
 
 def test_a_rerun_redoes_nothing_and_a_lost_evaluation_is_redone_alone(run: Path, tmp_path: Path) -> None:
