@@ -868,8 +868,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=HERE / "presets.json", help="presets file")
     ap.add_argument("--out", type=Path, default=None, help="output directory (default method-runs/PRESET)")
     ap.add_argument("--seeds", default=None,
-                    help="comma-separated subset of the preset's seeds (e.g. one invocation per core on "
-                         "one --out); the aggregate needs a run over all seeds")  # fmt: skip
+                    help="comma-separated seeds of the preset, in the order to run them (e.g. one "
+                         "invocation per core on one --out; round-two invocations share the stages); the "
+                         "aggregate needs an invocation over all seeds")  # fmt: skip
     ap.add_argument("--publish", type=Path, default=None, metavar="DIR",
                     help="round-two presets: after the aggregate, copy results, outcomes, table and plot "
                          "into DIR (e.g. benchmarks/method/results)")  # fmt: skip
