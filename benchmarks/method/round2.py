@@ -447,7 +447,7 @@ class Round2(Pipeline):
             "n_outcomes": len(outcomes),
         }
         _write_json(self.out / "verdict.json", result)
-        _write_outcomes(self.out / "outcomes-primary.jsonl", outcomes)
+        stats.write_outcomes(self.out / "outcomes-primary.jsonl", outcomes)
         print(result["verdict"]["statement"], flush=True)
         return result
 
@@ -459,7 +459,7 @@ class Round2(Pipeline):
                 row = self.summary_row(method, key, seed, label)
                 rows.append({**row, "lr": lr, "model": key})
         outcomes = self.outcomes(picks)
-        _write_outcomes(self.out / "outcomes.jsonl", outcomes)
+        stats.write_outcomes(self.out / "outcomes.jsonl", outcomes)
         union = union_sr(outcomes, list(self.p["eval"]["splits"]))
         comparisons = self.comparisons(outcomes, picks)
         self.record("aggregate", {"status": "done", "seconds": round(time.perf_counter() - t0, 1)})
@@ -502,18 +502,28 @@ class Round2(Pipeline):
         return out
 
 
-def _write_outcomes(path: Path, outcomes: list[dict[str, Any]]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        for o in outcomes:
-            fh.write(json.dumps(o, ensure_ascii=False) + "\n")
-    tmp.replace(path)
+def _publish(record: dict[str, Any], outcomes_src: Path, dest: Path, name: str, suffix: str) -> list[Path]:
+    """Write ``record`` as ``dest/<name><suffix>.json`` beside its outcomes, gzipped byte-reproducibly
+    (no name, no time in the header) as ``<name>[-primary]-outcomes.jsonl.gz``, with where they are and
+    the command that recomputes the intervals from them."""
+    dest.mkdir(parents=True, exist_ok=True)
+    kind = "-primary" if suffix else ""
+    outcomes = dest / f"{name}{kind}-outcomes.jsonl.gz"
+    with open(outcomes, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
+        gz.write(outcomes_src.read_bytes())
+    record = {
+        **record,
+        "outcomes_file": outcomes.name,
+        "recompute": f"python benchmarks/method/recompute_intervals.py {dest.name}/{outcomes.name}",
+    }
+    _write_json(dest / f"{name}{suffix}.json", record)
+    return [dest / f"{name}{suffix}.json", outcomes]
 
 
-def _gzip_to(src: Path, dest: Path) -> None:
-    """``src`` gzipped into ``dest``, byte-reproducible (no name, no time in the header)."""
-    with open(dest, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) as gz:
-        gz.write(src.read_bytes())
+def _said(paths: list[Path]) -> list[Path]:
+    for path in paths:
+        print(f"published {path}", flush=True)
+    return paths
 
 
 def publish_verdict(out: Path, dest: Path, name: str) -> list[Path]:
@@ -523,16 +533,7 @@ def publish_verdict(out: Path, dest: Path, name: str) -> list[Path]:
     verdict = _read_json(out / "verdict.json")
     if not verdict:
         raise SystemExit(f"error: {out} has no verdict.json yet: run --verdict-only first")
-    dest.mkdir(parents=True, exist_ok=True)
-    outcomes = dest / f"{name}-primary-outcomes.jsonl.gz"
-    _gzip_to(out / "outcomes-primary.jsonl", outcomes)
-    verdict["outcomes_file"] = outcomes.name
-    verdict["recompute"] = f"python benchmarks/method/recompute_intervals.py {dest.name}/{outcomes.name}"
-    paths = [dest / f"{name}-verdict.json", outcomes]
-    _write_json(paths[0], verdict)
-    for path in paths:
-        print(f"published {path}", flush=True)
-    return paths
+    return _said(_publish(verdict, out / "outcomes-primary.jsonl", dest, name, "-verdict"))
 
 
 def publish(out: Path, dest: Path, name: str) -> list[Path]:
@@ -543,18 +544,11 @@ def publish(out: Path, dest: Path, name: str) -> list[Path]:
     result = _read_json(out / "results.json")
     if not result:
         raise SystemExit(f"error: {out} has no results.json yet: the aggregate has not run")
-    dest.mkdir(parents=True, exist_ok=True)
-    outcomes = dest / f"{name}-outcomes.jsonl.gz"
-    _gzip_to(out / "outcomes.jsonl", outcomes)
-    result["outcomes_file"] = outcomes.name
-    result["recompute"] = f"python benchmarks/method/recompute_intervals.py {dest.name}/{outcomes.name}"
-    paths = [dest / f"{name}.json", outcomes, dest / f"{name}.md", dest / f"{name}-curves.png"]
-    _write_json(paths[0], result)
-    shutil.copyfile(out / "table.md", paths[2])
-    shutil.copyfile(out / "curves.png", paths[3])
-    for path in paths:
-        print(f"published {path}", flush=True)
-    return paths
+    paths = _publish(result, out / "outcomes.jsonl", dest, name, "")
+    for src, target in (("table.md", f"{name}.md"), ("curves.png", f"{name}-curves.png")):
+        shutil.copyfile(out / src, dest / target)
+        paths.append(dest / target)
+    return _said(paths)
 
 
 def union_sr(outcomes: list[dict[str, Any]], splits: list[str]) -> list[dict[str, Any]]:
